@@ -1,0 +1,518 @@
+//! Every payload that crosses a process boundary.
+//!
+//! Rules that keep the contracts honest:
+//! - fixed-size arrays only (no pointers, no `Vec`), so a sample is valid in any address space;
+//! - enumerations travel as `u8` codes with a typed accessor, so a corrupt or newer code is a
+//!   recoverable `None` rather than undefined behaviour;
+//! - physical quantities carry their unit in the field name (`_m`, `_rad`, `_mps`, `_us`).
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::{ACT_DIM, MAX_EXPERT_OBSTACLES, OBS_DIM};
+
+/// Who chose the action of a transition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum ActionSource {
+    /// The NMPC expert drove the episode.
+    Mpc = 0,
+    /// The learned policy drove the episode.
+    Policy = 1,
+    /// Read back from a recording (replayed transitions keep their original source in MCAP;
+    /// this code marks synthetic or unknown origin).
+    Replay = 2,
+}
+
+impl ActionSource {
+    /// Decodes a wire code; `None` for codes this build does not know.
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            0 => Some(Self::Mpc),
+            1 => Some(Self::Policy),
+            2 => Some(Self::Replay),
+            _ => None,
+        }
+    }
+
+    /// Lower-case name, as used in logs, CSV files and recordings.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mpc => "mpc",
+            Self::Policy => "policy",
+            Self::Replay => "replay",
+        }
+    }
+}
+
+/// One environment step, published by an actor to the learner.
+///
+/// `action` is always the normalised action in [-1, 1]^2 that the environment executed, MPC
+/// actions included, so the critic sees one action space whatever drove the episode.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("mpcnav.v1.Transition")]
+#[repr(C)]
+pub struct Transition {
+    /// Observation before the step.
+    pub observation: [f32; OBS_DIM],
+    /// Observation after the step (after a goal respawn it already sees the new goal).
+    pub next_observation: [f32; OBS_DIM],
+    /// Normalised action in [-1, 1]^2.
+    pub action: [f32; ACT_DIM],
+    /// Sparse reward: +100 goal, -100 collision or stuck, 0 otherwise.
+    pub reward: f32,
+    /// Actor that produced the step (0-based).
+    pub actor_id: u32,
+    /// The actor's episode counter (0-based).
+    pub episode: u64,
+    /// Step within the episode (0-based).
+    pub step: u32,
+    /// 1 when the episode ended in a terminal state (collision, stuck): no bootstrap.
+    pub terminal: u8,
+    /// 1 when the episode was cut by the step limit: bootstrap from `next_observation`.
+    pub truncated: u8,
+    /// [`ActionSource`] code.
+    pub source: u8,
+    _reserved: u8,
+    /// Version of the policy weights the actor held when it took the step (0 = initial).
+    pub policy_version: u64,
+}
+
+impl Transition {
+    /// Builds a transition; `terminal`/`truncated` become 0/1 codes.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        actor_id: u32,
+        episode: u64,
+        step: u32,
+        observation: [f32; OBS_DIM],
+        action: [f32; ACT_DIM],
+        reward: f32,
+        next_observation: [f32; OBS_DIM],
+        terminal: bool,
+        truncated: bool,
+        source: ActionSource,
+        policy_version: u64,
+    ) -> Self {
+        Self {
+            observation,
+            next_observation,
+            action,
+            reward,
+            actor_id,
+            episode,
+            step,
+            terminal: terminal as u8,
+            truncated: truncated as u8,
+            source: source as u8,
+            _reserved: 0,
+            policy_version,
+        }
+    }
+
+    /// The decoded source, `None` for an unknown code.
+    pub fn action_source(&self) -> Option<ActionSource> {
+        ActionSource::from_code(self.source)
+    }
+
+    /// Whether the episode ended here without bootstrapping.
+    pub fn is_terminal(&self) -> bool {
+        self.terminal != 0
+    }
+
+    /// Whether the episode was cut by the step limit here.
+    pub fn is_truncated(&self) -> bool {
+        self.truncated != 0
+    }
+}
+
+/// A moving disc as the expert predicts it: constant velocity over the horizon.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("mpcnav.v1.ExpertObstacle")]
+#[repr(C)]
+pub struct ExpertObstacle {
+    pub x_m: f32,
+    pub y_m: f32,
+    pub radius_m: f32,
+    pub vx_mps: f32,
+    pub vy_mps: f32,
+}
+
+/// A request for one expert action, sent by an actor to one expert's service.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("mpcnav.v1.ExpertRequest")]
+#[repr(C)]
+pub struct ExpertRequest {
+    /// Echoed in the response, so an actor can discard a late answer to an older request.
+    pub request_id: u64,
+    /// Requesting actor: experts keep one warm start per actor.
+    pub actor_id: u32,
+    /// 1 at the first request of an episode or after a goal change: drop the warm start.
+    pub reset_warm_start: u8,
+    /// 1 when `policy_action` is set (the GPS baseline penalises deviating from it).
+    pub has_policy_action: u8,
+    /// 1 when `nearest_return_m` holds a lidar return (some beam hit something).
+    pub has_nearest_return: u8,
+    _reserved: u8,
+    /// Robot pose: x, y in metres, heading in radians.
+    pub state: [f32; 3],
+    /// Goal position in metres.
+    pub goal_m: [f32; 2],
+    /// The policy's own action in physical units (v m/s, w rad/s), when `has_policy_action`.
+    pub policy_action: [f32; 2],
+    /// Nearest lidar return in world coordinates (metres), for experts that see only the lidar.
+    pub nearest_return_m: [f32; 2],
+    /// Simulation time of the request in seconds (obstacle positions are at this instant).
+    pub time_s: f32,
+    /// Number of valid entries in `obstacles`.
+    pub obstacle_count: u32,
+    _reserved_tail: u32,
+    /// The obstacles the environment knows, at `time_s`.
+    pub obstacles: [ExpertObstacle; MAX_EXPERT_OBSTACLES],
+}
+
+impl ExpertRequest {
+    /// A request with no obstacles, no policy action and no lidar return.
+    pub fn new(request_id: u64, actor_id: u32, state: [f32; 3], goal_m: [f32; 2]) -> Self {
+        Self {
+            request_id,
+            actor_id,
+            reset_warm_start: 0,
+            has_policy_action: 0,
+            has_nearest_return: 0,
+            _reserved: 0,
+            state,
+            goal_m,
+            policy_action: [0.0; 2],
+            nearest_return_m: [0.0; 2],
+            time_s: 0.0,
+            obstacle_count: 0,
+            _reserved_tail: 0,
+            obstacles: [ExpertObstacle::default(); MAX_EXPERT_OBSTACLES],
+        }
+    }
+
+    /// Sets the obstacles, keeping the first [`MAX_EXPERT_OBSTACLES`]; returns how many were
+    /// dropped so the caller can log it.
+    pub fn set_obstacles(&mut self, obstacles: &[ExpertObstacle]) -> usize {
+        let n = obstacles.len().min(MAX_EXPERT_OBSTACLES);
+        self.obstacles[..n].copy_from_slice(&obstacles[..n]);
+        self.obstacle_count = n as u32;
+        obstacles.len() - n
+    }
+
+    /// The valid obstacles (a corrupt count is clamped, never trusted).
+    pub fn obstacles(&self) -> &[ExpertObstacle] {
+        &self.obstacles[..(self.obstacle_count as usize).min(MAX_EXPERT_OBSTACLES)]
+    }
+
+    /// Sets the policy action (physical units) for the GPS baseline.
+    pub fn set_policy_action(&mut self, action: [f32; 2]) {
+        self.policy_action = action;
+        self.has_policy_action = 1;
+    }
+
+    /// Sets the nearest lidar return (world coordinates, metres).
+    pub fn set_nearest_return(&mut self, point_m: [f32; 2]) {
+        self.nearest_return_m = point_m;
+        self.has_nearest_return = 1;
+    }
+}
+
+/// How an expert's solve went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum ExpertStatus {
+    /// Converged (or completed its real-time iterations) to a usable action.
+    Solved = 0,
+    /// Stopped at its iteration limit; the action is the best iterate and usable.
+    IterationLimit = 1,
+    /// The solver failed; the action is a safe fallback (stop), do not imitate it.
+    Failed = 2,
+    /// The request was malformed (non-finite state, goal outside the arena); action is zero.
+    Rejected = 3,
+}
+
+impl ExpertStatus {
+    /// Decodes a wire code; `None` for codes this build does not know.
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            0 => Some(Self::Solved),
+            1 => Some(Self::IterationLimit),
+            2 => Some(Self::Failed),
+            3 => Some(Self::Rejected),
+            _ => None,
+        }
+    }
+
+    /// Whether the action may drive the robot and be stored as a demonstration.
+    pub fn is_usable(self) -> bool {
+        matches!(self, Self::Solved | Self::IterationLimit)
+    }
+}
+
+/// An expert's answer to one [`ExpertRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("mpcnav.v1.ExpertResponse")]
+#[repr(C)]
+pub struct ExpertResponse {
+    /// The request this answers.
+    pub request_id: u64,
+    /// First control of the solution in physical units: v in m/s, w in rad/s. Always finite.
+    pub action: [f32; 2],
+    /// Objective value of the returned solution.
+    pub cost: f32,
+    /// Wall time the solve took, microseconds.
+    pub solve_time_us: u32,
+    /// SQP iterations performed.
+    pub iterations: u32,
+    /// The answering expert's id.
+    pub expert_id: u32,
+    /// [`ExpertStatus`] code.
+    pub status: u8,
+    _reserved: [u8; 7],
+}
+
+impl ExpertResponse {
+    pub fn new(
+        request_id: u64,
+        expert_id: u32,
+        status: ExpertStatus,
+        action: [f32; 2],
+        cost: f32,
+        solve_time_us: u32,
+        iterations: u32,
+    ) -> Self {
+        Self {
+            request_id,
+            action,
+            cost,
+            solve_time_us,
+            iterations,
+            expert_id,
+            status: status as u8,
+            _reserved: [0; 7],
+        }
+    }
+
+    /// The decoded status, `None` for an unknown code.
+    pub fn expert_status(&self) -> Option<ExpertStatus> {
+        ExpertStatus::from_code(self.status)
+    }
+}
+
+/// User header of a policy-weights sample; the payload is a `[f32]` slice in the layout
+/// `layout_id` names (see [`crate::policy::ActorLayout`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("mpcnav.v1.WeightsHeader")]
+#[repr(C)]
+pub struct WeightsHeader {
+    /// Monotonic policy version; transitions record the version that produced them.
+    pub version: u64,
+    /// Learner update count when the weights were taken.
+    pub updates: u64,
+    /// Identifies the flat layout; a reader rejects layouts it does not know.
+    pub layout_id: u32,
+    pub obs_dim: u32,
+    pub act_dim: u32,
+    pub hidden: u32,
+    /// Number of f32 values in the payload.
+    pub param_count: u32,
+    _reserved: u32,
+}
+
+impl WeightsHeader {
+    pub fn new(version: u64, updates: u64, layout: &crate::policy::ActorLayout) -> Self {
+        Self {
+            version,
+            updates,
+            layout_id: layout.layout_id,
+            obs_dim: layout.obs_dim as u32,
+            act_dim: layout.act_dim as u32,
+            hidden: layout.hidden as u32,
+            param_count: layout.param_count() as u32,
+            _reserved: 0,
+        }
+    }
+}
+
+/// The learner's periodic state: progress for the launcher and the rate limiter's allowance for
+/// the actors (published at least every 100 ms and whenever the allowance grows).
+///
+/// Rate-limiter contract: an actor may publish a transition while
+/// `transitions_accepted + (its own sends since this status) < transitions_allowed`. The
+/// learner keeps `transitions_allowed = updates / update_to_data_ratio + lead`, so with several
+/// actors the overshoot is bounded by `lead` per actor. A status older than the actor's
+/// `learner_timeout` means the learner is gone: the actor stops waiting for it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("mpcnav.v1.LearnerStatus")]
+#[repr(C)]
+pub struct LearnerStatus {
+    /// Wall clock (Unix epoch, nanoseconds) when published: a heartbeat.
+    pub published_unix_ns: u64,
+    /// Gradient updates done.
+    pub updates: u64,
+    /// Transitions accepted into the replay buffer, over the whole run (resumes included).
+    pub transitions_accepted: u64,
+    /// Transitions rejected by validation.
+    pub transitions_rejected: u64,
+    /// Upper bound on `transitions_accepted` the learner currently allows.
+    pub transitions_allowed: u64,
+    /// Transitions currently held by the replay buffer.
+    pub buffer_len: u64,
+    /// Latest broadcast policy version.
+    pub policy_version: u64,
+    /// Updates per second over the last reporting interval.
+    pub updates_per_s: f32,
+    /// SAC temperature (0 for algorithms without one).
+    pub alpha: f32,
+    pub critic_loss: f32,
+    pub actor_loss: f32,
+    /// 1 once the learner has finished (step budget reached or told to stop).
+    pub finished: u8,
+    _reserved: [u8; 7],
+}
+
+impl LearnerStatus {
+    /// Marks the status as the learner's last (it is shutting down on purpose).
+    pub fn set_finished(&mut self, finished: bool) {
+        self.finished = finished as u8;
+    }
+}
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum EpisodeEnd {
+    Collision = 0,
+    Stuck = 1,
+    Truncated = 2,
+    /// The actor stopped mid-episode (shutdown).
+    Interrupted = 3,
+}
+
+impl EpisodeEnd {
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            0 => Some(Self::Collision),
+            1 => Some(Self::Stuck),
+            2 => Some(Self::Truncated),
+            3 => Some(Self::Interrupted),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Collision => "collision",
+            Self::Stuck => "stuck",
+            Self::Truncated => "truncated",
+            Self::Interrupted => "interrupted",
+        }
+    }
+}
+
+/// One finished episode, published by an actor for progress and metrics.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("mpcnav.v1.EpisodeSummary")]
+#[repr(C)]
+pub struct EpisodeSummary {
+    pub episode: u64,
+    /// Environment steps this actor has taken in total.
+    pub actor_env_steps: u64,
+    /// Policy version at the end of the episode.
+    pub policy_version: u64,
+    pub actor_id: u32,
+    pub steps: u32,
+    pub goals_reached: u32,
+    /// Expert requests that timed out or failed during the episode (the policy took over).
+    pub expert_fallbacks: u32,
+    pub episode_return: f32,
+    /// Median expert round trip over the episode in microseconds (0 without expert).
+    pub expert_latency_p50_us: f32,
+    /// MPC rate the episode was drawn with.
+    pub mpc_rate: f32,
+    /// [`ActionSource`] code of the episode.
+    pub source: u8,
+    /// [`EpisodeEnd`] code.
+    pub end: u8,
+    _reserved: [u8; 6],
+}
+
+impl EpisodeSummary {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        actor_id: u32,
+        episode: u64,
+        source: ActionSource,
+        end: EpisodeEnd,
+        steps: u32,
+        goals_reached: u32,
+        episode_return: f32,
+        actor_env_steps: u64,
+        policy_version: u64,
+    ) -> Self {
+        Self {
+            episode,
+            actor_env_steps,
+            policy_version,
+            actor_id,
+            steps,
+            goals_reached,
+            expert_fallbacks: 0,
+            episode_return,
+            expert_latency_p50_us: 0.0,
+            mpc_rate: 0.0,
+            source: source as u8,
+            end: end as u8,
+            _reserved: [0; 6],
+        }
+    }
+
+    pub fn action_source(&self) -> Option<ActionSource> {
+        ActionSource::from_code(self.source)
+    }
+
+    pub fn episode_end(&self) -> Option<EpisodeEnd> {
+        EpisodeEnd::from_code(self.end)
+    }
+}
+
+/// Run-wide commands from the launcher.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum ControlCommand {
+    /// Finish the current work, write what must be written (checkpoint) and exit.
+    Stop = 1,
+    /// Write a checkpoint now and go on.
+    Checkpoint = 2,
+}
+
+/// A launcher command, broadcast to every process of the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("mpcnav.v1.ControlMessage")]
+#[repr(C)]
+pub struct ControlMessage {
+    /// Increases with every message, so a receiver can ignore repeats.
+    pub sequence: u64,
+    /// [`ControlCommand`] code.
+    pub command: u32,
+    _reserved: u32,
+}
+
+impl ControlMessage {
+    pub fn new(sequence: u64, command: ControlCommand) -> Self {
+        Self {
+            sequence,
+            command: command as u32,
+            _reserved: 0,
+        }
+    }
+
+    pub fn control_command(&self) -> Option<ControlCommand> {
+        match self.command {
+            1 => Some(ControlCommand::Stop),
+            2 => Some(ControlCommand::Checkpoint),
+            _ => None,
+        }
+    }
+}

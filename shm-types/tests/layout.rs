@@ -1,0 +1,128 @@
+//! The wire layout of every payload, pinned: a change here must bump the payload's version in
+//! its `type_name`, and these numbers with it.
+
+use std::mem::{align_of, size_of};
+
+use shm_types::policy::ActorLayout;
+use shm_types::*;
+
+#[test]
+fn payload_sizes_and_alignments_are_pinned() {
+    // (type, size, align): sizes are sums of the fields plus explicit reserved padding, so
+    // there is no compiler-inserted padding whose bytes could leak or differ between builds.
+    assert_eq!(
+        (size_of::<Transition>(), align_of::<Transition>()),
+        (232, 8)
+    );
+    assert_eq!(
+        (size_of::<ExpertObstacle>(), align_of::<ExpertObstacle>()),
+        (20, 4)
+    );
+    assert_eq!(
+        (size_of::<ExpertRequest>(), align_of::<ExpertRequest>()),
+        (
+            8 + 4 + 4 + 12 + 8 + 8 + 8 + 4 + 4 + 4 + 20 * MAX_EXPERT_OBSTACLES,
+            8
+        )
+    );
+    assert_eq!(
+        (size_of::<ExpertResponse>(), align_of::<ExpertResponse>()),
+        (40, 8)
+    );
+    assert_eq!(
+        (size_of::<WeightsHeader>(), align_of::<WeightsHeader>()),
+        (40, 8)
+    );
+    assert_eq!(
+        (size_of::<LearnerStatus>(), align_of::<LearnerStatus>()),
+        (80, 8)
+    );
+    assert_eq!(
+        (size_of::<EpisodeSummary>(), align_of::<EpisodeSummary>()),
+        (64, 8)
+    );
+    assert_eq!(
+        (size_of::<ControlMessage>(), align_of::<ControlMessage>()),
+        (16, 8)
+    );
+}
+
+#[test]
+fn transition_fields_sum_to_its_size() {
+    let fields = 4 * (2 * OBS_DIM + ACT_DIM + 1) + 4 + 8 + 4 + 4 + 8;
+    assert_eq!(fields, size_of::<Transition>());
+}
+
+#[test]
+fn dimensions_match_the_design() {
+    assert_eq!(LIDAR_RAYS, 20);
+    assert_eq!(OBS_DIM, 24);
+    assert_eq!(ACT_DIM, 2);
+}
+
+#[test]
+fn actor_layout_counts_every_parameter_once() {
+    let layout = ActorLayout::v1();
+    let expected = (24 * 256 + 256) + (256 * 256 + 256) + 2 * (256 * 2 + 2);
+    assert_eq!(layout.param_count(), expected);
+    let slots = layout.slots();
+    for pair in slots.windows(2) {
+        assert_eq!(pair[0].end(), pair[1].weight, "layers are contiguous");
+    }
+    assert_eq!(slots[0].weight, 0);
+}
+
+#[test]
+fn type_names_carry_the_project_and_version() {
+    use iceoryx2::prelude::ZeroCopySend;
+    // SAFETY: type_name only returns the static string given to the derive.
+    let names = unsafe {
+        [
+            Transition::type_name(),
+            ExpertRequest::type_name(),
+            ExpertResponse::type_name(),
+            WeightsHeader::type_name(),
+            LearnerStatus::type_name(),
+            EpisodeSummary::type_name(),
+            ControlMessage::type_name(),
+        ]
+    };
+    for name in names {
+        assert!(name.starts_with("mpcnav.v1."), "{name}");
+    }
+}
+
+#[test]
+fn codes_round_trip_and_reject_unknown_values() {
+    for s in [
+        ActionSource::Mpc,
+        ActionSource::Policy,
+        ActionSource::Replay,
+    ] {
+        assert_eq!(ActionSource::from_code(s as u8), Some(s));
+    }
+    assert_eq!(ActionSource::from_code(9), None);
+    for s in [
+        ExpertStatus::Solved,
+        ExpertStatus::IterationLimit,
+        ExpertStatus::Failed,
+        ExpertStatus::Rejected,
+    ] {
+        assert_eq!(ExpertStatus::from_code(s as u8), Some(s));
+    }
+    assert_eq!(ExpertStatus::from_code(200), None);
+    let mut request = ExpertRequest::new(1, 0, [0.0; 3], [1.0, 1.0]);
+    request.obstacle_count = 1000; // corrupt count from a bad peer
+    assert_eq!(request.obstacles().len(), MAX_EXPERT_OBSTACLES);
+}
+
+#[test]
+fn prefixes_are_validated() {
+    assert!(RunNamespace::new("mpcnav_ok-1_").is_ok());
+    assert!(RunNamespace::new("").is_err());
+    assert!(RunNamespace::new("has/slash").is_err());
+    assert!(RunNamespace::new(&"x".repeat(41)).is_err());
+    let a = RunNamespace::unique("t");
+    let b = RunNamespace::unique("t");
+    assert_ne!(a.prefix(), b.prefix());
+}
