@@ -302,7 +302,7 @@ impl ExpertResponse {
 
 /// User header of a policy-weights sample; the payload is a `[f32]` slice in the layout
 /// `layout_id` names (see [`crate::policy::ActorLayout`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[type_name("mpcnav.v1.WeightsHeader")]
 #[repr(C)]
 pub struct WeightsHeader {
