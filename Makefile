@@ -1,0 +1,29 @@
+# The two commands of the README: `make run` (train MPC_SAC with two actors on the static world)
+# and `make test` (the whole test suite). Both run `make setup` first, which installs libtorch
+# once per machine into ~/.cache/mpcnav (see scripts/setup-libtorch.sh).
+
+CARGO ?= cargo
+RUN_ARGS ?= --actors 2
+
+.PHONY: setup build run test bench lint
+
+setup:
+	@bash scripts/setup-libtorch.sh
+
+build: setup
+	$(CARGO) build --release --workspace --bins
+
+run: build
+	target/release/launcher $(RUN_ARGS)
+
+# The end-to-end tests spawn the real binaries, so build them before the tests run.
+test: setup
+	$(CARGO) build --workspace --bins
+	$(CARGO) test --workspace
+
+bench: setup
+	$(CARGO) bench --workspace
+
+lint: setup
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
