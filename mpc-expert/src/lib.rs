@@ -1,1 +1,7 @@
 //! mpc-expert
+pub mod config;
+pub mod dynamics;
+pub mod ocp;
+pub mod planner;
+pub mod qp;
+pub mod sqp;

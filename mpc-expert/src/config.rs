@@ -1,0 +1,221 @@
+//! The one parameter struct of the expert, with the DESIGN §4 defaults.
+//!
+//! Every number of the optimal control problem, the planner and the solver lives here so that a
+//! JSON `"params"` object (or a TOML/JSON file) can override any of it; unknown keys are
+//! rejected so a typo never silently falls back to a default.
+
+use serde::{Deserialize, Serialize};
+
+/// How many SQP iterations a solve may spend.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveMode {
+    /// Real-time iteration: a fixed `rti_iterations` Gauss-Newton steps from the shifted
+    /// previous solution (a cold start still iterates to convergence, because two steps from
+    /// a standing trajectory are a poor first action).
+    Rti,
+    /// Iterate until the step and the dynamics defect are below `tolerance`.
+    Converged,
+}
+
+/// Parameters of the NMPC expert. Units are in the field names (`_m`, `_s`, `_mps`, `_radps`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MpcParams {
+    /// Shooting intervals N.
+    pub horizon_steps: usize,
+    /// Horizon length T in seconds; the interval is dt = T / N (one RK4 step each).
+    pub horizon_s: f64,
+    /// Stage weight Q on (x, y, theta) - reference.
+    pub q_state: [f64; 3],
+    /// Terminal weight Qe on (x, y, theta) - reference.
+    pub q_terminal: [f64; 3],
+    /// Control weight R on (v, w).
+    pub r_control: [f64; 2],
+    /// Soft obstacle weight D in D * exp(-2 (d / sigma)^2).
+    pub obstacle_weight: f64,
+    /// Width sigma of the soft obstacle bump, metres. Narrow (0.1) because the hard clearance
+    /// constraint, not the bump, keeps the robot off obstacles (DESIGN §4 calibration).
+    pub obstacle_sigma_m: f64,
+    /// Speed limit |v| <= v_max.
+    pub v_max_mps: f64,
+    /// Turn-rate limit |w| <= w_max.
+    pub w_max_radps: f64,
+    /// Arena extent in x, [min, max].
+    pub arena_x_m: [f64; 2],
+    /// Arena extent in y, [min, max].
+    pub arena_y_m: [f64; 2],
+    /// Robot disc radius: clearances and the planner's inflation are measured from it.
+    pub robot_radius_m: f64,
+    /// Track a look-ahead point on a grid shortest path instead of the bare goal.
+    pub planner: bool,
+    /// Arc length along the planned path to the tracked point.
+    pub lookahead_m: f64,
+    /// Cell size of the planner's occupancy grid.
+    pub planner_resolution_m: f64,
+    /// Band beyond the inflated obstacles where the planner pays extra, so paths keep some
+    /// distance without closing narrow gaps.
+    pub planner_margin_m: f64,
+    /// Hard linearised clearance constraint (half-spaces with a penalised slack) on/off.
+    pub clearance: bool,
+    /// Extra distance the clearance constraint keeps beyond touching.
+    pub clearance_margin_m: f64,
+    /// Linear (exact-penalty) weight on the clearance/arena slack, per metre and stage.
+    pub slack_weight: f64,
+    /// Clearance rows per stage: the nearest this many obstacles get a half-space.
+    pub clearance_max_obstacles: usize,
+    /// Only obstacles whose surface is within this distance of a stage's nominal position get
+    /// a clearance row.
+    pub clearance_radius_m: f64,
+    /// GPS term weight on |u_0 - u_policy|^2, used when a policy action is supplied.
+    pub gps_weight: f64,
+    /// Real-time iteration or converged SQP.
+    pub mode: SolveMode,
+    /// SQP iterations per solve in RTI mode (1-3 is the useful range).
+    pub rti_iterations: usize,
+    /// SQP iteration cap in converged mode and for cold starts.
+    pub max_iterations: usize,
+    /// Convergence: infinity norm of the SQP step and of the dynamics defect.
+    pub tolerance: f64,
+    /// Interior-point iteration cap of each QP.
+    pub qp_max_iterations: u32,
+}
+
+impl Default for MpcParams {
+    fn default() -> Self {
+        Self {
+            horizon_steps: 30,
+            horizon_s: 6.0,
+            q_state: [0.1, 0.1, 0.05],
+            q_terminal: [1.0, 1.0, 0.1],
+            r_control: [0.001, 0.01],
+            obstacle_weight: 20.0,
+            obstacle_sigma_m: 0.1,
+            v_max_mps: 0.5,
+            w_max_radps: 0.785,
+            arena_x_m: [-3.0, 3.0],
+            arena_y_m: [-3.0, 3.0],
+            robot_radius_m: 0.18,
+            planner: true,
+            lookahead_m: 1.2,
+            planner_resolution_m: 0.05,
+            planner_margin_m: 0.15,
+            clearance: true,
+            clearance_margin_m: 0.02,
+            slack_weight: 1000.0,
+            clearance_max_obstacles: 3,
+            clearance_radius_m: 1.0,
+            gps_weight: 1.0,
+            mode: SolveMode::Rti,
+            rti_iterations: 2,
+            max_iterations: 50,
+            tolerance: 1e-5,
+            qp_max_iterations: 100,
+        }
+    }
+}
+
+impl MpcParams {
+    /// The paper's plain OCP (DESIGN §4 first calibration row): bare goal as the target, wide
+    /// soft bump, no hard clearance. For ablations only: it deadlocks behind obstacles.
+    pub fn paper_plain() -> Self {
+        Self {
+            planner: false,
+            clearance: false,
+            obstacle_sigma_m: 0.3,
+            ..Self::default()
+        }
+    }
+
+    /// Shooting interval dt = T / N in seconds.
+    pub fn dt_s(&self) -> f64 {
+        self.horizon_s / self.horizon_steps as f64
+    }
+
+    /// Checks every value; the error names the offending field and says what is allowed.
+    pub fn validate(&self) -> Result<(), String> {
+        fn finite_nonneg(name: &str, v: f64) -> Result<(), String> {
+            if !v.is_finite() || v < 0.0 {
+                return Err(format!(
+                    "params.{name} must be a finite number >= 0, got {v}"
+                ));
+            }
+            Ok(())
+        }
+        fn finite_pos(name: &str, v: f64) -> Result<(), String> {
+            if !v.is_finite() || v <= 0.0 {
+                return Err(format!(
+                    "params.{name} must be a finite number > 0, got {v}"
+                ));
+            }
+            Ok(())
+        }
+        if self.horizon_steps < 1 || self.horizon_steps > 1000 {
+            return Err(format!(
+                "params.horizon_steps must be in 1..=1000, got {}",
+                self.horizon_steps
+            ));
+        }
+        finite_pos("horizon_s", self.horizon_s)?;
+        for (i, v) in self.q_state.iter().enumerate() {
+            finite_nonneg(&format!("q_state[{i}]"), *v)?;
+        }
+        for (i, v) in self.q_terminal.iter().enumerate() {
+            finite_nonneg(&format!("q_terminal[{i}]"), *v)?;
+        }
+        for (i, v) in self.r_control.iter().enumerate() {
+            finite_nonneg(&format!("r_control[{i}]"), *v)?;
+        }
+        finite_nonneg("obstacle_weight", self.obstacle_weight)?;
+        finite_pos("obstacle_sigma_m", self.obstacle_sigma_m)?;
+        finite_pos("v_max_mps", self.v_max_mps)?;
+        finite_pos("w_max_radps", self.w_max_radps)?;
+        for (name, [lo, hi]) in [("arena_x_m", self.arena_x_m), ("arena_y_m", self.arena_y_m)] {
+            if !lo.is_finite() || !hi.is_finite() || lo >= hi {
+                return Err(format!(
+                    "params.{name} must be finite [min, max] with min < max"
+                ));
+            }
+        }
+        finite_nonneg("robot_radius_m", self.robot_radius_m)?;
+        let free_x = self.arena_x_m[1] - self.arena_x_m[0] - 2.0 * self.robot_radius_m;
+        let free_y = self.arena_y_m[1] - self.arena_y_m[0] - 2.0 * self.robot_radius_m;
+        if free_x <= 0.0 || free_y <= 0.0 {
+            return Err("params.robot_radius_m leaves no free space in the arena".into());
+        }
+        finite_pos("lookahead_m", self.lookahead_m)?;
+        finite_pos("planner_resolution_m", self.planner_resolution_m)?;
+        let cells = (free_x.max(free_y) / self.planner_resolution_m).ceil();
+        if cells > 2000.0 {
+            return Err(format!(
+                "params.planner_resolution_m = {} gives a grid over 2000 cells wide; use a coarser cell",
+                self.planner_resolution_m
+            ));
+        }
+        finite_nonneg("planner_margin_m", self.planner_margin_m)?;
+        finite_nonneg("clearance_margin_m", self.clearance_margin_m)?;
+        finite_nonneg("slack_weight", self.slack_weight)?;
+        if self.clearance_max_obstacles > 16 {
+            return Err(format!(
+                "params.clearance_max_obstacles must be in 0..=16, got {}",
+                self.clearance_max_obstacles
+            ));
+        }
+        finite_nonneg("clearance_radius_m", self.clearance_radius_m)?;
+        finite_nonneg("gps_weight", self.gps_weight)?;
+        if self.rti_iterations < 1 || self.rti_iterations > 20 {
+            return Err(format!(
+                "params.rti_iterations must be in 1..=20, got {}",
+                self.rti_iterations
+            ));
+        }
+        if self.max_iterations < 1 {
+            return Err("params.max_iterations must be >= 1".into());
+        }
+        finite_pos("tolerance", self.tolerance)?;
+        if self.qp_max_iterations < 1 {
+            return Err("params.qp_max_iterations must be >= 1".into());
+        }
+        Ok(())
+    }
+}

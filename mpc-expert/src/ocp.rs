@@ -1,0 +1,245 @@
+//! The optimal control problem of DESIGN §4: its data, its objective and its constraints,
+//! evaluated on a trajectory.
+//!
+//! The SQP (`sqp.rs`) needs three things from here: the objective value (for the merit
+//! function and the reported cost), its Gauss-Newton model (gradient and Hessian blocks per
+//! stage) and the constraint violations (dynamics defects, clearance, arena).
+
+use crate::config::MpcParams;
+use crate::dynamics::{Control, State, rk4, wrap_angle};
+
+/// A disc obstacle with a constant-velocity prediction `o + v t`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Obstacle {
+    /// Centre x at the request time, metres.
+    pub x: f64,
+    /// Centre y at the request time, metres.
+    pub y: f64,
+    /// Radius, metres.
+    pub r: f64,
+    /// Velocity x, m/s (0 for static obstacles).
+    #[serde(default)]
+    pub vx: f64,
+    /// Velocity y, m/s.
+    #[serde(default)]
+    pub vy: f64,
+}
+
+impl Obstacle {
+    /// A static disc.
+    pub fn fixed(x: f64, y: f64, r: f64) -> Self {
+        Self {
+            x,
+            y,
+            r,
+            vx: 0.0,
+            vy: 0.0,
+        }
+    }
+
+    /// Predicted centre `t` seconds after the request.
+    pub fn centre_at(&self, t: f64) -> [f64; 2] {
+        [self.x + self.vx * t, self.y + self.vy * t]
+    }
+
+    /// Whether every field is a finite number and the radius is not negative.
+    pub fn is_valid(&self) -> bool {
+        [self.x, self.y, self.r, self.vx, self.vy]
+            .iter()
+            .all(|v| v.is_finite())
+            && self.r >= 0.0
+    }
+}
+
+/// A state/control trajectory of the multiple-shooting problem: N+1 states, N controls.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    pub states: Vec<State>,
+    pub controls: Vec<Control>,
+}
+
+impl Trajectory {
+    /// Every state at `x0`, every control zero: the cold start.
+    pub fn standing(x0: State, n: usize) -> Self {
+        Self {
+            states: vec![x0; n + 1],
+            controls: vec![[0.0; 2]; n],
+        }
+    }
+
+    /// Whether every number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.states
+            .iter()
+            .flatten()
+            .chain(self.controls.iter().flatten())
+            .all(|v| v.is_finite())
+    }
+}
+
+/// One OCP instance: the data that changes from solve to solve.
+#[derive(Clone, Debug)]
+pub struct Ocp<'a> {
+    pub params: &'a MpcParams,
+    /// Current state x_0.
+    pub x0: State,
+    /// Tracked reference (x_ref, y_ref, th_ref).
+    pub reference: State,
+    pub obstacles: &'a [Obstacle],
+    /// The policy's action for the GPS deviation term, physical units.
+    pub policy_action: Option<Control>,
+}
+
+/// DESIGN §4 heading reference: the heading that points from x_0 at the target, unwrapped
+/// to the branch nearest the current heading so the tracking term never asks for a full turn.
+pub fn heading_reference(x0: &State, target: [f64; 2]) -> f64 {
+    let (dx, dy) = (target[0] - x0[0], target[1] - x0[1]);
+    if dx.hypot(dy) < 1e-9 {
+        return x0[2];
+    }
+    x0[2] + wrap_angle(dy.atan2(dx) - x0[2])
+}
+
+/// Soft-obstacle residual rho = sqrt(D) exp(-(d / sigma)^2) and its gradient with respect to
+/// the position (so that obs = rho^2 = D exp(-2 (d / sigma)^2)).
+pub fn obstacle_residual(
+    p: [f64; 2],
+    centre: [f64; 2],
+    r: f64,
+    prm: &MpcParams,
+) -> (f64, [f64; 2]) {
+    let (ex, ey) = (p[0] - centre[0], p[1] - centre[1]);
+    let dist = ex.hypot(ey);
+    let d = dist - r;
+    let s2 = prm.obstacle_sigma_m * prm.obstacle_sigma_m;
+    let rho = prm.obstacle_weight.sqrt() * (-(d * d) / s2).exp();
+    if dist < 1e-12 {
+        // The gradient direction is undefined at the centre; a zero gradient there is the
+        // subgradient of the symmetric bump and keeps the Jacobian finite.
+        return (rho, [0.0, 0.0]);
+    }
+    let scale = rho * (-2.0 * d / s2) / dist;
+    (rho, [scale * ex, scale * ey])
+}
+
+/// Required centre distance to obstacle `o` for the hard clearance constraint.
+pub fn clearance_required(o: &Obstacle, prm: &MpcParams) -> f64 {
+    o.r + prm.robot_radius_m + prm.clearance_margin_m
+}
+
+impl Ocp<'_> {
+    fn dt(&self) -> f64 {
+        self.params.dt_s()
+    }
+
+    /// Sum over obstacles of the soft obstacle cost at stage `k`.
+    pub fn obstacle_cost(&self, x: &State, k: usize) -> f64 {
+        let t = k as f64 * self.dt();
+        self.obstacles
+            .iter()
+            .map(|o| {
+                obstacle_residual([x[0], x[1]], o.centre_at(t), o.r, self.params)
+                    .0
+                    .powi(2)
+            })
+            .sum()
+    }
+
+    /// The DESIGN §4 objective (plus the GPS term when a policy action is given).
+    pub fn cost(&self, traj: &Trajectory) -> f64 {
+        let p = self.params;
+        let n = p.horizon_steps;
+        let mut j = 0.0;
+        for k in 0..=n {
+            let x = &traj.states[k];
+            let q = if k < n { &p.q_state } else { &p.q_terminal };
+            for i in 0..3 {
+                j += q[i] * (x[i] - self.reference[i]).powi(2);
+            }
+            j += self.obstacle_cost(x, k);
+            if k < n {
+                let u = &traj.controls[k];
+                j += p.r_control[0] * u[0] * u[0] + p.r_control[1] * u[1] * u[1];
+            }
+        }
+        if let Some(up) = self.policy_action {
+            let u0 = traj.controls[0];
+            j += p.gps_weight * ((u0[0] - up[0]).powi(2) + (u0[1] - up[1]).powi(2));
+        }
+        j
+    }
+
+    /// Worst violation at stage `k` of the clearance (when enabled) and arena constraints, in
+    /// metres; 0 when the stage is feasible. This is what one slack variable covers.
+    pub fn stage_violation(&self, x: &State, k: usize) -> f64 {
+        let p = self.params;
+        let wall = p.robot_radius_m + p.clearance_margin_m;
+        let mut v: f64 = 0.0;
+        v = v
+            .max(p.arena_x_m[0] + wall - x[0])
+            .max(x[0] - (p.arena_x_m[1] - wall));
+        v = v
+            .max(p.arena_y_m[0] + wall - x[1])
+            .max(x[1] - (p.arena_y_m[1] - wall));
+        if p.clearance {
+            let t = k as f64 * self.dt();
+            for o in self.obstacles {
+                let c = o.centre_at(t);
+                let dist = (x[0] - c[0]).hypot(x[1] - c[1]);
+                v = v.max(clearance_required(o, p) - dist);
+            }
+        }
+        v
+    }
+
+    /// Sum of the stage violations over stages 1..=N (x_0 is given, not decided).
+    pub fn total_violation(&self, traj: &Trajectory) -> f64 {
+        (1..=self.params.horizon_steps)
+            .map(|k| self.stage_violation(&traj.states[k], k))
+            .sum()
+    }
+
+    /// l1 norm of the multiple-shooting defects, the initial-state defect included.
+    pub fn defect_l1(&self, traj: &Trajectory) -> f64 {
+        let dt = self.dt();
+        let mut s: f64 = (0..3).map(|i| (traj.states[0][i] - self.x0[i]).abs()).sum();
+        for k in 0..self.params.horizon_steps {
+            let f = rk4(&traj.states[k], &traj.controls[k], dt);
+            s += (0..3)
+                .map(|i| (traj.states[k + 1][i] - f[i]).abs())
+                .sum::<f64>();
+        }
+        s
+    }
+
+    /// Infinity norm of the defects.
+    pub fn defect_inf(&self, traj: &Trajectory) -> f64 {
+        let dt = self.dt();
+        let mut s: f64 = (0..3)
+            .map(|i| (traj.states[0][i] - self.x0[i]).abs())
+            .fold(0.0, f64::max);
+        for k in 0..self.params.horizon_steps {
+            let f = rk4(&traj.states[k], &traj.controls[k], dt);
+            s = (0..3)
+                .map(|i| (traj.states[k + 1][i] - f[i]).abs())
+                .fold(s, f64::max);
+        }
+        s
+    }
+
+    /// l1 exact-penalty merit: objective + slack weight x violations + mu x defects.
+    pub fn merit(&self, traj: &Trajectory, mu: f64) -> f64 {
+        self.cost(traj)
+            + self.params.slack_weight * self.total_violation(traj)
+            + mu * self.defect_l1(traj)
+    }
+
+    /// Whether the control bounds hold (to `tol`).
+    pub fn controls_within_bounds(&self, traj: &Trajectory, tol: f64) -> bool {
+        let p = self.params;
+        traj.controls
+            .iter()
+            .all(|u| u[0].abs() <= p.v_max_mps + tol && u[1].abs() <= p.w_max_radps + tol)
+    }
+}

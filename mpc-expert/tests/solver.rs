@@ -1,0 +1,264 @@
+//! Behaviour of the SQP and its QP against independent checks: the linearised dynamics and the
+//! bounds the QP promises, local optimality under random feasible perturbations, and a closed
+//! loop on the exact unicycle.
+
+use mpc_expert::config::{MpcParams, SolveMode};
+use mpc_expert::dynamics::{rk4, rk4_with_sensitivities};
+use mpc_expert::ocp::{Obstacle, Ocp, Trajectory, heading_reference};
+use mpc_expert::qp::{Linearisation, QpSolver};
+use mpc_expert::sqp::{Expert, Problem, SolveStatus, WarmStart};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn rollout(x0: [f64; 3], controls: &[[f64; 2]], dt: f64) -> Trajectory {
+    let mut states = vec![x0];
+    for u in controls {
+        let x = *states.last().unwrap();
+        states.push(rk4(&x, u, dt));
+    }
+    Trajectory {
+        states,
+        controls: controls.to_vec(),
+    }
+}
+
+#[test]
+fn qp_step_satisfies_bounds_and_linearised_dynamics() {
+    let p = MpcParams::default();
+    let n = p.horizon_steps;
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let obstacles = [
+        Obstacle::fixed(0.5, 0.2, 0.3),
+        Obstacle {
+            x: -0.5,
+            y: 1.0,
+            r: 0.2,
+            vx: 0.1,
+            vy: -0.2,
+        },
+    ];
+    let x0 = [-1.5, 0.0, 0.3];
+    // A deliberately inconsistent guess: random states and controls (some out of bounds), so
+    // the defects and bounds are far from satisfied before the step.
+    let traj = Trajectory {
+        states: (0..=n)
+            .map(|_| {
+                [
+                    rng.random_range(-2.0..2.0),
+                    rng.random_range(-2.0..2.0),
+                    rng.random_range(-3.0..3.0),
+                ]
+            })
+            .collect(),
+        controls: (0..n)
+            .map(|_| [rng.random_range(-0.8..0.8), rng.random_range(-1.0..1.0)])
+            .collect(),
+    };
+    let reference = [2.0, 0.5, heading_reference(&x0, [2.0, 0.5])];
+    let ocp = Ocp {
+        params: &p,
+        x0,
+        reference,
+        obstacles: &obstacles,
+        policy_action: None,
+    };
+    let mut lin = Linearisation::default();
+    lin.build(&ocp, &traj);
+    let mut qp = QpSolver::new(&p);
+    // Twice: the first call builds the solver, the second goes through the in-place updates.
+    for _ in 0..2 {
+        let step = qp.solve(&lin, p.slack_weight).expect("QP solves");
+        let l = *qp.layout();
+        let dx = |k: usize| [step.dz[l.x(k)], step.dz[l.x(k) + 1], step.dz[l.x(k) + 2]];
+        let du = |k: usize| [step.dz[l.u(k)], step.dz[l.u(k) + 1]];
+        for i in 0..3 {
+            assert!((traj.states[0][i] + dx(0)[i] - x0[i]).abs() < 1e-6);
+        }
+        for k in 0..n {
+            let (f, a, b) = rk4_with_sensitivities(&traj.states[k], &traj.controls[k], p.dt_s());
+            for i in 0..3 {
+                let lhs = f[i]
+                    + (0..3).map(|j| a[i][j] * dx(k)[j]).sum::<f64>()
+                    + (0..2).map(|j| b[i][j] * du(k)[j]).sum::<f64>();
+                let rhs = traj.states[k + 1][i] + dx(k + 1)[i];
+                assert!(
+                    (lhs - rhs).abs() < 1e-6,
+                    "stage {k} row {i}: {lhs} vs {rhs}"
+                );
+            }
+            let u = [
+                traj.controls[k][0] + du(k)[0],
+                traj.controls[k][1] + du(k)[1],
+            ];
+            assert!(
+                u[0].abs() <= p.v_max_mps + 1e-6 && u[1].abs() <= p.w_max_radps + 1e-6,
+                "{u:?}"
+            );
+        }
+        for k in 1..=n {
+            assert!(step.dz[l.s(k)] >= -1e-6, "slack must be non-negative");
+        }
+    }
+}
+
+fn converged(
+    p: &MpcParams,
+    x0: [f64; 3],
+    goal: [f64; 2],
+    obstacles: &[Obstacle],
+) -> (Expert, mpc_expert::sqp::Solution) {
+    let mut e = Expert::new(p.clone()).unwrap();
+    let pb = Problem {
+        x0,
+        goal,
+        obstacles,
+        policy_action: None,
+    };
+    let s = e.solve_with_mode(&pb, None, SolveMode::Converged);
+    (e, s)
+}
+
+/// Largest improvement any of `trials` random feasible control perturbations (rolled out
+/// exactly) finds over `controls`; positive means `controls` is beaten.
+fn best_perturbation_gain(
+    ocp: &Ocp<'_>,
+    controls: &[[f64; 2]],
+    scale: f64,
+    trials: usize,
+    seed: u64,
+) -> f64 {
+    let p = ocp.params;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let base = rollout(ocp.x0, controls, p.dt_s());
+    let j0 = ocp.cost(&base);
+    let mut best = f64::NEG_INFINITY;
+    let mut feasible = 0;
+    for _ in 0..trials {
+        let pert: Vec<[f64; 2]> = controls
+            .iter()
+            .map(|u| {
+                [
+                    (u[0] + scale * rng.random_range(-1.0..1.0)).clamp(-p.v_max_mps, p.v_max_mps),
+                    (u[1] + scale * rng.random_range(-1.0..1.0))
+                        .clamp(-p.w_max_radps, p.w_max_radps),
+                ]
+            })
+            .collect();
+        let t = rollout(ocp.x0, &pert, p.dt_s());
+        if ocp.total_violation(&t) > 0.0 {
+            continue;
+        }
+        feasible += 1;
+        best = best.max(j0 - ocp.cost(&t));
+    }
+    assert!(
+        feasible > trials / 4,
+        "too few feasible perturbations ({feasible})"
+    );
+    best
+}
+
+#[test]
+fn converged_cost_is_not_beaten_by_feasible_perturbations() {
+    let p = MpcParams::default();
+    let obstacles = [
+        Obstacle::fixed(0.0, 0.1, 0.4),
+        Obstacle::fixed(1.2, -1.0, 0.3),
+    ];
+    let (x0, goal) = ([-2.0, 0.0, 0.2], [2.0, 0.3]);
+    let (_, sol) = converged(&p, x0, goal, &obstacles);
+    assert_eq!(sol.status, SolveStatus::Solved, "{sol:?}");
+    let ocp = Ocp {
+        params: &p,
+        x0,
+        reference: sol.reference,
+        obstacles: &obstacles,
+        policy_action: None,
+    };
+    for (scale, seed) in [(0.002, 1), (0.02, 2), (0.1, 3)] {
+        let gain = best_perturbation_gain(&ocp, &sol.trajectory.controls, scale, 300, seed);
+        assert!(
+            gain <= 1e-6,
+            "a perturbation of scale {scale} beats the solution by {gain}"
+        );
+    }
+    // The check has teeth: the same perturbations do beat a non-optimal control sequence.
+    let poor = vec![[0.1, 0.0]; p.horizon_steps];
+    assert!(best_perturbation_gain(&ocp, &poor, 0.02, 300, 4) > 1e-3);
+}
+
+#[test]
+fn rti_iterations_track_the_converged_solution() {
+    let p = MpcParams::default();
+    let obstacles = [Obstacle::fixed(0.0, 0.0, 0.4)];
+    let (x0, goal) = ([-2.0, 0.2, 0.0], [2.0, 0.0]);
+    let (mut e, sol) = converged(&p, x0, goal, &obstacles);
+    let mut ws = WarmStart::default();
+    ws.update(&sol, goal);
+    // Advance one step on the exact model, then compare RTI from the shifted plan with a cold
+    // converged solve of the same problem.
+    let x1 = rk4(&x0, &sol.action, p.dt_s());
+    let pb = Problem {
+        x0: x1,
+        goal,
+        obstacles: &obstacles,
+        policy_action: None,
+    };
+    let rti = e.solve_with_mode(&pb, ws.guess(x1, goal, &p), SolveMode::Rti);
+    assert_eq!(rti.iterations, p.rti_iterations);
+    let (_, conv) = converged(&p, x1, goal, &obstacles);
+    let d = (rti.action[0] - conv.action[0])
+        .abs()
+        .max((rti.action[1] - conv.action[1]).abs());
+    assert!(
+        d < 2e-2,
+        "RTI action {:?} vs converged {:?}",
+        rti.action,
+        conv.action
+    );
+}
+
+#[test]
+fn closed_loop_reaches_a_goal_behind_an_obstacle_without_touching_it() {
+    let p = MpcParams::default();
+    let o = Obstacle::fixed(0.0, 0.0, 0.5);
+    let goal = [2.0, 0.0];
+    let mut x = [-2.0, 0.0, 0.0];
+    let mut e = Expert::new(p.clone()).unwrap();
+    let mut ws = WarmStart::default();
+    let mut min_gap = f64::INFINITY;
+    let mut reached = None;
+    for step in 0..200 {
+        let pb = Problem {
+            x0: x,
+            goal,
+            obstacles: std::slice::from_ref(&o),
+            policy_action: None,
+        };
+        let sol = e.solve(&pb, ws.guess(x, goal, &p));
+        assert_ne!(sol.status, SolveStatus::Failed);
+        ws.update(&sol, goal);
+        x = rk4(&x, &sol.action, p.dt_s());
+        min_gap = min_gap.min((x[0] - o.x).hypot(x[1] - o.y) - o.r - p.robot_radius_m);
+        if (x[0] - goal[0]).hypot(x[1] - goal[1]) < 0.2 {
+            reached = Some(step);
+            break;
+        }
+    }
+    assert!(min_gap > 0.0, "robot touched the obstacle (gap {min_gap})");
+    assert!(reached.is_some(), "goal not reached, final state {x:?}");
+}
+
+#[test]
+fn plain_ocp_is_available_for_ablation() {
+    let p = MpcParams::paper_plain();
+    let (_, sol) = converged(
+        &p,
+        [-2.0, 0.0, 0.0],
+        [2.0, 0.0],
+        &[Obstacle::fixed(0.0, 0.0, 0.5)],
+    );
+    // Without the planner the reference is the bare goal.
+    assert_eq!(&sol.reference[..2], &[2.0, 0.0]);
+    assert_ne!(sol.status, SolveStatus::Failed);
+}
