@@ -18,6 +18,17 @@ pub enum SolveMode {
     Converged,
 }
 
+/// What the expert process takes as obstacles from a request.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sensing {
+    /// The obstacles the environment knows, with velocities (privileged state, the default).
+    Obstacles,
+    /// Only the nearest lidar return, as a static disc of `lidar_point_radius_m` (what the
+    /// paper's code did).
+    NearestReturn,
+}
+
 /// Parameters of the NMPC expert. Units are in the field names (`_m`, `_s`, `_mps`, `_radps`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -79,6 +90,10 @@ pub struct MpcParams {
     pub tolerance: f64,
     /// Interior-point iteration cap of each QP.
     pub qp_max_iterations: u32,
+    /// What the expert process treats as obstacles.
+    pub sensing: Sensing,
+    /// Radius of the disc a lidar return stands for in `nearest_return` sensing.
+    pub lidar_point_radius_m: f64,
 }
 
 impl Default for MpcParams {
@@ -111,6 +126,8 @@ impl Default for MpcParams {
             max_iterations: 50,
             tolerance: 1e-5,
             qp_max_iterations: 100,
+            sensing: Sensing::Obstacles,
+            lidar_point_radius_m: 0.05,
         }
     }
 }
@@ -213,6 +230,7 @@ impl MpcParams {
             return Err("params.max_iterations must be >= 1".into());
         }
         finite_pos("tolerance", self.tolerance)?;
+        finite_nonneg("lidar_point_radius_m", self.lidar_point_radius_m)?;
         if self.qp_max_iterations < 1 {
             return Err("params.qp_max_iterations must be >= 1".into());
         }

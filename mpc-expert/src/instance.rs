@@ -1,0 +1,181 @@
+//! The JSON instance format of `mpc-expert solve`: one OCP in, one converged solution out.
+//!
+//! Input `{"x0":[x,y,theta], "goal":[x,y], "obstacles":[{"x","y","r","vx","vy"}],
+//! "policy_action":[v,w] (optional), "params":{...}}`. Every error names the field it is about,
+//! so a user can fix the file from the one line printed.
+
+use serde::Serialize;
+use serde_json::{Map, Value};
+
+use crate::config::{MpcParams, SolveMode};
+use crate::ocp::Obstacle;
+use crate::sqp::{Expert, Problem, Solution, SolveStatus};
+
+/// A parsed, validated instance.
+#[derive(Clone, Debug)]
+pub struct Instance {
+    pub x0: [f64; 3],
+    pub goal: [f64; 2],
+    pub obstacles: Vec<Obstacle>,
+    pub policy_action: Option<[f64; 2]>,
+    pub params: MpcParams,
+}
+
+/// What `solve` prints.
+#[derive(Clone, Debug, Serialize)]
+pub struct SolveOutput {
+    pub status: SolveStatus,
+    /// DESIGN §4 objective at the returned states and controls (plus the GPS term).
+    pub cost: f64,
+    pub controls: Vec<[f64; 2]>,
+    pub states: Vec<[f64; 3]>,
+    /// The tracked reference (look-ahead point or goal, and heading).
+    pub reference: [f64; 3],
+    pub iterations: usize,
+    pub qp_iterations: u32,
+    pub solve_us: u64,
+    /// Every effective parameter value.
+    pub params: MpcParams,
+}
+
+fn numbers<const K: usize>(v: &Value, field: &str) -> Result<[f64; K], String> {
+    let arr = v
+        .as_array()
+        .ok_or_else(|| format!("{field} must be an array of {K} numbers"))?;
+    if arr.len() != K {
+        return Err(format!("{field} must have {K} numbers, got {}", arr.len()));
+    }
+    let mut out = [0.0; K];
+    for (i, x) in arr.iter().enumerate() {
+        out[i] = x
+            .as_f64()
+            .filter(|f| f.is_finite())
+            .ok_or_else(|| format!("{field}[{i}] must be a finite number, got {x}"))?;
+    }
+    Ok(out)
+}
+
+fn parse_obstacle(v: &Value, field: &str) -> Result<Obstacle, String> {
+    let obj = v
+        .as_object()
+        .ok_or_else(|| format!("{field} must be an object {{x, y, r, vx, vy}}"))?;
+    for k in obj.keys() {
+        if !["x", "y", "r", "vx", "vy"].contains(&k.as_str()) {
+            return Err(format!("{field}.{k} is not a known key (x, y, r, vx, vy)"));
+        }
+    }
+    let get = |k: &str, required: bool| -> Result<f64, String> {
+        match obj.get(k) {
+            None if required => Err(format!("{field}.{k} is missing")),
+            None => Ok(0.0),
+            Some(x) => x
+                .as_f64()
+                .filter(|f| f.is_finite())
+                .ok_or_else(|| format!("{field}.{k} must be a finite number, got {x}")),
+        }
+    };
+    let o = Obstacle {
+        x: get("x", true)?,
+        y: get("y", true)?,
+        r: get("r", true)?,
+        vx: get("vx", false)?,
+        vy: get("vy", false)?,
+    };
+    if o.r < 0.0 {
+        return Err(format!("{field}.r must be >= 0, got {}", o.r));
+    }
+    Ok(o)
+}
+
+/// Parses parameter overrides key by key, so a type error names its key.
+pub fn parse_params(v: &Value, field: &str) -> Result<MpcParams, String> {
+    let obj = v
+        .as_object()
+        .ok_or_else(|| format!("{field} must be an object"))?;
+    let mut merged = serde_json::to_value(MpcParams::default()).map_err(|e| e.to_string())?;
+    let base = merged
+        .as_object_mut()
+        .expect("params serialise to an object");
+    for (k, val) in obj {
+        if !base.contains_key(k) {
+            return Err(format!("{field}.{k} is not a known parameter"));
+        }
+        let mut one = Map::new();
+        one.insert(k.clone(), val.clone());
+        serde_json::from_value::<MpcParams>(Value::Object(one))
+            .map_err(|e| format!("{field}.{k}: {e}"))?;
+        base.insert(k.clone(), val.clone());
+    }
+    let params: MpcParams = serde_json::from_value(merged).map_err(|e| format!("{field}: {e}"))?;
+    params.validate()?;
+    Ok(params)
+}
+
+impl Instance {
+    /// Parses and validates an instance from JSON text.
+    pub fn from_json(text: &str) -> Result<Self, String> {
+        let v: Value =
+            serde_json::from_str(text).map_err(|e| format!("instance is not valid JSON: {e}"))?;
+        let obj = v.as_object().ok_or("instance must be a JSON object")?;
+        for k in obj.keys() {
+            if !["x0", "goal", "obstacles", "policy_action", "params"].contains(&k.as_str()) {
+                return Err(format!(
+                    "{k} is not a known key (x0, goal, obstacles, policy_action, params)"
+                ));
+            }
+        }
+        let x0 = numbers::<3>(obj.get("x0").ok_or("x0 is missing")?, "x0")?;
+        let goal = numbers::<2>(obj.get("goal").ok_or("goal is missing")?, "goal")?;
+        let obstacles = match obj.get("obstacles") {
+            None => Vec::new(),
+            Some(Value::Array(a)) => a
+                .iter()
+                .enumerate()
+                .map(|(i, o)| parse_obstacle(o, &format!("obstacles[{i}]")))
+                .collect::<Result<_, _>>()?,
+            Some(_) => return Err("obstacles must be an array".into()),
+        };
+        let policy_action = obj
+            .get("policy_action")
+            .map(|a| numbers::<2>(a, "policy_action"))
+            .transpose()?;
+        let params = match obj.get("params") {
+            None => MpcParams::default(),
+            Some(p) => parse_params(p, "params")?,
+        };
+        let inside = |v: f64, r: [f64; 2]| v >= r[0] && v <= r[1];
+        if !inside(goal[0], params.arena_x_m) || !inside(goal[1], params.arena_y_m) {
+            return Err(format!("goal {goal:?} is outside the arena"));
+        }
+        Ok(Self {
+            x0,
+            goal,
+            obstacles,
+            policy_action,
+            params,
+        })
+    }
+
+    /// Solves from a cold start to convergence.
+    pub fn solve(&self) -> Result<SolveOutput, String> {
+        let mut e = Expert::new(self.params.clone())?;
+        let pb = Problem {
+            x0: self.x0,
+            goal: self.goal,
+            obstacles: &self.obstacles,
+            policy_action: self.policy_action,
+        };
+        let s: Solution = e.solve_with_mode(&pb, None, SolveMode::Converged);
+        Ok(SolveOutput {
+            status: s.status,
+            cost: s.cost,
+            controls: s.trajectory.controls,
+            states: s.trajectory.states,
+            reference: s.reference,
+            iterations: s.iterations,
+            qp_iterations: s.qp_iterations,
+            solve_us: s.solve_us,
+            params: self.params.clone(),
+        })
+    }
+}

@@ -1,0 +1,335 @@
+//! The expert process: answers [`ExpertRequest`]s on its own iceoryx2 request-response service.
+//!
+//! iceoryx2 delivers a request to every connected server, so each expert claims its own id
+//! (`<prefix>/mpcnav/expert/<id>`, the lowest free one unless told). [`ExpertCore`] turns a
+//! request into a response (validation, per-actor warm start, solve) without any IPC, so it is
+//! tested in-process; [`serve`] wires it to the service and waits on a WaitSet: a wake-up event
+//! of the same name (clients that notify get answered at once), a polling interval (clients
+//! that do not notify still get answered), and SIGINT/SIGTERM, which end the loop cleanly.
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, MAX_EXPERTS, RunNamespace};
+
+use crate::config::{MpcParams, Sensing};
+use crate::ocp::Obstacle;
+use crate::sqp::{Expert, Problem, SolveStatus, WarmStart};
+
+/// Request handling without IPC: one expert, one warm start per actor.
+pub struct ExpertCore {
+    id: u32,
+    expert: Expert,
+    warm: HashMap<u32, WarmStart>,
+    obstacles: Vec<Obstacle>,
+}
+
+impl ExpertCore {
+    pub fn new(id: u32, params: MpcParams) -> Result<Self, String> {
+        Ok(Self {
+            id,
+            expert: Expert::new(params)?,
+            warm: HashMap::new(),
+            obstacles: Vec::new(),
+        })
+    }
+
+    pub fn params(&self) -> &MpcParams {
+        self.expert.params()
+    }
+
+    fn reject(&self, req: &ExpertRequest, why: &str) -> ExpertResponse {
+        tracing::warn!(
+            request = req.request_id,
+            actor = req.actor_id,
+            "rejected request: {why}"
+        );
+        ExpertResponse::new(
+            req.request_id,
+            self.id,
+            ExpertStatus::Rejected,
+            [0.0, 0.0],
+            0.0,
+            0,
+            0,
+        )
+    }
+
+    /// Answers one request. Malformed requests get `Rejected` and a zero action, never a panic.
+    pub fn handle(&mut self, req: &ExpertRequest) -> ExpertResponse {
+        let p = self.expert.params().clone();
+        let x0 = req.state.map(f64::from);
+        let goal = req.goal_m.map(f64::from);
+        if !x0.iter().all(|v| v.is_finite()) {
+            return self.reject(req, "non-finite state");
+        }
+        let inside = |v: f64, r: [f64; 2]| v.is_finite() && v >= r[0] && v <= r[1];
+        if !inside(goal[0], p.arena_x_m) || !inside(goal[1], p.arena_y_m) {
+            return self.reject(req, "goal outside the arena");
+        }
+        self.obstacles.clear();
+        match p.sensing {
+            Sensing::Obstacles => {
+                for o in req.obstacles() {
+                    let o = Obstacle {
+                        x: o.x_m.into(),
+                        y: o.y_m.into(),
+                        r: o.radius_m.into(),
+                        vx: o.vx_mps.into(),
+                        vy: o.vy_mps.into(),
+                    };
+                    if !o.is_valid() {
+                        return self.reject(req, "non-finite or negative-radius obstacle");
+                    }
+                    self.obstacles.push(o);
+                }
+            }
+            Sensing::NearestReturn => {
+                if req.has_nearest_return != 0 {
+                    let [x, y] = req.nearest_return_m.map(f64::from);
+                    if !(x.is_finite() && y.is_finite()) {
+                        return self.reject(req, "non-finite lidar return");
+                    }
+                    self.obstacles
+                        .push(Obstacle::fixed(x, y, p.lidar_point_radius_m));
+                }
+            }
+        }
+        let policy_action = if req.has_policy_action != 0 {
+            let a = req.policy_action.map(f64::from);
+            if !a.iter().all(|v| v.is_finite()) {
+                return self.reject(req, "non-finite policy action");
+            }
+            Some(a)
+        } else {
+            None
+        };
+        let warm = self.warm.entry(req.actor_id).or_default();
+        if req.reset_warm_start != 0 {
+            warm.reset();
+        }
+        let guess = warm.guess(x0, goal, &p);
+        let pb = Problem {
+            x0,
+            goal,
+            obstacles: &self.obstacles,
+            policy_action,
+        };
+        let sol = self.expert.solve(&pb, guess);
+        self.warm
+            .entry(req.actor_id)
+            .or_default()
+            .update(&sol, goal);
+        let status = match sol.status {
+            SolveStatus::Solved => ExpertStatus::Solved,
+            SolveStatus::IterationLimit => ExpertStatus::IterationLimit,
+            SolveStatus::Failed => ExpertStatus::Failed,
+        };
+        let cost = if sol.cost.is_finite() {
+            sol.cost as f32
+        } else {
+            f32::MAX
+        };
+        ExpertResponse::new(
+            req.request_id,
+            self.id,
+            status,
+            [sol.action[0] as f32, sol.action[1] as f32],
+            cost,
+            sol.solve_us.min(u32::MAX as u64) as u32,
+            sol.iterations as u32,
+        )
+    }
+}
+
+/// How the process waits for requests.
+#[derive(Clone, Debug)]
+pub struct ServeOptions {
+    /// Expert id; `None` claims the lowest free one.
+    pub id: Option<u32>,
+    /// Polling period for clients that send without notifying.
+    pub poll: Duration,
+    /// After a request, keep polling this long before sleeping again: an actor's next request
+    /// usually follows within one environment step, and spinning avoids a wake-up latency.
+    pub spin: Duration,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        Self {
+            id: None,
+            poll: Duration::from_millis(1),
+            spin: Duration::from_micros(500),
+        }
+    }
+}
+
+type Server = iceoryx2::port::server::Server<ipc::Service, ExpertRequest, (), ExpertResponse, ()>;
+
+/// Claims an expert id: the requested one (an error if another server has it) or the lowest
+/// with no server connected.
+fn claim(
+    ns: &RunNamespace,
+    node: &Node<ipc::Service>,
+    id: Option<u32>,
+) -> anyhow::Result<(u32, Server)> {
+    let ids: Vec<u32> = match id {
+        Some(k) => vec![k],
+        None => (0..MAX_EXPERTS as u32).collect(),
+    };
+    for k in ids {
+        let svc = ns
+            .expert(node, k)
+            .with_context(|| format!("opening expert service {k}"))?;
+        if svc.dynamic_config().number_of_servers() > 0 {
+            if id.is_some() {
+                bail!(
+                    "expert id {k} is already served in run {}; omit --id to take a free one",
+                    ns.prefix()
+                );
+            }
+            continue;
+        }
+        let server = svc
+            .server_builder()
+            .create()
+            .with_context(|| format!("creating server for expert {k}"))?;
+        // Two experts starting at once may pick the same id: the later one steps aside.
+        if svc.dynamic_config().number_of_servers() > 1 {
+            drop(server);
+            if id.is_some() {
+                bail!("expert id {k} was claimed concurrently by another process");
+            }
+            continue;
+        }
+        return Ok((k, server));
+    }
+    bail!(
+        "all {MAX_EXPERTS} expert ids of run {} are taken",
+        ns.prefix()
+    )
+}
+
+/// Serves requests until SIGINT/SIGTERM. Returns the number of requests answered.
+pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyhow::Result<u64> {
+    params.validate().map_err(anyhow::Error::msg)?;
+    let node = ns.node("mpc-expert")?;
+    let (id, server) = claim(ns, &node, opts.id)?;
+    let mut core = ExpertCore::new(id, params).map_err(anyhow::Error::msg)?;
+    let event = ns.event(&node, &format!("expert/{id}"))?;
+    let listener = event
+        .listener_builder()
+        .create()
+        .context("creating wake-up listener")?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .context("creating waitset")?;
+    let _wake = waitset
+        .attach_notification(&listener)
+        .context("attaching listener")?;
+    let _tick = waitset
+        .attach_interval(opts.poll)
+        .context("attaching poll interval")?;
+    tracing::info!(
+        id,
+        run = ns.prefix(),
+        service = RunNamespace::expert_service_name(id),
+        "expert serving"
+    );
+    let mut answered = 0u64;
+    let mut failure: Option<anyhow::Error> = None;
+    loop {
+        let result = waitset.wait_and_process_once(|_| {
+            let _ = listener.try_wait(|_| {});
+            let mut last = Instant::now();
+            loop {
+                match server.receive() {
+                    Ok(Some(request)) => {
+                        let response = core.handle(request.payload());
+                        if let Err(e) = request.send_copy(response) {
+                            tracing::warn!(error = ?e, "could not send a response (client gone?)");
+                        }
+                        answered += 1;
+                        last = Instant::now();
+                    }
+                    Ok(None) if last.elapsed() < opts.spin => std::hint::spin_loop(),
+                    Ok(None) => break,
+                    Err(e) => {
+                        failure = Some(anyhow::anyhow!("receiving requests failed: {e:?}"));
+                        return CallbackProgression::Stop;
+                    }
+                }
+            }
+            CallbackProgression::Continue
+        });
+        if let Some(e) = failure.take() {
+            return Err(e);
+        }
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
+            Ok(WaitSetRunResult::StopRequest) => break,
+            Ok(WaitSetRunResult::AllEventsHandled) => {}
+            Err(e) => bail!("waiting for requests failed: {e:?}"),
+        }
+    }
+    tracing::info!(id, answered, "expert stopped");
+    Ok(answered)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_types::ExpertObstacle;
+
+    #[test]
+    fn malformed_requests_are_rejected_not_fatal() {
+        let mut core = ExpertCore::new(3, MpcParams::default()).unwrap();
+        let bad_state = ExpertRequest::new(1, 0, [f32::NAN, 0.0, 0.0], [1.0, 1.0]);
+        let r = core.handle(&bad_state);
+        assert_eq!(r.expert_status(), Some(ExpertStatus::Rejected));
+        assert_eq!((r.request_id, r.expert_id, r.action), (1, 3, [0.0, 0.0]));
+        let outside = ExpertRequest::new(2, 0, [0.0, 0.0, 0.0], [9.0, 0.0]);
+        assert_eq!(
+            core.handle(&outside).expert_status(),
+            Some(ExpertStatus::Rejected)
+        );
+        let mut neg = ExpertRequest::new(3, 0, [0.0, 0.0, 0.0], [1.0, 0.0]);
+        neg.set_obstacles(&[ExpertObstacle {
+            x_m: 0.5,
+            y_m: 0.0,
+            radius_m: -1.0,
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+        }]);
+        assert_eq!(
+            core.handle(&neg).expert_status(),
+            Some(ExpertStatus::Rejected)
+        );
+    }
+
+    #[test]
+    fn warm_start_is_kept_per_actor_and_reset_on_request() {
+        let mut core = ExpertCore::new(0, MpcParams::default()).unwrap();
+        let req = |id: u64, actor: u32, reset: u8| {
+            let mut r = ExpertRequest::new(id, actor, [-1.0, 0.0, 0.0], [1.5, 0.5]);
+            r.reset_warm_start = reset;
+            r
+        };
+        // Cold starts converge (many iterations); a warm start runs the fixed RTI count.
+        let cold = core.handle(&req(1, 7, 1));
+        assert_eq!(cold.expert_status(), Some(ExpertStatus::Solved));
+        let warm = core.handle(&req(2, 7, 0));
+        assert_eq!(warm.iterations as usize, core.params().rti_iterations);
+        let other_actor = core.handle(&req(3, 8, 0));
+        assert!(
+            other_actor.iterations as usize > core.params().rti_iterations
+                || other_actor.iterations == cold.iterations
+        );
+        let reset = core.handle(&req(4, 7, 1));
+        assert_eq!(reset.iterations, cold.iterations);
+        assert!(reset.action.iter().all(|v| v.is_finite()));
+    }
+}
