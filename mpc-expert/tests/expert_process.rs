@@ -1,0 +1,92 @@
+//! The expert process answers a real client over iceoryx2 and stops cleanly on SIGTERM.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use shm_types::cleanup::RunFilesGuard;
+use shm_types::{ExpertObstacle, ExpertRequest, ExpertStatus, RunNamespace};
+
+/// Kills the child if the test fails before it is stopped, so no process outlives the test.
+struct ChildGuard(Option<Child>);
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+const DEADLINE: Duration = Duration::from_secs(30);
+
+#[test]
+fn expert_answers_a_client_and_exits_on_sigterm() {
+    set_log_level(LogLevel::Warn);
+    // Dropped last: removes the prefix's files even when an assertion fails.
+    let guard = RunFilesGuard::new(RunNamespace::unique("mpcexp"));
+    let ns = guard.namespace().clone();
+    let mut child = ChildGuard(Some(
+        Command::new(env!("CARGO_BIN_EXE_mpc-expert"))
+            .args(["--run", ns.prefix()])
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn mpc-expert"),
+    ));
+    {
+        let node = ns.node("test-client").unwrap();
+        let client = ns.expert(&node, 0).unwrap().client_builder().create().unwrap();
+        let notifier = ns.event(&node, "expert/0").unwrap().notifier_builder().create().unwrap();
+        let start = Instant::now();
+        let mut req = ExpertRequest::new(42, 5, [-2.0, 0.0, 0.0], [2.0, 0.0]);
+        req.reset_warm_start = 1;
+        req.set_obstacles(&[ExpertObstacle { x_m: 0.0, y_m: 0.0, radius_m: 0.5, vx_mps: 0.0, vy_mps: 0.0 }]);
+        let ask = |req: ExpertRequest| {
+            let pending = loop {
+                let pending = client.send_copy(req).unwrap();
+                if pending.number_of_server_connections() > 0 {
+                    break pending;
+                }
+                assert!(start.elapsed() < DEADLINE, "no expert server appeared");
+                std::thread::sleep(Duration::from_millis(20));
+            };
+            let _ = notifier.notify();
+            loop {
+                if let Some(r) = pending.receive().unwrap() {
+                    break *r;
+                }
+                assert!(start.elapsed() < DEADLINE, "no response");
+                std::thread::sleep(Duration::from_micros(50));
+            }
+        };
+        let r = ask(req);
+        assert_eq!(r.request_id, 42);
+        assert_eq!(r.expert_id, 0);
+        assert_eq!(r.expert_status(), Some(ExpertStatus::Solved));
+        assert!(r.action[0] > 0.1, "should drive towards the goal: {:?}", r.action);
+        // A malformed request gets an error status back and the server keeps serving.
+        let bad = ExpertRequest::new(43, 5, [f32::INFINITY, 0.0, 0.0], [2.0, 0.0]);
+        assert_eq!(ask(bad).expert_status(), Some(ExpertStatus::Rejected));
+        let mut again = req;
+        again.request_id = 44;
+        again.reset_warm_start = 0;
+        assert_eq!(ask(again).expert_status(), Some(ExpertStatus::Solved));
+    }
+    let pid = child.0.as_ref().unwrap().id().to_string();
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.0.as_mut().unwrap().try_wait().unwrap() {
+            break s;
+        }
+        assert!(start.elapsed() < DEADLINE, "expert did not stop on SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    child.0 = None;
+    assert!(status.success(), "expert exited with {status}");
+    drop(guard);
+    let left = shm_types::cleanup::leftover_files(ns.prefix(), &ns.root_dir());
+    assert!(left.is_empty(), "files left behind: {left:?}");
+}
