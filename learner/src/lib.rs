@@ -1,1 +1,33 @@
-//! learner
+//! The learner of mpcnav: replay buffer, SAC / TD3 / GPS on libtorch, the update-to-data rate
+//! limiter, policy-weight broadcast and checkpoints.
+//!
+//! Data enters as `shm_types::Transition`s that actors publish on the run's transitions service
+//! ([`process`]; a recording replayed into the same service looks identical). Each is validated
+//! ([`ingest`]) and stored in a preallocated ring ([`replay`]). The [`trainer::Trainer`] runs
+//! gradient updates of the configured algorithm ([`sac`], [`td3`], [`gps`]) only as fast as the
+//! [`rate_limit`] allows, and data leaves as
+//! - the actor's flat weights (`shm_types::policy::ActorLayout::v1()`) broadcast every K
+//!   updates with a version ([`broadcast`]),
+//! - a `LearnerStatus` heartbeat that carries the actors' publishing allowance,
+//! - checkpoints and `curves.csv` in the run directory ([`checkpoint`]).
+//!
+//! Every hyperparameter lives in [`config::LearnerConfig`]. Networks are flat tensors
+//! ([`nets`]) trained by a checkpointable Adam ([`adam`]).
+
+pub mod adam;
+pub mod agent;
+pub mod broadcast;
+pub mod checkpoint;
+pub mod config;
+pub mod gps;
+pub mod ingest;
+pub mod nets;
+pub mod process;
+pub mod rate_limit;
+pub mod replay;
+pub mod sac;
+pub mod td3;
+pub mod trainer;
+
+pub use config::{Algo, DeviceChoice, LearnerConfig};
+pub use trainer::Trainer;

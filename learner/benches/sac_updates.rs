@@ -1,0 +1,72 @@
+//! SAC (and TD3/GPS) gradient updates per second at batch 256 on the CPU, for 1 and 2 torch
+//! intra-op threads. Run: `cargo bench -p learner --bench sac_updates` (release).
+//! `BENCH_UPDATES` sets the timed updates per configuration (default 500).
+
+use std::time::Instant;
+
+use learner::{Algo, LearnerConfig, Trainer};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shm_types::{ActionSource, Transition};
+
+fn main() -> anyhow::Result<()> {
+    let timed: u64 = std::env::var("BENCH_UPDATES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(500);
+    println!("learner update throughput, batch 256, 24-d obs, 2-d action, 2x256 MLPs, CPU");
+    for algo in [Algo::Sac, Algo::Td3, Algo::Gps] {
+        for threads in [1usize, 2] {
+            let rate = measure(algo, threads, timed)?;
+            println!(
+                "{:<4} threads={threads}: {rate:7.1} updates/s ({:.2} ms/update, {timed} updates)",
+                algo.name(),
+                1e3 / rate
+            );
+        }
+    }
+    Ok(())
+}
+
+fn measure(algo: Algo, threads: usize, timed: u64) -> anyhow::Result<f64> {
+    let cfg = LearnerConfig {
+        algo,
+        threads,
+        replay_capacity: 100_000,
+        learning_starts: 0,
+        ..LearnerConfig::default()
+    };
+    let mut trainer = Trainer::new(cfg)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    for k in 0..100_000u32 {
+        let src = if k % 3 == 0 {
+            ActionSource::Mpc
+        } else {
+            ActionSource::Policy
+        };
+        let t = Transition::new(
+            0,
+            u64::from(k / 1000),
+            k % 1000,
+            std::array::from_fn(|_| rng.random_range(0.0..1.0)),
+            std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+            if k % 97 == 0 { 100.0 } else { 0.0 },
+            std::array::from_fn(|_| rng.random_range(0.0..1.0)),
+            k % 500 == 0,
+            false,
+            src,
+            0,
+        );
+        trainer.offer(&t).map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    for _ in 0..30 {
+        trainer.update();
+    }
+    let start = Instant::now();
+    for _ in 0..timed {
+        trainer.update();
+    }
+    // Reading the losses forces any queued work to finish before the clock stops.
+    let _ = trainer.agent.stats();
+    Ok(timed as f64 / start.elapsed().as_secs_f64())
+}

@@ -1,0 +1,142 @@
+//! What the three algorithms have in common: a batch on the device, one update step, the actor
+//! to broadcast, and a named state for checkpoints.
+
+use std::collections::HashMap;
+
+use rand::Rng;
+use rand_chacha::ChaCha12Rng;
+use rand_distr::StandardNormal;
+use shm_types::{ACT_DIM, OBS_DIM};
+use tch::{Device, Kind, Tensor};
+
+use crate::adam::Adam;
+use crate::config::{Algo, LearnerConfig};
+use crate::nets::Actor;
+use crate::replay::{Batch, ReplayBuffer};
+
+/// A sampled batch as tensors on the learner's device.
+#[derive(Debug)]
+pub struct TensorBatch {
+    pub observation: Tensor,
+    pub action: Tensor,
+    /// `[B, 1]`
+    pub reward: Tensor,
+    pub next_observation: Tensor,
+    /// `[B, 1]`, 1.0 where terminal.
+    pub done: Tensor,
+}
+
+impl TensorBatch {
+    pub fn from_host(b: &Batch, device: Device) -> Self {
+        let n = b.size as i64;
+        let t = |v: &[f32], cols: usize| {
+            Tensor::from_slice(v)
+                .view([n, cols as i64])
+                .to_device(device)
+        };
+        Self {
+            observation: t(&b.observation, OBS_DIM),
+            action: t(&b.action, ACT_DIM),
+            reward: t(&b.reward, 1),
+            next_observation: t(&b.next_observation, OBS_DIM),
+            done: t(&b.done, 1),
+        }
+    }
+}
+
+/// Losses of the latest update (read back lazily: a device sync per status, not per update).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UpdateStats {
+    pub critic_loss: f32,
+    pub actor_loss: f32,
+    /// SAC's temperature; 0 for the others.
+    pub alpha: f32,
+}
+
+/// One learning algorithm.
+pub trait Agent {
+    fn algo(&self) -> Algo;
+    /// One gradient update from `replay`. Returns false when the algorithm had nothing to learn
+    /// from (GPS before enough MPC data); the caller still counts the update slot so the rate
+    /// limiter never stalls the actors.
+    fn update(&mut self, replay: &ReplayBuffer, rng: &mut ChaCha12Rng, scratch: &mut Batch)
+    -> bool;
+    /// The policy that actors run.
+    fn actor(&self) -> &Actor;
+    fn stats(&self) -> UpdateStats;
+    /// Every tensor needed to resume (parameters, targets, optimiser moments and steps).
+    fn state(&self) -> Vec<(String, Tensor)>;
+    /// Restores what [`Agent::state`] produced; names and shapes must match.
+    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> anyhow::Result<()>;
+}
+
+/// Builds the configured algorithm with freshly initialised networks.
+pub fn build(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Box<dyn Agent> {
+    match cfg.algo {
+        Algo::Sac => Box::new(crate::sac::Sac::new(cfg, rng, device)),
+        Algo::Td3 => Box::new(crate::td3::Td3::new(cfg, rng, device)),
+        Algo::Gps => Box::new(crate::gps::Gps::new(cfg, rng, device)),
+    }
+}
+
+/// `rows x ACT_DIM` standard-normal noise from the learner's own RNG: all randomness of an
+/// update comes from one checkpointable stream, none from libtorch's global generator.
+pub fn normal_noise(rng: &mut ChaCha12Rng, rows: usize, device: Device) -> Tensor {
+    let v: Vec<f32> = (0..rows * ACT_DIM)
+        .map(|_| rng.sample::<f32, _>(StandardNormal))
+        .collect();
+    Tensor::from_slice(&v)
+        .view([rows as i64, ACT_DIM as i64])
+        .to_device(device)
+}
+
+/// A 0-d float tensor read back to the host.
+pub fn scalar(t: &Tensor) -> f32 {
+    t.detach().to_device(Device::Cpu).double_value(&[]) as f32
+}
+
+/// Appends an optimiser's moments and step under `prefix`.
+pub fn save_adam(out: &mut Vec<(String, Tensor)>, prefix: &str, adam: &Adam) {
+    out.push((format!("{prefix}.m"), adam.m.shallow_clone()));
+    out.push((format!("{prefix}.v"), adam.v.shallow_clone()));
+    out.push((
+        format!("{prefix}.step"),
+        Tensor::from_slice(&[adam.step as i64]),
+    ));
+}
+
+/// Restores an optimiser saved by [`save_adam`].
+pub fn load_adam(
+    state: &mut HashMap<String, Tensor>,
+    prefix: &str,
+    adam: &mut Adam,
+) -> anyhow::Result<()> {
+    load_into(state, &format!("{prefix}.m"), &adam.m)?;
+    load_into(state, &format!("{prefix}.v"), &adam.v)?;
+    let step = take(state, &format!("{prefix}.step"))?;
+    adam.step = step.int64_value(&[0]) as u64;
+    Ok(())
+}
+
+/// Copies the saved tensor `name` into `dst` (same shape required), keeping `dst`'s device.
+pub fn load_into(
+    state: &mut HashMap<String, Tensor>,
+    name: &str,
+    dst: &Tensor,
+) -> anyhow::Result<()> {
+    let src = take(state, name)?;
+    anyhow::ensure!(
+        src.size() == dst.size(),
+        "checkpoint tensor {name} has shape {:?}, this build expects {:?}",
+        src.size(),
+        dst.size()
+    );
+    tch::no_grad(|| dst.shallow_clone().copy_(&src.to_kind(Kind::Float)));
+    Ok(())
+}
+
+fn take(state: &mut HashMap<String, Tensor>, name: &str) -> anyhow::Result<Tensor> {
+    state.remove(name).ok_or_else(|| {
+        anyhow::anyhow!("checkpoint lacks tensor {name} (written by another algorithm?)")
+    })
+}

@@ -1,0 +1,311 @@
+//! Checkpoints: everything needed to resume a run as if it had never stopped.
+//!
+//! A checkpoint is a directory `checkpoints/ckpt-<updates>-<unix_ms>/` under the run directory:
+//! - `state.json`: format version, actor layout id, algorithm, the full configuration, update
+//!   and policy-version counters, ingest counters (accepted/rejected, episodes seen per actor),
+//!   the RNG state, the learning curve, and the CRC-32 of the agent file. JSON because it
+//!   is small and a user should be able to read it.
+//! - `agent.safetensors`: every network (online and target), log(alpha), and each Adam's
+//!   moments and step (safetensors: self-describing, readable from Python/numpy).
+//! - `replay.bin`: the replay buffer as raw little-endian columns with its own header and CRC
+//!   (fastest for ~250 MB, bit-exact, and trivially readable; bincode 3 is a tombstone).
+//!
+//! Atomicity: the directory is written under a `.tmp-...` name, every file and the directory
+//! are fsynced, then it is renamed into place and the parent fsynced. Only complete
+//! checkpoints ever carry a `ckpt-` name, so a writer killed at any point (even `kill -9`)
+//! leaves the previous one as the newest usable checkpoint. Older ones are pruned after.
+
+use std::collections::HashMap;
+use std::fs::{self, File};
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use rand_chacha::ChaCha12Rng;
+use serde::{Deserialize, Serialize};
+use shm_types::policy::ActorLayout;
+use tch::{Device, Tensor};
+
+use crate::config::{Algo, LearnerConfig};
+use crate::ingest::IngestCounters;
+use crate::replay::ReplayBuffer;
+use crate::trainer::{CurvePoint, Trainer};
+
+/// Bumped whenever the content or meaning of a checkpoint changes.
+pub const FORMAT_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RngState {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    /// The ChaCha word position (a u128, as a decimal string: JSON numbers are f64).
+    pub word_pos: String,
+}
+
+impl RngState {
+    pub fn capture(rng: &ChaCha12Rng) -> Self {
+        Self {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_string(),
+        }
+    }
+
+    pub fn restore(&self) -> anyhow::Result<ChaCha12Rng> {
+        use rand::SeedableRng;
+        let mut rng = ChaCha12Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos.parse().map_err(|_| {
+            anyhow::anyhow!(
+                "checkpoint RNG word position {:?} is not a number",
+                self.word_pos
+            )
+        })?);
+        Ok(rng)
+    }
+}
+
+/// The content of `state.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointState {
+    pub format_version: u32,
+    pub layout_id: u32,
+    pub algo: Algo,
+    pub config: LearnerConfig,
+    pub updates: u64,
+    pub skipped_updates: u64,
+    pub policy_version: u64,
+    pub ingest: IngestCounters,
+    pub rng: RngState,
+    pub wall_s: f64,
+    pub curves: Vec<CurvePoint>,
+    /// CRC-32 of `agent.safetensors` (`replay.bin` carries its own).
+    pub agent_crc32: u32,
+}
+
+const STATE: &str = "state.json";
+const AGENT: &str = "agent.safetensors";
+const REPLAY: &str = "replay.bin";
+
+/// Writes a checkpoint of `trainer` under `run_dir/checkpoints`; returns its directory.
+pub fn write(trainer: &Trainer, run_dir: &Path) -> anyhow::Result<PathBuf> {
+    let root = run_dir.join("checkpoints");
+    fs::create_dir_all(&root)
+        .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", root.display()))?;
+    let unix_ms = crate::trainer::unix_ns() / 1_000_000;
+    let name = format!("ckpt-{:012}-{unix_ms}", trainer.updates);
+    let tmp = root.join(format!(".tmp-{name}-{}", std::process::id()));
+    let result = write_into(trainer, &tmp);
+    if let Err(e) = result {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e.context(format!("writing checkpoint {}", tmp.display())));
+    }
+    let dst = root.join(&name);
+    fs::rename(&tmp, &dst).map_err(|e| {
+        anyhow::anyhow!("cannot rename {} to {}: {e}", tmp.display(), dst.display())
+    })?;
+    File::open(&root)?.sync_all()?;
+    prune(&root, trainer.cfg.checkpoints_kept)?;
+    Ok(dst)
+}
+
+fn write_into(trainer: &Trainer, dir: &Path) -> anyhow::Result<()> {
+    fs::create_dir_all(dir)?;
+    // Replay buffer: raw columns through a large buffer, then fsync.
+    let replay_path = dir.join(REPLAY);
+    let file = File::create(&replay_path)?;
+    let mut w = BufWriter::with_capacity(1 << 22, file);
+    trainer.replay.write_to(&mut w)?;
+    let file = w.into_inner().map_err(|e| e.into_error())?;
+    file.sync_all()?;
+    drop(file);
+
+    // Networks and optimisers (host copies: safetensors writes host memory).
+    let agent_path = dir.join(AGENT);
+    let tensors: Vec<(String, Tensor)> = trainer
+        .agent
+        .state()
+        .into_iter()
+        .map(|(n, t)| (n, t.to_device(Device::Cpu)))
+        .collect();
+    Tensor::write_safetensors(&tensors, &agent_path)?;
+    File::open(&agent_path)?.sync_all()?;
+    let agent_crc32 = file_crc32(&agent_path)?;
+
+    let state = CheckpointState {
+        format_version: FORMAT_VERSION,
+        layout_id: ActorLayout::v1().layout_id,
+        algo: trainer.cfg.algo,
+        config: trainer.cfg.clone(),
+        updates: trainer.updates,
+        skipped_updates: trainer.skipped_updates,
+        policy_version: trainer.policy_version,
+        ingest: trainer.ingest.counters.clone(),
+        rng: RngState::capture(&trainer.rng),
+        wall_s: trainer.wall_s(),
+        curves: trainer.curves.clone(),
+        agent_crc32,
+    };
+    let state_path = dir.join(STATE);
+    let mut f = File::create(&state_path)?;
+    f.write_all(serde_json::to_string_pretty(&state)?.as_bytes())?;
+    f.sync_all()?;
+    File::open(dir)?.sync_all()?;
+    Ok(())
+}
+
+/// Keeps the newest `kept` complete checkpoints; removes older ones and temporary directories
+/// left by killed writers (other than a writer's own, which is already renamed by now).
+fn prune(root: &Path, kept: usize) -> anyhow::Result<()> {
+    let mut complete = Vec::new();
+    for entry in fs::read_dir(root)?.flatten() {
+        let name = entry.file_name().to_string_lossy().to_string();
+        if name.starts_with("ckpt-") {
+            complete.push(name);
+        } else if name.starts_with(".tmp-ckpt-") {
+            let _ = fs::remove_dir_all(entry.path());
+        }
+    }
+    complete.sort();
+    let excess = complete.len().saturating_sub(kept);
+    for name in &complete[..excess] {
+        let _ = fs::remove_dir_all(root.join(name));
+    }
+    Ok(())
+}
+
+/// Finds the checkpoint to resume from: `dir` itself when it holds `state.json`, else the
+/// newest `ckpt-*` in `dir` or in `dir/checkpoints`.
+pub fn locate(dir: &Path) -> anyhow::Result<PathBuf> {
+    if dir.join(STATE).is_file() {
+        return Ok(dir.to_path_buf());
+    }
+    for root in [dir.to_path_buf(), dir.join("checkpoints")] {
+        let Ok(entries) = fs::read_dir(&root) else {
+            continue;
+        };
+        let newest = entries
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .filter(|n| n.starts_with("ckpt-"))
+            .max();
+        if let Some(name) = newest {
+            return Ok(root.join(name));
+        }
+    }
+    anyhow::bail!(
+        "no checkpoint in {}: expected a checkpoint directory (with {STATE}) or a run directory with checkpoints/ckpt-*",
+        dir.display()
+    )
+}
+
+/// Reads and checks `state.json` of a checkpoint directory.
+pub fn read_state(dir: &Path) -> anyhow::Result<CheckpointState> {
+    let path = dir.join(STATE);
+    let text = fs::read_to_string(&path)
+        .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+    // Check the version before the full schema, so an old or new checkpoint gets the right
+    // message rather than a field error.
+    let probe: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{} is not valid JSON: {e}", path.display()))?;
+    let version = probe.get("format_version").and_then(|v| v.as_u64());
+    anyhow::ensure!(
+        version == Some(u64::from(FORMAT_VERSION)),
+        "checkpoint {} has format version {}, this learner reads version {FORMAT_VERSION}: resume it with the learner version that wrote it",
+        dir.display(),
+        version.map_or("none".to_string(), |v| v.to_string())
+    );
+    let layout = probe.get("layout_id").and_then(|v| v.as_u64());
+    let ours = ActorLayout::v1().layout_id;
+    anyhow::ensure!(
+        layout == Some(u64::from(ours)),
+        "checkpoint {} holds actor layout {}, this build uses layout {ours}",
+        dir.display(),
+        layout.map_or("none".to_string(), |v| v.to_string())
+    );
+    serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+/// Settings a resumed run may change (they do not alter what is learned).
+#[derive(Debug, Clone, Default)]
+pub struct ResumeOverrides {
+    pub total_updates: Option<u64>,
+    pub max_transitions: Option<u64>,
+    pub threads: Option<usize>,
+    pub device: Option<crate::config::DeviceChoice>,
+    pub checkpoint_every_updates: Option<u64>,
+}
+
+/// Rebuilds a trainer from the checkpoint in `dir` (see [`locate`]).
+pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> anyhow::Result<Trainer> {
+    let dir = locate(dir)?;
+    let state = read_state(&dir)?;
+    let mut cfg = state.config.clone();
+    if let Some(v) = overrides.total_updates {
+        cfg.total_updates = v;
+    }
+    if let Some(v) = overrides.max_transitions {
+        cfg.max_transitions = v;
+    }
+    if let Some(v) = overrides.threads {
+        cfg.threads = v;
+    }
+    if let Some(v) = overrides.device {
+        cfg.device = v;
+    }
+    if let Some(v) = overrides.checkpoint_every_updates {
+        cfg.checkpoint_every_updates = v;
+    }
+    let mut trainer = Trainer::new(cfg)?;
+
+    let agent_path = dir.join(AGENT);
+    anyhow::ensure!(
+        file_crc32(&agent_path)? == state.agent_crc32,
+        "{} does not match its checksum in {STATE}: the checkpoint is corrupt",
+        agent_path.display()
+    );
+    let mut tensors: HashMap<String, Tensor> =
+        Tensor::read_safetensors(&agent_path)?.into_iter().collect();
+    trainer.agent.load_state(&mut tensors)?;
+
+    let replay_path = dir.join(REPLAY);
+    let file = File::open(&replay_path)
+        .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", replay_path.display()))?;
+    let replay = ReplayBuffer::read_from(BufReader::with_capacity(1 << 22, file))
+        .map_err(|e| e.context(format!("reading {}", replay_path.display())))?;
+    anyhow::ensure!(
+        replay.capacity() == trainer.cfg.replay_capacity,
+        "replay buffer capacity {} differs from the configured {}",
+        replay.capacity(),
+        trainer.cfg.replay_capacity
+    );
+    trainer.replay = replay;
+    trainer.ingest.counters = state.ingest;
+    trainer.rng = state.rng.restore()?;
+    trainer.updates = state.updates;
+    trainer.skipped_updates = state.skipped_updates;
+    trainer.policy_version = state.policy_version;
+    trainer.curves = state.curves;
+    trainer.restart_clock(state.wall_s);
+    tracing::info!(
+        checkpoint = %dir.display(),
+        updates = trainer.updates,
+        accepted = trainer.ingest.counters.accepted,
+        buffer = trainer.replay.len(),
+        "resumed"
+    );
+    Ok(trainer)
+}
+
+fn file_crc32(path: &Path) -> anyhow::Result<u32> {
+    use std::io::Read;
+    let mut f = BufReader::with_capacity(1 << 20, File::open(path)?);
+    let mut h = crc32fast::Hasher::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            return Ok(h.finalize());
+        }
+        h.update(&buf[..n]);
+    }
+}

@@ -1,0 +1,281 @@
+//! Every hyperparameter of the learner, in one serde struct with the paper's defaults.
+//!
+//! A TOML file passed with `--config` may set any subset; unknown keys are an error (a typo must
+//! not silently fall back to a default). Units are in the field names or the doc comments.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// Which learning algorithm runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    /// Soft Actor-Critic (Haarnoja et al. 2018), the paper's agent.
+    Sac,
+    /// TD3 (Fujimoto et al. 2018), the paper's second agent.
+    Td3,
+    /// Guided Policy Search baseline: the actor regressed on the MPC's actions.
+    Gps,
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sac => "sac",
+            Self::Td3 => "td3",
+            Self::Gps => "gps",
+        }
+    }
+}
+
+/// Where the networks live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceChoice {
+    Cpu,
+    Cuda,
+    /// CUDA when a GPU is visible, else CPU.
+    Auto,
+}
+
+/// The learner's configuration. Defaults follow the paper's table (SAC: Adam, lr 3e-4,
+/// gamma 0.99, buffer 10^6, 2x256 hidden, batch 256) and Fujimoto's TD3.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    pub algo: Algo,
+    /// Seeds network initialisation and the learner's random stream (batch indices, noise).
+    pub seed: u64,
+    /// Replay buffer capacity in transitions (preallocated at start).
+    pub replay_capacity: usize,
+    /// Transitions per gradient update.
+    pub batch_size: usize,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Polyak coefficient of the target networks: `target <- (1 - tau) target + tau online`.
+    pub tau: f64,
+    /// Adam learning rate of the actor.
+    pub actor_lr: f64,
+    /// Adam learning rate of the critics.
+    pub critic_lr: f64,
+    /// Accepted transitions before the first update (updates then follow the ratio).
+    pub learning_starts: u64,
+    /// Gradient updates per accepted transition after `learning_starts` (Reverb's
+    /// samples-per-insert divided by the batch size). 1.0 = one update per environment step.
+    pub update_to_data_ratio: f64,
+    /// How many transitions actors may run ahead of the learner's allowance (see
+    /// `shm_types::LearnerStatus`). Small keeps the ratio tight; too small starves the pipeline.
+    pub allowance_lead: u64,
+    /// Broadcast the actor's weights every this many updates (and once at start).
+    pub broadcast_every_updates: u64,
+    /// Write a checkpoint every this many updates (0 = only at shutdown and on request).
+    pub checkpoint_every_updates: u64,
+    /// Checkpoints kept on disk (the newest ones); at least 1.
+    pub checkpoints_kept: usize,
+    /// Actor ids must be below this (at most `shm_types::MAX_ACTORS`).
+    pub max_actors: u32,
+    /// Torch intra-op threads. 1 measured fastest while actors share the CPU (see README).
+    pub threads: usize,
+    pub device: DeviceChoice,
+    /// Stop after this many updates (0 = no limit).
+    pub total_updates: u64,
+    /// Accept at most this many transitions, finish the updates they allow, then stop (0 = no
+    /// limit).
+    pub max_transitions: u64,
+    /// Record a point of the learning curve every this many updates.
+    pub curve_every_updates: u64,
+    pub sac: SacConfig,
+    pub td3: Td3Config,
+    pub gps: GpsConfig,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            algo: Algo::Sac,
+            seed: 0,
+            replay_capacity: 1_000_000,
+            batch_size: 256,
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            learning_starts: 1_000,
+            update_to_data_ratio: 1.0,
+            allowance_lead: 64,
+            broadcast_every_updates: 1_000,
+            checkpoint_every_updates: 100_000,
+            checkpoints_kept: 2,
+            max_actors: shm_types::MAX_ACTORS as u32,
+            threads: 1,
+            device: DeviceChoice::Cpu,
+            total_updates: 0,
+            max_transitions: 0,
+            curve_every_updates: 1_000,
+            sac: SacConfig::default(),
+            td3: Td3Config::default(),
+            gps: GpsConfig::default(),
+        }
+    }
+}
+
+/// SAC's temperature (Haarnoja et al. 2018b, automatic entropy tuning).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    /// Initial temperature alpha.
+    pub initial_alpha: f64,
+    /// Tune alpha towards `target_entropy`; false keeps `initial_alpha` fixed.
+    pub autotune_alpha: bool,
+    /// Adam learning rate of log(alpha).
+    pub alpha_lr: f64,
+    /// Target policy entropy in nats; `None` = -|A| = -2 (the paper's heuristic).
+    pub target_entropy: Option<f64>,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            initial_alpha: 1.0,
+            autotune_alpha: true,
+            alpha_lr: 3e-4,
+            target_entropy: None,
+        }
+    }
+}
+
+/// TD3 (Fujimoto et al. 2018).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Td3Config {
+    /// Actor and target updates happen every this many critic updates.
+    pub policy_delay: u64,
+    /// Std of the target-policy smoothing noise (normalised action units).
+    pub target_noise: f64,
+    /// Clip of the target-policy smoothing noise.
+    pub target_noise_clip: f64,
+    /// Std of the Gaussian exploration noise the *actors* add to `tanh(mean)` when they run a
+    /// TD3 policy (normalised action units). The learner broadcasts only weights: actors must be
+    /// started with this value (the launcher passes it on).
+    pub exploration_noise: f64,
+}
+
+impl Default for Td3Config {
+    fn default() -> Self {
+        Self {
+            policy_delay: 2,
+            target_noise: 0.2,
+            target_noise_clip: 0.5,
+            exploration_noise: 0.1,
+        }
+    }
+}
+
+/// The Guided Policy Search baseline: the actor is regressed on the MPC's actions by MSE over
+/// the MPC transitions in the buffer. The other half of GPS lives on the expert side: with the
+/// GPS algorithm the actors send their policy's action with each expert request
+/// (`ExpertRequest::set_policy_action`) and the expert's cost penalises deviating from it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GpsConfig {
+    /// Minimum number of MPC transitions in the buffer before regression starts.
+    pub min_mpc_transitions: u64,
+}
+
+impl Default for GpsConfig {
+    fn default() -> Self {
+        Self {
+            min_mpc_transitions: 256,
+        }
+    }
+}
+
+impl LearnerConfig {
+    /// Reads a TOML file; missing keys keep their defaults.
+    pub fn from_toml_file(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("cannot read config {}: {e}", path.display()))?;
+        let config: Self = toml::from_str(&text).map_err(|e| {
+            anyhow::anyhow!(
+                "config {}: {}",
+                path.display(),
+                e.to_string().replace('\n', " ")
+            )
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Rejects values that would make the learner misbehave, with the field's name.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let check = |ok: bool, what: &str| {
+            if ok {
+                Ok(())
+            } else {
+                Err(anyhow::anyhow!("invalid config: {what}"))
+            }
+        };
+        check(self.replay_capacity > 0, "replay_capacity must be > 0")?;
+        check(self.batch_size > 0, "batch_size must be > 0")?;
+        check((0.0..=1.0).contains(&self.gamma), "gamma must be in [0, 1]")?;
+        check(self.tau > 0.0 && self.tau <= 1.0, "tau must be in (0, 1]")?;
+        check(
+            self.actor_lr > 0.0 && self.critic_lr > 0.0,
+            "learning rates must be > 0",
+        )?;
+        check(
+            self.update_to_data_ratio > 0.0 && self.update_to_data_ratio.is_finite(),
+            "update_to_data_ratio must be a positive number",
+        )?;
+        check(self.allowance_lead >= 1, "allowance_lead must be >= 1")?;
+        check(
+            self.broadcast_every_updates >= 1,
+            "broadcast_every_updates must be >= 1",
+        )?;
+        check(self.checkpoints_kept >= 1, "checkpoints_kept must be >= 1")?;
+        check(
+            self.max_actors >= 1 && self.max_actors as usize <= shm_types::MAX_ACTORS,
+            &format!("max_actors must be in 1..={}", shm_types::MAX_ACTORS),
+        )?;
+        check(self.threads >= 1, "threads must be >= 1")?;
+        check(
+            self.curve_every_updates >= 1,
+            "curve_every_updates must be >= 1",
+        )?;
+        check(
+            self.sac.initial_alpha > 0.0,
+            "sac.initial_alpha must be > 0",
+        )?;
+        check(self.sac.alpha_lr > 0.0, "sac.alpha_lr must be > 0")?;
+        check(self.td3.policy_delay >= 1, "td3.policy_delay must be >= 1")?;
+        check(
+            self.td3.target_noise >= 0.0 && self.td3.target_noise_clip >= 0.0,
+            "td3 noises must be >= 0",
+        )?;
+        Ok(())
+    }
+
+    /// SAC's target entropy: the configured value or -|A|.
+    pub fn target_entropy(&self) -> f64 {
+        self.sac
+            .target_entropy
+            .unwrap_or(-(shm_types::ACT_DIM as f64))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partial_toml_keeps_defaults_and_typos_fail() {
+        let c: LearnerConfig = toml::from_str("algo = \"td3\"\n[td3]\npolicy_delay = 3\n").unwrap();
+        assert_eq!(c.algo, Algo::Td3);
+        assert_eq!(c.td3.policy_delay, 3);
+        assert_eq!(c.td3.target_noise, 0.2);
+        assert_eq!(c.batch_size, 256);
+        assert!(toml::from_str::<LearnerConfig>("batch_sise = 3").is_err());
+        assert_eq!(LearnerConfig::default().target_entropy(), -2.0);
+    }
+}

@@ -1,0 +1,119 @@
+//! `learner`: the learner process of an mpcnav run (see the crate docs and README).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use learner::checkpoint::{self, ResumeOverrides};
+use learner::{Algo, DeviceChoice, LearnerConfig, Trainer};
+use shm_types::RunNamespace;
+
+#[derive(Debug, Parser)]
+#[command(
+    version,
+    about = "mpcnav learner: replay buffer, SAC/TD3/GPS, rate limiter, weight broadcast, checkpoints"
+)]
+struct Cli {
+    /// The run's iceoryx2 prefix (shared by every process of the run).
+    #[arg(long = "run", value_name = "PREFIX")]
+    prefix: String,
+    /// Directory for checkpoints and curves.csv.
+    #[arg(long, value_name = "DIR")]
+    run_dir: PathBuf,
+    /// TOML file with any subset of the configuration (defaults: the paper's).
+    #[arg(long, value_name = "FILE.toml", conflicts_with = "resume")]
+    config: Option<PathBuf>,
+    /// Resume from a checkpoint directory or a run directory (its newest checkpoint); the run
+    /// keeps the checkpoint's configuration except the flags below.
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
+    #[arg(long, value_enum, conflicts_with = "resume")]
+    algo: Option<Algo>,
+    #[arg(long, value_enum)]
+    device: Option<DeviceChoice>,
+    /// Torch intra-op threads (default 1: fastest while actors share the CPU).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long, conflicts_with = "resume")]
+    seed: Option<u64>,
+    /// Stop after this many updates in total (0 = no limit).
+    #[arg(long)]
+    total_updates: Option<u64>,
+    /// Accept at most this many transitions in total, finish their updates, stop (0 = no limit).
+    #[arg(long)]
+    max_transitions: Option<u64>,
+    /// Checkpoint every N updates (0 = only at shutdown and on request).
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("learner: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    let ns = RunNamespace::new(&cli.prefix)?;
+    let trainer = match &cli.resume {
+        Some(dir) => checkpoint::resume(
+            dir,
+            &ResumeOverrides {
+                total_updates: cli.total_updates,
+                max_transitions: cli.max_transitions,
+                threads: cli.threads,
+                device: cli.device,
+                checkpoint_every_updates: cli.checkpoint_every,
+            },
+        )?,
+        None => {
+            let mut cfg = match &cli.config {
+                Some(path) => LearnerConfig::from_toml_file(path)?,
+                None => LearnerConfig::default(),
+            };
+            if let Some(v) = cli.algo {
+                cfg.algo = v;
+            }
+            if let Some(v) = cli.device {
+                cfg.device = v;
+            }
+            if let Some(v) = cli.threads {
+                cfg.threads = v;
+            }
+            if let Some(v) = cli.seed {
+                cfg.seed = v;
+            }
+            if let Some(v) = cli.total_updates {
+                cfg.total_updates = v;
+            }
+            if let Some(v) = cli.max_transitions {
+                cfg.max_transitions = v;
+            }
+            if let Some(v) = cli.checkpoint_every {
+                cfg.checkpoint_every_updates = v;
+            }
+            Trainer::new(cfg)?
+        }
+    };
+    let summary = learner::process::run(trainer, &ns, &cli.run_dir)?;
+    tracing::info!(
+        reason = ?summary.reason,
+        updates = summary.updates,
+        accepted = summary.accepted,
+        rejected = summary.rejected,
+        checkpoint = %summary.final_checkpoint.display(),
+        "learner finished"
+    );
+    Ok(())
+}

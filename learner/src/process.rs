@@ -1,0 +1,212 @@
+//! The learner process: the [`Trainer`] wired to the run's iceoryx2 services.
+//!
+//! Event loop, no busy polling: a WaitSet sleeps on the transitions and control events (and a
+//! status deadline) whenever the rate limiter allows no update; while updates are allowed it
+//! polls the events with a zero timeout between bursts of at most [`BURST`] of updates. Stops on
+//! SIGINT/SIGTERM (iceoryx2 reports them through the WaitSet), on a `ControlCommand::Stop`, or
+//! when the update/transition budget is spent, and always writes a final checkpoint.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shm_types::{ControlCommand, RunNamespace, TRANSITION_BUFFER};
+
+use crate::broadcast::{StatusPublisher, WeightsBroadcaster};
+use crate::checkpoint;
+use crate::trainer::Trainer;
+
+/// Longest stretch of updates between two looks at the events.
+const BURST: Duration = Duration::from_millis(5);
+/// The status doubles as the heartbeat: at least this often.
+const STATUS_PERIOD: Duration = Duration::from_millis(100);
+
+/// Why the learner stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The update or transition budget was reached.
+    Finished,
+    /// A `ControlCommand::Stop` arrived.
+    ControlStop,
+    /// SIGINT or SIGTERM.
+    Signal,
+}
+
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub reason: StopReason,
+    pub updates: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+    pub final_checkpoint: PathBuf,
+}
+
+/// Runs the learner in the namespace `ns` until it stops; checkpoints go under `run_dir`.
+pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::Result<RunSummary> {
+    std::fs::create_dir_all(run_dir)
+        .map_err(|e| anyhow::anyhow!("cannot create run dir {}: {e}", run_dir.display()))?;
+    let node = ns.node("learner")?;
+    let transitions = ns
+        .transitions(&node)?
+        .subscriber_builder()
+        .buffer_size(TRANSITION_BUFFER)
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to transitions: {e:?}"))?;
+    let transitions_event = ns
+        .event(&node, "transitions")?
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot listen to the transitions event: {e:?}"))?;
+    let control = ns
+        .control(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to control: {e:?}"))?;
+    let control_event = ns
+        .event(&node, "control")?
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot listen to the control event: {e:?}"))?;
+    let status = StatusPublisher::open(ns, &node)?;
+    let weights = WeightsBroadcaster::open(ns, &node)?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("cannot create a WaitSet: {e:?}"))?;
+    let _transitions_guard = waitset
+        .attach_notification(&transitions_event)
+        .map_err(|e| anyhow::anyhow!("cannot attach the transitions event: {e:?}"))?;
+    let _control_guard = waitset
+        .attach_notification(&control_event)
+        .map_err(|e| anyhow::anyhow!("cannot attach the control event: {e:?}"))?;
+
+    tracing::info!(
+        run = ns.prefix(),
+        algo = trainer.cfg.algo.name(),
+        device = ?trainer.device,
+        threads = trainer.cfg.threads,
+        updates = trainer.updates,
+        accepted = trainer.ingest.counters.accepted,
+        "learner started"
+    );
+    broadcast(&mut trainer, &weights)?;
+    let mut last_status = publish_status(&mut trainer, &status, false)?;
+    let mut last_allowed = trainer.transitions_allowed();
+    let mut last_control_seq = None;
+
+    let reason = loop {
+        let timeout = if trainer.may_update() {
+            Duration::ZERO
+        } else {
+            STATUS_PERIOD.saturating_sub(last_status.elapsed())
+        };
+        let woke = waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+            .map_err(|e| anyhow::anyhow!("WaitSet failed: {e:?}"))?;
+        if matches!(
+            woke,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            break StopReason::Signal;
+        }
+        // Reset the events (their content is irrelevant: the data is in the subscribers).
+        let _ = transitions_event.try_wait(|_| {});
+        let _ = control_event.try_wait(|_| {});
+
+        let mut stop = false;
+        let mut checkpoint_now = false;
+        while let Some(sample) = control
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving control: {e:?}"))?
+        {
+            if last_control_seq == Some(sample.sequence) {
+                continue;
+            }
+            last_control_seq = Some(sample.sequence);
+            match sample.control_command() {
+                Some(ControlCommand::Stop) => stop = true,
+                Some(ControlCommand::Checkpoint) => checkpoint_now = true,
+                None => tracing::warn!(code = sample.command, "ignoring unknown control command"),
+            }
+        }
+        if stop {
+            break StopReason::ControlStop;
+        }
+
+        while let Some(sample) = transitions
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving transitions: {e:?}"))?
+        {
+            let _ = trainer.offer(&sample);
+        }
+
+        let burst = Instant::now();
+        while trainer.may_update() && burst.elapsed() < BURST {
+            trainer.update();
+            if trainer.updates % trainer.cfg.broadcast_every_updates == 0 {
+                broadcast(&mut trainer, &weights)?;
+            }
+            let every = trainer.cfg.checkpoint_every_updates;
+            if every > 0 && trainer.updates % every == 0 {
+                checkpoint_now = true;
+            }
+        }
+        if checkpoint_now {
+            save(&trainer, run_dir)?;
+        }
+
+        let allowed = trainer.transitions_allowed();
+        if allowed != last_allowed || last_status.elapsed() >= STATUS_PERIOD {
+            last_status = publish_status(&mut trainer, &status, false)?;
+            last_allowed = allowed;
+        }
+        if trainer.finished() {
+            break StopReason::Finished;
+        }
+    };
+
+    tracing::info!(?reason, updates = trainer.updates, "learner stopping");
+    broadcast(&mut trainer, &weights)?;
+    let final_checkpoint = save(&trainer, run_dir)?;
+    publish_status(&mut trainer, &status, true)?;
+    let c = &trainer.ingest.counters;
+    Ok(RunSummary {
+        reason,
+        updates: trainer.updates,
+        accepted: c.accepted,
+        rejected: c.rejected(),
+        final_checkpoint,
+    })
+}
+
+fn broadcast(trainer: &mut Trainer, weights: &WeightsBroadcaster) -> anyhow::Result<()> {
+    let (version, flat) = trainer.next_weights();
+    weights.publish(version, trainer.updates, &flat)
+}
+
+fn publish_status(
+    trainer: &mut Trainer,
+    status: &StatusPublisher,
+    finished: bool,
+) -> anyhow::Result<Instant> {
+    let rate = trainer.take_update_rate() as f32;
+    let stats = trainer.agent.stats();
+    status.publish(&trainer.status(stats, rate, finished))?;
+    Ok(Instant::now())
+}
+
+/// A checkpoint and the curves next to it.
+fn save(trainer: &Trainer, run_dir: &Path) -> anyhow::Result<PathBuf> {
+    let started = Instant::now();
+    let dir = checkpoint::write(trainer, run_dir)?;
+    let csv = run_dir.join("curves.csv");
+    let tmp = run_dir.join("curves.csv.partial");
+    std::fs::write(&tmp, trainer.curves_csv())?;
+    std::fs::rename(&tmp, &csv)?;
+    tracing::info!(
+        checkpoint = %dir.display(),
+        seconds = format!("{:.2}", started.elapsed().as_secs_f64()),
+        "checkpoint written"
+    );
+    Ok(dir)
+}

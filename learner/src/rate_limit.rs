@@ -1,0 +1,89 @@
+//! The samples-per-insert rate limiter (Reverb's idea), as counts.
+//!
+//! Two sides hold the update-to-data ratio `r` whatever the number of actors:
+//! - the learner updates only while `updates < r * (accepted - learning_starts)`;
+//! - the actors publish only while `accepted + own_sends < allowed`, where the learner
+//!   publishes `allowed = learning_starts + ceil(updates / r) + lead` in its `LearnerStatus`.
+//!
+//! So the learner never runs ahead of the data, and the actors never run more than `lead`
+//! transitions (each) ahead of the learner. Neither side spins: the learner sleeps on the
+//! transitions event, the actors on the status event. The learner can always make progress
+//! because `lead >= ceil(1 / r)` (checked): the actors may always bring `accepted` to the next
+//! update's threshold.
+
+/// The ratio arithmetic, free of IPC so it can be tested exactly.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RateLimiter {
+    ratio: f64,
+    learning_starts: u64,
+    lead: u64,
+}
+
+impl RateLimiter {
+    /// Fails when `lead` is too small for `ratio` (the pipeline could stall).
+    pub fn new(ratio: f64, learning_starts: u64, lead: u64) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            ratio > 0.0 && ratio.is_finite(),
+            "update_to_data_ratio must be positive"
+        );
+        let min_lead = (1.0 / ratio).ceil() as u64;
+        anyhow::ensure!(
+            lead >= min_lead,
+            "allowance_lead {lead} is below 1/update_to_data_ratio = {min_lead}: the actors could never reach the next update"
+        );
+        Ok(Self {
+            ratio,
+            learning_starts,
+            lead,
+        })
+    }
+
+    /// Updates the data so far entitles the learner to.
+    pub fn updates_allowed(&self, accepted: u64) -> u64 {
+        let data = accepted.saturating_sub(self.learning_starts);
+        // The epsilon keeps e.g. 0.1 * 30 from flooring to 2.
+        (self.ratio * data as f64 + 1e-9).floor() as u64
+    }
+
+    pub fn may_update(&self, updates: u64, accepted: u64) -> bool {
+        updates < self.updates_allowed(accepted)
+    }
+
+    /// The `transitions_allowed` to publish after `updates` updates.
+    pub fn transitions_allowed(&self, updates: u64) -> u64 {
+        self.learning_starts
+            + (updates as f64 / self.ratio - 1e-9).ceil().max(0.0) as u64
+            + self.lead
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn learner_never_exceeds_the_ratio_and_actors_can_always_unblock_it() {
+        for &(ratio, lead) in &[(1.0, 1), (1.0, 64), (0.25, 4), (4.0, 1), (0.1, 10)] {
+            let rl = RateLimiter::new(ratio, 100, lead).unwrap();
+            let (mut updates, mut accepted) = (0u64, 0u64);
+            // A greedy actor and a greedy learner, alternating.
+            for _ in 0..5_000 {
+                while accepted < rl.transitions_allowed(updates) {
+                    accepted += 1;
+                }
+                assert!(
+                    rl.may_update(updates, accepted),
+                    "stall at {updates}/{accepted} (r {ratio}, lead {lead})"
+                );
+                while rl.may_update(updates, accepted) {
+                    updates += 1;
+                }
+                let data = (accepted - 100) as f64;
+                assert!(updates as f64 <= ratio * data + 1e-6);
+                assert!(updates as f64 >= ratio * (data - lead as f64) - 1.0);
+            }
+        }
+        assert_eq!(RateLimiter::new(1.0, 10, 5).unwrap().updates_allowed(9), 0);
+        assert!(RateLimiter::new(0.25, 0, 3).is_err());
+    }
+}

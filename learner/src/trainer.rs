@@ -1,0 +1,276 @@
+//! The learner without IPC: transitions in, gradient updates, weights and checkpoints out.
+//!
+//! [`crate::process`] wraps this in iceoryx2 services; tests and benchmarks drive it directly.
+
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha12Rng;
+use serde::{Deserialize, Serialize};
+use shm_types::{LearnerStatus, Transition};
+use tch::Device;
+
+use crate::agent::{self, Agent, UpdateStats};
+use crate::config::{DeviceChoice, LearnerConfig};
+use crate::ingest::{Ingest, Rejection};
+use crate::rate_limit::RateLimiter;
+use crate::replay::{Batch, ReplayBuffer};
+
+/// One point of the learning curve (also written to `curves.csv`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub updates: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+    pub buffer_len: u64,
+    pub mpc_in_buffer: u64,
+    pub policy_version: u64,
+    /// Training wall time, seconds, summed over resumed segments.
+    pub wall_s: f64,
+    pub updates_per_s: f64,
+    pub critic_loss: f32,
+    pub actor_loss: f32,
+    pub alpha: f32,
+}
+
+/// Resolves `--device`; `cuda` without a GPU is an error, `auto` falls back to the CPU.
+pub fn resolve_device(choice: DeviceChoice) -> anyhow::Result<Device> {
+    match choice {
+        DeviceChoice::Cpu => Ok(Device::Cpu),
+        DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
+        DeviceChoice::Cuda => anyhow::bail!(
+            "--device cuda: no CUDA device is visible to libtorch (use --device cpu or auto)"
+        ),
+        DeviceChoice::Auto => Ok(Device::cuda_if_available()),
+    }
+}
+
+/// Everything the learner owns, and the only state a checkpoint needs.
+pub struct Trainer {
+    pub cfg: LearnerConfig,
+    pub device: Device,
+    pub agent: Box<dyn Agent>,
+    pub replay: ReplayBuffer,
+    pub ingest: Ingest,
+    pub limiter: RateLimiter,
+    /// The learner's one random stream: batch indices and all noise.
+    pub rng: ChaCha12Rng,
+    pub updates: u64,
+    /// Update slots in which the algorithm had nothing to learn from (GPS without MPC data).
+    pub skipped_updates: u64,
+    /// Latest broadcast policy version (0 = none yet).
+    pub policy_version: u64,
+    pub curves: Vec<CurvePoint>,
+    /// Wall time of earlier segments (before the last resume).
+    pub wall_before_s: f64,
+    started: Instant,
+    rate_mark: (Instant, u64),
+    segment_start_updates: u64,
+    scratch: Batch,
+}
+
+impl Trainer {
+    /// A fresh learner. Sets torch's intra-op thread count.
+    pub fn new(cfg: LearnerConfig) -> anyhow::Result<Self> {
+        cfg.validate()?;
+        let device = resolve_device(cfg.device)?;
+        tch::set_num_threads(cfg.threads as i32);
+        let limiter = RateLimiter::new(
+            cfg.update_to_data_ratio,
+            cfg.learning_starts,
+            cfg.allowance_lead,
+        )?;
+        let mut rng = ChaCha12Rng::seed_from_u64(cfg.seed);
+        let agent = agent::build(&cfg, &mut rng, device);
+        let now = Instant::now();
+        Ok(Self {
+            replay: ReplayBuffer::new(cfg.replay_capacity),
+            ingest: Ingest::new(cfg.max_actors),
+            device,
+            agent,
+            limiter,
+            rng,
+            updates: 0,
+            skipped_updates: 0,
+            policy_version: 0,
+            curves: Vec::new(),
+            wall_before_s: 0.0,
+            started: now,
+            rate_mark: (now, 0),
+            segment_start_updates: 0,
+            scratch: Batch::default(),
+            cfg,
+        })
+    }
+
+    /// Whether more transitions may be accepted (`max_transitions`).
+    pub fn accepting(&self) -> bool {
+        self.cfg.max_transitions == 0 || self.ingest.counters.accepted < self.cfg.max_transitions
+    }
+
+    /// Validates and stores one transition. Transitions past `max_transitions` are dropped
+    /// (not counted as rejected).
+    pub fn offer(&mut self, t: &Transition) -> Result<bool, Rejection> {
+        if !self.accepting() {
+            return Ok(false);
+        }
+        self.ingest.offer(t, &mut self.replay).map(|()| true)
+    }
+
+    /// Whether the rate limiter and the update budget allow another update now.
+    pub fn may_update(&self) -> bool {
+        let budget = self.cfg.total_updates == 0 || self.updates < self.cfg.total_updates;
+        budget
+            && !self.replay.is_empty()
+            && self
+                .limiter
+                .may_update(self.updates, self.ingest.counters.accepted)
+    }
+
+    /// Done: the update budget is spent, or no more data will come and its updates are done.
+    pub fn finished(&self) -> bool {
+        (self.cfg.total_updates != 0 && self.updates >= self.cfg.total_updates)
+            || (!self.accepting() && !self.may_update())
+    }
+
+    /// One gradient update (call only when [`Self::may_update`]).
+    pub fn update(&mut self) {
+        if !self
+            .agent
+            .update(&self.replay, &mut self.rng, &mut self.scratch)
+        {
+            self.skipped_updates += 1;
+        }
+        self.updates += 1;
+        if self.updates % self.cfg.curve_every_updates == 0 {
+            self.record_curve_point();
+        }
+    }
+
+    /// The allowance to publish (see [`RateLimiter::transitions_allowed`]).
+    pub fn transitions_allowed(&self) -> u64 {
+        let allowed = self.limiter.transitions_allowed(self.updates);
+        if self.cfg.max_transitions == 0 {
+            allowed
+        } else {
+            allowed.min(self.cfg.max_transitions)
+        }
+    }
+
+    /// The actor's flat weights for a new broadcast; bumps the policy version.
+    pub fn next_weights(&mut self) -> (u64, Vec<f32>) {
+        self.policy_version += 1;
+        (self.policy_version, self.agent.actor().to_flat())
+    }
+
+    pub fn wall_s(&self) -> f64 {
+        self.wall_before_s + self.started.elapsed().as_secs_f64()
+    }
+
+    /// Updates per second since the previous call (the status reporting interval; the curve
+    /// keeps its own rate).
+    pub fn take_update_rate(&mut self) -> f64 {
+        let (t0, u0) = self.rate_mark;
+        let dt = t0.elapsed().as_secs_f64();
+        self.rate_mark = (Instant::now(), self.updates);
+        if dt > 0.0 {
+            (self.updates - u0) as f64 / dt
+        } else {
+            0.0
+        }
+    }
+
+    fn record_curve_point(&mut self) {
+        let stats = self.agent.stats();
+        let wall_s = self.wall_s();
+        // Rate since the previous point (of this segment: a resume restarts the clock).
+        let (u0, t0) = match self.curves.last() {
+            Some(p) if p.wall_s >= self.wall_before_s => (p.updates, p.wall_s),
+            _ => (self.segment_start_updates, self.wall_before_s),
+        };
+        let updates_per_s = (self.updates - u0) as f64 / (wall_s - t0).max(1e-9);
+        let point = CurvePoint {
+            updates: self.updates,
+            accepted: self.ingest.counters.accepted,
+            rejected: self.ingest.counters.rejected(),
+            buffer_len: self.replay.len() as u64,
+            mpc_in_buffer: self.replay.mpc_len() as u64,
+            policy_version: self.policy_version,
+            wall_s,
+            updates_per_s,
+            critic_loss: stats.critic_loss,
+            actor_loss: stats.actor_loss,
+            alpha: stats.alpha,
+        };
+        tracing::info!(
+            updates = point.updates,
+            accepted = point.accepted,
+            rejected = point.rejected,
+            updates_per_s = format!("{:.0}", point.updates_per_s),
+            critic_loss = point.critic_loss,
+            actor_loss = point.actor_loss,
+            alpha = point.alpha,
+            "progress"
+        );
+        self.curves.push(point);
+    }
+
+    /// The status for the actors and the launcher (without the timestamp's freshness: the
+    /// caller stamps and publishes it).
+    pub fn status(&self, stats: UpdateStats, updates_per_s: f32, finished: bool) -> LearnerStatus {
+        let c = &self.ingest.counters;
+        let mut s = LearnerStatus::default();
+        s.published_unix_ns = unix_ns();
+        s.updates = self.updates;
+        s.transitions_accepted = c.accepted;
+        s.transitions_rejected = c.rejected();
+        s.transitions_allowed = self.transitions_allowed();
+        s.buffer_len = self.replay.len() as u64;
+        s.policy_version = self.policy_version;
+        s.updates_per_s = updates_per_s;
+        s.alpha = stats.alpha;
+        s.critic_loss = stats.critic_loss;
+        s.actor_loss = stats.actor_loss;
+        s.set_finished(finished);
+        s
+    }
+
+    /// `curves.csv` text: a header and one line per point.
+    pub fn curves_csv(&self) -> String {
+        let mut out = String::from(
+            "updates,accepted,rejected,buffer_len,mpc_in_buffer,policy_version,wall_s,updates_per_s,critic_loss,actor_loss,alpha\n",
+        );
+        for p in &self.curves {
+            out.push_str(&format!(
+                "{},{},{},{},{},{},{:.3},{:.1},{},{},{}\n",
+                p.updates,
+                p.accepted,
+                p.rejected,
+                p.buffer_len,
+                p.mpc_in_buffer,
+                p.policy_version,
+                p.wall_s,
+                p.updates_per_s,
+                p.critic_loss,
+                p.actor_loss,
+                p.alpha
+            ));
+        }
+        out
+    }
+
+    /// Restarts the wall clock of this segment (after a resume).
+    pub(crate) fn restart_clock(&mut self, wall_before_s: f64) {
+        self.wall_before_s = wall_before_s;
+        self.started = Instant::now();
+        self.rate_mark = (self.started, self.updates);
+        self.segment_start_updates = self.updates;
+    }
+}
+
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}

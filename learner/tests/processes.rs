@@ -1,0 +1,200 @@
+//! The learner as a real process with real fake-actor processes over iceoryx2: the rate limiter
+//! holds the update-to-data ratio with 1 and 4 actors, invalid transitions are counted and kept
+//! out of the buffer, and SIGTERM / a Stop command end the run with a final checkpoint.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use learner::checkpoint::{self, ResumeOverrides};
+use shm_types::{ControlCommand, ControlMessage, RunNamespace};
+
+const LEARNING_STARTS: u64 = 200;
+const LEAD: u64 = 16;
+
+fn write_config(dir: &Path, extra: &str) -> std::path::PathBuf {
+    let path = dir.join("learner.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "replay_capacity = 20000\nbatch_size = 32\nlearning_starts = {LEARNING_STARTS}\n\
+             allowance_lead = {LEAD}\ncurve_every_updates = 50\nbroadcast_every_updates = 100\n\
+             checkpoint_every_updates = 0\n{extra}"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn spawn_learner(ns: &RunNamespace, run_dir: &Path, config: &Path, args: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(["--run", ns.prefix(), "--run-dir"])
+        .arg(run_dir)
+        .arg("--config")
+        .arg(config)
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("spawn learner")
+}
+
+fn spawn_actor(ns: &RunNamespace, id: u32, transitions: u64, bad_every: u64) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_learner-test-helper"))
+        .args(["actor", "--run", ns.prefix()])
+        .args([
+            "--actor-id",
+            &id.to_string(),
+            "--transitions",
+            &transitions.to_string(),
+        ])
+        .args(["--bad-every", &bad_every.to_string()])
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("spawn fake actor")
+}
+
+fn wait(child: &mut Child, limit: Duration, what: &str) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Runs `actors` fake actors against one learner that stops after the updates their data
+/// allows; checks the ratio along the learning curve and returns the final checkpoint state.
+fn ratio_run(
+    actors: u32,
+    per_actor: u64,
+    bad_every: u64,
+) -> (checkpoint::CheckpointState, learner::Trainer) {
+    let ns = RunNamespace::unique("lrnratio");
+    let dir = tempfile::tempdir().unwrap();
+    let bad_per_actor = if bad_every > 0 {
+        per_actor / bad_every
+    } else {
+        0
+    };
+    let valid = u64::from(actors) * (per_actor - bad_per_actor);
+    let total_updates = valid - LEARNING_STARTS;
+    let config = write_config(dir.path(), &format!("total_updates = {total_updates}\n"));
+    let mut learner = spawn_learner(&ns, dir.path(), &config, &[]);
+    let mut children: Vec<Child> = (0..actors)
+        .map(|id| spawn_actor(&ns, id, per_actor, bad_every))
+        .collect();
+    let status = wait(&mut learner, Duration::from_secs(240), "learner");
+    for (id, c) in children.iter_mut().enumerate() {
+        let s = wait(c, Duration::from_secs(10), "fake actor");
+        assert!(s.success(), "fake actor {id} exited with {s}");
+    }
+    ns.remove_files().unwrap();
+    assert!(status.success(), "learner exited with {status}");
+
+    let ckpt = checkpoint::locate(dir.path()).unwrap();
+    let state = checkpoint::read_state(&ckpt).unwrap();
+    assert_eq!(state.updates, total_updates);
+    // Along the curve the learner never runs ahead of its data, and the actors never run more
+    // than their lead ahead of the learner: within 10 % once past the first 500 transitions.
+    let mut checked = 0;
+    for p in &state.curves {
+        let data = p.accepted - LEARNING_STARTS;
+        assert!(p.updates <= data, "learner ahead of the ratio: {p:?}");
+        assert!(
+            data <= p.updates + u64::from(actors) * LEAD + 1,
+            "actors ran past the allowance: {p:?}"
+        );
+        if data >= 500 {
+            let ratio = p.updates as f64 / data as f64;
+            assert!((0.9..=1.0).contains(&ratio), "ratio {ratio} at {p:?}");
+            checked += 1;
+        }
+    }
+    assert!(checked >= 10, "too few curve points checked ({checked})");
+    let trainer = checkpoint::resume(&ckpt, &ResumeOverrides::default()).unwrap();
+    (state, trainer)
+}
+
+#[test]
+fn ratio_holds_with_one_actor_and_bad_transitions_are_counted_not_stored() {
+    let (state, trainer) = ratio_run(1, 1_500, 10);
+    assert_eq!(state.ingest.rejected(), 150);
+    assert_eq!(
+        state.ingest.rejected_by_reason[0], 150,
+        "all rejections are NaN rewards"
+    );
+    assert_eq!(state.ingest.accepted, 1_350);
+    assert_eq!(trainer.replay.len(), 1_350);
+    for i in 0..trainer.replay.len() {
+        assert!(trainer.replay.get(i).unwrap().reward.is_finite());
+    }
+    // Episodes of 50 steps, alternating MPC and policy: both sources arrived.
+    assert!(state.ingest.accepted_mpc > 0 && state.ingest.accepted_policy > 0);
+    assert_eq!(state.ingest.episodes_seen[0], 30);
+}
+
+#[test]
+fn ratio_holds_with_four_actors() {
+    let (state, _) = ratio_run(4, 1_000, 0);
+    assert_eq!(state.ingest.accepted, 4_000);
+    assert!(state.ingest.episodes_seen[..4].iter().all(|&e| e == 20));
+}
+
+#[test]
+fn sigterm_and_stop_command_end_the_run_with_a_checkpoint() {
+    for how in ["sigterm", "stop"] {
+        let ns = RunNamespace::unique("lrnstop");
+        let dir = tempfile::tempdir().unwrap();
+        let config = write_config(dir.path(), "");
+        let mut learner = spawn_learner(&ns, dir.path(), &config, &[]);
+        let mut actor = spawn_actor(&ns, 0, 600, 0);
+        assert!(wait(&mut actor, Duration::from_secs(60), "fake actor").success());
+        match how {
+            "sigterm" => {
+                let ok = Command::new("kill")
+                    .args(["-TERM", &learner.id().to_string()])
+                    .status()
+                    .unwrap();
+                assert!(ok.success());
+            }
+            _ => {
+                let node = ns.node("test-launcher").unwrap();
+                let publisher = ns
+                    .control(&node)
+                    .unwrap()
+                    .publisher_builder()
+                    .create()
+                    .unwrap();
+                let notifier = ns
+                    .event(&node, "control")
+                    .unwrap()
+                    .notifier_builder()
+                    .create()
+                    .unwrap();
+                publisher
+                    .send_copy(ControlMessage::new(1, ControlCommand::Stop))
+                    .unwrap();
+                notifier.notify().unwrap();
+            }
+        }
+        let status = wait(&mut learner, Duration::from_secs(60), "learner");
+        ns.remove_files().unwrap();
+        assert!(status.success(), "{how}: learner exited with {status}");
+        let state = checkpoint::read_state(&checkpoint::locate(dir.path()).unwrap()).unwrap();
+        assert_eq!(state.ingest.accepted, 600, "{how}");
+        // The actor's last send needed an allowance of 600: updates >= 600 - starts - lead.
+        assert!(
+            state.updates >= 600 - LEARNING_STARTS - LEAD && state.updates <= 400,
+            "{how}: {}",
+            state.updates
+        );
+        assert!(dir.path().join("curves.csv").is_file());
+    }
+}
