@@ -16,6 +16,13 @@ fn config(algo: Algo) -> LearnerConfig {
         // Faster than the paper's 3e-4 so a debug-build test converges in ~1500 updates.
         actor_lr: 1e-3,
         critic_lr: 1e-3,
+        // A bandit needs little entropy: starting at the paper's alpha = 1 biases the squashed
+        // mean towards 0 for longer than a quick test runs.
+        sac: learner::config::SacConfig {
+            initial_alpha: 0.1,
+            alpha_lr: 1e-3,
+            ..Default::default()
+        },
         ..LearnerConfig::default()
     }
 }
