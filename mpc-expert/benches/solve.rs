@@ -1,1 +1,239 @@
-fn main() {}
+//! Solve-time and IPC benchmarks of the expert (run with `cargo bench -p mpc-expert`).
+//!
+//! 1. Over a fixed, seeded set of instances (random start, goal and 3-6 discs, some moving),
+//!    a closed loop on the exact unicycle: every step is timed in RTI mode (warm start) and,
+//!    at the same state, in converged mode from a cold start.
+//! 2. The planner's field build (Dijkstra), which moving obstacles pay every step.
+//! 3. The client-to-expert round trip over iceoryx2 against the real `mpc-expert` process,
+//!    minus the solve time the expert reports.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use mpc_expert::config::{MpcParams, SolveMode};
+use mpc_expert::dynamics::rk4;
+use mpc_expert::eval::percentile;
+use mpc_expert::ocp::Obstacle;
+use mpc_expert::planner::GoalField;
+use mpc_expert::sqp::{Expert, Problem, WarmStart};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shm_types::cleanup::RunFilesGuard;
+use shm_types::{ExpertObstacle, ExpertRequest, RunNamespace};
+
+struct Case {
+    x0: [f64; 3],
+    goal: [f64; 2],
+    obstacles: Vec<Obstacle>,
+}
+
+fn cases(n: usize) -> Vec<Case> {
+    let mut rng = ChaCha8Rng::seed_from_u64(2024);
+    (0..n)
+        .map(|i| {
+            let x0 = [
+                rng.random_range(-2.5..-1.5),
+                rng.random_range(-2.5..2.5),
+                rng.random_range(-3.1..3.1),
+            ];
+            let goal = [rng.random_range(1.5..2.5), rng.random_range(-2.5..2.5)];
+            let count = rng.random_range(3..=6);
+            let obstacles = (0..count)
+                .map(|_| Obstacle {
+                    x: rng.random_range(-1.0..1.0),
+                    y: rng.random_range(-2.0..2.0),
+                    r: rng.random_range(0.15..0.4),
+                    vx: if i % 2 == 1 {
+                        rng.random_range(-0.2..0.2)
+                    } else {
+                        0.0
+                    },
+                    vy: if i % 2 == 1 {
+                        rng.random_range(-0.2..0.2)
+                    } else {
+                        0.0
+                    },
+                })
+                .collect();
+            Case {
+                x0,
+                goal,
+                obstacles,
+            }
+        })
+        .collect()
+}
+
+fn report(name: &str, mut v: Vec<u64>) {
+    v.sort_unstable();
+    println!(
+        "{name:<34} n={:<5} p50={:>6} us  p99={:>6} us  max={:>6} us",
+        v.len(),
+        percentile(&v, 50.0),
+        percentile(&v, 99.0),
+        v.last().copied().unwrap_or(0)
+    );
+}
+
+fn solve_times() {
+    let p = MpcParams::default();
+    let steps = 40;
+    let mut rti = Vec::new();
+    let mut rti_static = Vec::new();
+    let mut conv = Vec::new();
+    let mut conv_iters = Vec::new();
+    let mut e_rti = Expert::new(p.clone()).unwrap();
+    let mut e_conv = Expert::new(p.clone()).unwrap();
+    for (i, c) in cases(20).iter().enumerate() {
+        let mut ws = WarmStart::default();
+        let mut x = c.x0;
+        for k in 0..steps {
+            let t = k as f64 * p.dt_s();
+            let obs: Vec<Obstacle> = c
+                .obstacles
+                .iter()
+                .map(|o| {
+                    let q = o.centre_at(t);
+                    Obstacle {
+                        x: q[0],
+                        y: q[1],
+                        ..*o
+                    }
+                })
+                .collect();
+            let pb = Problem {
+                x0: x,
+                goal: c.goal,
+                obstacles: &obs,
+                policy_action: None,
+            };
+            let guess = ws.guess(x, c.goal, &p);
+            let warm = guess.is_some();
+            let s = e_rti.solve_with_mode(&pb, guess, SolveMode::Rti);
+            if warm {
+                rti.push(s.solve_us);
+                if i % 2 == 0 {
+                    rti_static.push(s.solve_us);
+                }
+            }
+            ws.update(&s, c.goal);
+            let sc = e_conv.solve_with_mode(&pb, None, SolveMode::Converged);
+            conv.push(sc.solve_us);
+            conv_iters.push(sc.iterations as u64);
+            x = rk4(&x, &s.action, p.dt_s());
+        }
+    }
+    println!(
+        "solve time, N = {}, {} RTI iterations, 20 instances x {steps} closed-loop steps",
+        p.horizon_steps, p.rti_iterations
+    );
+    report("RTI (warm), all instances", rti);
+    report("RTI (warm), static instances", rti_static);
+    report("converged (cold start)", conv);
+    report("converged: SQP iterations", conv_iters);
+}
+
+fn planner_times() {
+    let p = MpcParams::default();
+    let mut t = Vec::new();
+    for c in cases(20) {
+        let s = Instant::now();
+        let f = GoalField::build(&p, c.goal, &c.obstacles);
+        std::hint::black_box(f.lookahead([c.x0[0], c.x0[1]], p.lookahead_m));
+        t.push(s.elapsed().as_micros() as u64);
+    }
+    report("planner field build (Dijkstra)", t);
+}
+
+fn ipc_round_trip() {
+    set_log_level(LogLevel::Warn);
+    let guard = RunFilesGuard::new(RunNamespace::unique("mpcbench"));
+    let ns = guard.namespace().clone();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mpc-expert"))
+        .args(["--run", ns.prefix(), "--id", "0"])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("spawn mpc-expert");
+    let mut overhead = Vec::new();
+    let mut rtt = Vec::new();
+    {
+        let node = ns.node("bench-client").unwrap();
+        let client = ns
+            .expert(&node, 0)
+            .unwrap()
+            .client_builder()
+            .create()
+            .unwrap();
+        let notifier = ns
+            .event(&node, "expert/0")
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
+        let p = MpcParams::default();
+        let c = &cases(1)[0];
+        let obs: Vec<ExpertObstacle> = c
+            .obstacles
+            .iter()
+            .map(|o| ExpertObstacle {
+                x_m: o.x as f32,
+                y_m: o.y as f32,
+                radius_m: o.r as f32,
+                vx_mps: 0.0,
+                vy_mps: 0.0,
+            })
+            .collect();
+        let mut x = c.x0;
+        let start = Instant::now();
+        for k in 0..400u64 {
+            let mut req = ExpertRequest::new(k, 0, x.map(|v| v as f32), c.goal.map(|v| v as f32));
+            req.set_obstacles(&obs);
+            req.reset_warm_start = u8::from(k % 40 == 0);
+            let t0 = Instant::now();
+            let pending = client.send_copy(req).unwrap();
+            if pending.number_of_server_connections() == 0 {
+                assert!(
+                    start.elapsed() < Duration::from_secs(30),
+                    "no expert appeared"
+                );
+                std::thread::sleep(Duration::from_millis(10));
+                continue;
+            }
+            let _ = notifier.notify();
+            let r = loop {
+                if let Some(r) = pending.receive().unwrap() {
+                    break *r;
+                }
+                std::hint::spin_loop();
+            };
+            let total = t0.elapsed().as_micros() as u64;
+            if k % 40 != 0 && k > 40 {
+                rtt.push(total);
+                overhead.push(total.saturating_sub(r.solve_time_us as u64));
+            }
+            let a = [r.action[0] as f64, r.action[1] as f64];
+            x = rk4(&x, &a, p.dt_s());
+            if k % 40 == 39 {
+                x = c.x0;
+            }
+        }
+    }
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let _ = child.wait();
+    report("IPC round trip (incl. solve)", rtt);
+    report("IPC overhead (round trip - solve)", overhead);
+    drop(guard);
+}
+
+fn main() {
+    if std::env::args().any(|a| a == "--list") {
+        return;
+    }
+    solve_times();
+    planner_times();
+    ipc_round_trip();
+}

@@ -1,6 +1,24 @@
-//! mpc-expert
+//! The NMPC expert ("teacher") of MPC-guided SAC: given a robot pose, a goal and the known
+//! obstacles, it solves the DESIGN §4 optimal control problem and returns the first control.
+//!
+//! Data enters as a [`sqp::Problem`] (pose, goal, obstacle discs with constant-velocity
+//! predictions, optionally the policy's action for the GPS deviation term) plus an initial
+//! guess from a per-client [`sqp::WarmStart`]; it leaves as a [`sqp::Solution`] whose action is
+//! always finite and within bounds, with a status (solved, iteration limit, failed). Three
+//! front ends wrap this: [`instance`] (one JSON instance in, JSON out: `mpc-expert solve`),
+//! [`server`] (iceoryx2 request-response service `<prefix>/mpcnav/expert/<id>`, the process
+//! actors talk to) and [`eval`] (the MPC driving the `actor::env` simulator over the 70-goal
+//! protocol).
+//!
+//! The solver: multiple shooting with one RK4 step per interval ([`dynamics`], exact
+//! sensitivities), Gauss-Newton SQP with an l1-merit line search ([`sqp`]) over a sparse QP
+//! solved by one clarabel solver built once and refreshed in place ([`qp`]), tracking a
+//! look-ahead point on a grid shortest path ([`planner`]) under a hard linearised clearance
+//! constraint ([`ocp`]). Every number is a field of [`config::MpcParams`].
+
 pub mod config;
 pub mod dynamics;
+pub mod eval;
 pub mod instance;
 pub mod ocp;
 pub mod planner;

@@ -37,12 +37,28 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
     ));
     {
         let node = ns.node("test-client").unwrap();
-        let client = ns.expert(&node, 0).unwrap().client_builder().create().unwrap();
-        let notifier = ns.event(&node, "expert/0").unwrap().notifier_builder().create().unwrap();
+        let client = ns
+            .expert(&node, 0)
+            .unwrap()
+            .client_builder()
+            .create()
+            .unwrap();
+        let notifier = ns
+            .event(&node, "expert/0")
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
         let start = Instant::now();
         let mut req = ExpertRequest::new(42, 5, [-2.0, 0.0, 0.0], [2.0, 0.0]);
         req.reset_warm_start = 1;
-        req.set_obstacles(&[ExpertObstacle { x_m: 0.0, y_m: 0.0, radius_m: 0.5, vx_mps: 0.0, vy_mps: 0.0 }]);
+        req.set_obstacles(&[ExpertObstacle {
+            x_m: 0.0,
+            y_m: 0.0,
+            radius_m: 0.5,
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+        }]);
         let ask = |req: ExpertRequest| {
             let pending = loop {
                 let pending = client.send_copy(req).unwrap();
@@ -65,7 +81,11 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
         assert_eq!(r.request_id, 42);
         assert_eq!(r.expert_id, 0);
         assert_eq!(r.expert_status(), Some(ExpertStatus::Solved));
-        assert!(r.action[0] > 0.1, "should drive towards the goal: {:?}", r.action);
+        assert!(
+            r.action[0] > 0.1,
+            "should drive towards the goal: {:?}",
+            r.action
+        );
         // A malformed request gets an error status back and the server keeps serving.
         let bad = ExpertRequest::new(43, 5, [f32::INFINITY, 0.0, 0.0], [2.0, 0.0]);
         assert_eq!(ask(bad).expert_status(), Some(ExpertStatus::Rejected));
@@ -75,7 +95,13 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
         assert_eq!(ask(again).expert_status(), Some(ExpertStatus::Solved));
     }
     let pid = child.0.as_ref().unwrap().id().to_string();
-    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
     let start = Instant::now();
     let status = loop {
         if let Some(s) = child.0.as_mut().unwrap().try_wait().unwrap() {

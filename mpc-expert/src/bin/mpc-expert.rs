@@ -11,11 +11,7 @@ use mpc_expert::instance::{Instance, parse_params};
 use mpc_expert::server::{ServeOptions, serve};
 
 #[derive(Parser)]
-#[command(
-    version,
-    about = "NMPC expert (teacher) for MPC-guided SAC",
-    args_conflicts_with_subcommands = true
-)]
+#[command(version, about = "NMPC expert (teacher) for MPC-guided SAC")]
 struct Cli {
     /// Run prefix (iceoryx2 global.prefix) to serve expert requests in.
     #[arg(long)]
@@ -24,10 +20,10 @@ struct Cli {
     #[arg(long)]
     id: Option<u32>,
     /// JSON file with parameter overrides (same keys as an instance's "params").
-    #[arg(long)]
+    #[arg(long, global = true)]
     params: Option<String>,
     /// The paper's plain OCP (no planner, no hard clearance, sigma 0.3), for ablations.
-    #[arg(long)]
+    #[arg(long, global = true)]
     plain: bool,
     /// Polling period for clients that do not notify, microseconds.
     #[arg(long, default_value_t = 1000)]
@@ -46,6 +42,21 @@ enum Cmd {
         /// Instance file, `-` for stdin.
         #[arg(long)]
         instance: String,
+    },
+    /// Drive the simulator with the MPC over the 70-goal evaluation protocol.
+    Eval {
+        /// Built-in world (`static`, `dynamic`, ...) or a scenario TOML file.
+        #[arg(long, default_value = "static")]
+        world: String,
+        /// Seed of the goal sequence.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// `rti` (what training uses) or `converged`.
+        #[arg(long, default_value = "rti")]
+        mode: String,
+        /// Print every goal's outcome as JSON lines too.
+        #[arg(long)]
+        verbose: bool,
     },
 }
 
@@ -107,6 +118,49 @@ fn solve(path: &str) -> ExitCode {
     }
 }
 
+fn eval(world: &str, seed: u64, mode: &str, verbose: bool, params: MpcParams) -> ExitCode {
+    let mut params = params;
+    params.mode = match mode {
+        "rti" => mpc_expert::config::SolveMode::Rti,
+        "converged" => mpc_expert::config::SolveMode::Converged,
+        other => {
+            eprintln!("error: --mode must be rti or converged, got {other:?}");
+            return ExitCode::from(2);
+        }
+    };
+    let scenario = match actor::env::Scenario::by_name_or_path(world) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: --world {world}: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let (report, driver) = match mpc_expert::eval::evaluate_mpc(&scenario, seed, params) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if verbose {
+        for g in &report.goals {
+            println!("{}", serde_json::to_string(g).unwrap_or_default());
+        }
+    }
+    let mut t = driver.solve_us.clone();
+    t.sort_unstable();
+    println!("{report}");
+    println!(
+        "solves {}: p50 {} us, p99 {} us, max {} us; failed {}",
+        t.len(),
+        mpc_expert::eval::percentile(&t, 50.0),
+        mpc_expert::eval::percentile(&t, 99.0),
+        t.last().copied().unwrap_or(0),
+        driver.failures
+    );
+    ExitCode::SUCCESS
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -116,8 +170,24 @@ fn main() -> ExitCode {
         .init();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
     let cli = Cli::parse();
+    if cli.command.is_some() && (cli.run.is_some() || cli.id.is_some()) {
+        eprintln!("error: --run/--id serve requests and do not go with a subcommand");
+        return ExitCode::from(2);
+    }
     match cli.command {
         Some(Cmd::Solve { instance }) => solve(&instance),
+        Some(Cmd::Eval {
+            world,
+            seed,
+            mode,
+            verbose,
+        }) => match load_params(cli.params.as_deref(), cli.plain) {
+            Ok(p) => eval(&world, seed, &mode, verbose, p),
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        },
         None => {
             let Some(prefix) = cli.run else {
                 eprintln!("error: give --run PREFIX to serve, or a subcommand (solve); see --help");

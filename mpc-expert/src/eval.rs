@@ -1,0 +1,114 @@
+//! The MPC alone as the controller of the simulator (`actor::env`), over the DESIGN §3
+//! 70-goal evaluation protocol: how good a teacher the expert is.
+
+use actor::env::{Controller, EnvView, EvalReport, Observation, Scenario, evaluate_with};
+
+use crate::config::{MpcParams, Sensing};
+use crate::ocp::Obstacle;
+use crate::sqp::{Expert, Problem, SolveStatus, WarmStart};
+
+/// Drives the robot with the expert: privileged obstacles (or the nearest lidar return) in,
+/// normalised action out, one warm start carried from step to step.
+pub struct MpcDriver {
+    expert: Expert,
+    warm: WarmStart,
+    obstacles: Vec<Obstacle>,
+    /// Solve times of every step, microseconds.
+    pub solve_us: Vec<u64>,
+    /// Steps whose solve failed (a safe fallback drove).
+    pub failures: u64,
+}
+
+/// The parameters with the scenario's arena, robot radius and actuator limits, so the OCP
+/// and the simulator agree on them.
+pub fn params_for(scenario: &Scenario, mut p: MpcParams) -> MpcParams {
+    let h = scenario.arena.half_size_m;
+    p.arena_x_m = [-h, h];
+    p.arena_y_m = [-h, h];
+    p.robot_radius_m = scenario.robot.radius_m;
+    p.v_max_mps = scenario.robot.max_linear_mps;
+    p.w_max_radps = scenario.robot.max_angular_radps;
+    p
+}
+
+impl MpcDriver {
+    pub fn new(params: MpcParams) -> Result<Self, String> {
+        Ok(Self {
+            expert: Expert::new(params)?,
+            warm: WarmStart::default(),
+            obstacles: Vec::new(),
+            solve_us: Vec::new(),
+            failures: 0,
+        })
+    }
+}
+
+impl Controller for MpcDriver {
+    fn act(&mut self, _obs: &Observation, view: &EnvView<'_>) -> [f32; 2] {
+        let p = self.expert.params().clone();
+        let pose = view.pose();
+        let x0 = [pose.x_m, pose.y_m, pose.theta_rad];
+        let (gx, gy) = view.goal();
+        let goal = [gx, gy];
+        self.obstacles.clear();
+        match p.sensing {
+            Sensing::Obstacles => self
+                .obstacles
+                .extend(view.expert_obstacles().iter().map(|o| Obstacle {
+                    x: o.x_m,
+                    y: o.y_m,
+                    r: o.radius_m,
+                    vx: o.vx_mps,
+                    vy: o.vy_mps,
+                })),
+            Sensing::NearestReturn => {
+                if let Some((x, y)) = view.nearest_return_world() {
+                    self.obstacles
+                        .push(Obstacle::fixed(x, y, p.lidar_point_radius_m));
+                }
+            }
+        }
+        let guess = self.warm.guess(x0, goal, &p);
+        let pb = Problem {
+            x0,
+            goal,
+            obstacles: &self.obstacles,
+            policy_action: None,
+        };
+        let sol = self.expert.solve(&pb, guess);
+        self.warm.update(&sol, goal);
+        self.solve_us.push(sol.solve_us);
+        if sol.status == SolveStatus::Failed {
+            self.failures += 1;
+        }
+        let n = |v: f64, m: f64| ((v / m) as f32).clamp(-1.0, 1.0);
+        [
+            n(sol.action[0], p.v_max_mps),
+            n(sol.action[1], p.w_max_radps),
+        ]
+    }
+
+    fn reset(&mut self) {
+        self.warm.reset();
+    }
+}
+
+/// Percentile (0..=100) of a sample, nearest rank.
+pub fn percentile(sorted: &[u64], q: f64) -> u64 {
+    if sorted.is_empty() {
+        return 0;
+    }
+    let i = ((q / 100.0) * (sorted.len() - 1) as f64).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// Runs the evaluation protocol; returns the report and the driver (for its timing).
+pub fn evaluate_mpc(
+    scenario: &Scenario,
+    seed: u64,
+    params: MpcParams,
+) -> Result<(EvalReport, MpcDriver), String> {
+    let mut driver = MpcDriver::new(params_for(scenario, params))?;
+    let report = evaluate_with(scenario, seed, &mut driver);
+    Ok((report, driver))
+}
