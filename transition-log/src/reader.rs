@@ -219,6 +219,10 @@ impl TranscriptReader {
             let event = match self.linear.next_event() {
                 None => {
                     self.done = true;
+                    if !self.complete {
+                        // Cut exactly at a record boundary: nothing unreadable, but no footer.
+                        self.mark_truncated("the file ends without summary and footer");
+                    }
                     return Ok(Step::End);
                 }
                 Some(Err(e)) => return self.stop_on(e),
@@ -262,14 +266,17 @@ impl TranscriptReader {
                 detail: e.to_string(),
             });
         }
+        self.mark_truncated(&e.to_string());
+        Ok(Step::End)
+    }
+
+    fn mark_truncated(&mut self, detail: &str) {
         tracing::warn!(
             path = %self.path.display(),
-            recovered = self.report.messages + self.pending.is_some() as u64,
-            "recording was not finished (crash?): read up to its last complete chunk ({e})"
+            "recording was not finished (crash?): reading up to its last complete chunk ({detail})"
         );
         self.report.recovered_from_truncated = true;
-        self.report.truncation_detail = Some(e.to_string());
-        Ok(Step::End)
+        self.report.truncation_detail = Some(detail.to_string());
     }
 }
 
@@ -341,6 +348,14 @@ fn interpret(
                 });
             }
         },
+        // Opcodes below 0x80 are reserved by the MCAP spec; the crate knows all it defines.
+        // One here is a damaged record header (a whole chunk would otherwise vanish quietly).
+        Record::Unknown { opcode, .. } if opcode < 0x80 => {
+            return Err(ReadError::Corrupt {
+                path: path.to_path_buf(),
+                detail: format!("record with reserved opcode {opcode:#04x}"),
+            });
+        }
         Record::Metadata(m) if m.name == METADATA_NAME && metadata_map.is_none() => {
             match RunMetadata::from_map(&m.metadata) {
                 Ok(meta) => *metadata = Some(meta),
