@@ -1,0 +1,202 @@
+//! The evaluation protocol (DESIGN.md §3): a fixed, seeded sequence of goals; the
+//! controller drives; each goal ends as a success (reached within the step budget), a
+//! collision (the robot is then put back at the start pose) or a timeout (the robot stays
+//! where it is). The next goal follows either way.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::sim::{Env, EnvView, sample_free_point};
+use super::trace::EpisodeTrace;
+use super::{Observation, Scenario};
+
+/// RNG stream of the evaluation goal sequence (distinct from the env's own streams).
+const EVAL_GOAL_STREAM: u64 = 3;
+
+/// Something that drives the robot: the learned policy, the NMPC expert, a heuristic.
+pub trait Controller {
+    /// The normalised action for this observation; `view` gives privileged state.
+    fn act(&mut self, obs: &Observation, view: &EnvView<'_>) -> [f32; 2];
+    /// Called at the start of every goal and after every respawn (e.g. to drop an MPC's
+    /// warm start).
+    fn reset(&mut self) {}
+}
+
+/// Adapts an observation-only closure (a policy) to [`Controller`].
+struct FnController<F>(F);
+
+impl<F: FnMut(&Observation) -> [f32; 2]> Controller for FnController<F> {
+    fn act(&mut self, obs: &Observation, _view: &EnvView<'_>) -> [f32; 2] {
+        (self.0)(obs)
+    }
+}
+
+/// How one goal ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Outcome {
+    Success,
+    Collision,
+    Timeout,
+}
+
+/// One goal of the sequence.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GoalOutcome {
+    pub goal: (f64, f64),
+    pub outcome: Outcome,
+    /// Steps driven for this goal.
+    pub steps: u32,
+}
+
+/// Rates over the sequence, and every goal's outcome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub scenario_name: String,
+    pub seed: u64,
+    pub success_rate: f64,
+    pub collision_rate: f64,
+    pub timeout_rate: f64,
+    pub goals: Vec<GoalOutcome>,
+}
+
+impl std::fmt::Display for EvalReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} (seed {}, {} goals): success {:.1} % / collision {:.1} % / timeout {:.1} %",
+            self.scenario_name,
+            self.seed,
+            self.goals.len(),
+            100.0 * self.success_rate,
+            100.0 * self.collision_rate,
+            100.0 * self.timeout_rate
+        )
+    }
+}
+
+/// The fixed goal sequence for (scenario, seed): uniform in the free space of the walls
+/// and the static obstacles (moving ones pass), each goal at least
+/// `task.goal_min_robot_distance_m` from the previous one and from the start pose.
+pub fn eval_goals(scenario: &Scenario, seed: u64) -> Vec<(f64, f64)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(EVAL_GOAL_STREAM);
+    let statics: Vec<_> = scenario
+        .obstacle_models()
+        .iter()
+        .filter(|m| !m.is_moving())
+        .map(|m| m.state_at(0.0))
+        .collect();
+    let start = (scenario.robot.start.x_m, scenario.robot.start.y_m);
+    let mut goals = Vec::with_capacity(scenario.eval.goals as usize);
+    let mut prev = start;
+    for _ in 0..scenario.eval.goals {
+        let g = sample_free_point(
+            &mut rng,
+            scenario.arena.half_size_m,
+            &statics,
+            scenario.task.goal_clearance_m,
+            &[prev, start],
+            scenario.task.goal_min_robot_distance_m,
+        );
+        goals.push(g);
+        prev = g;
+    }
+    goals
+}
+
+/// Evaluates an observation-only policy (e.g. the learned policy's mean action).
+pub fn evaluate(
+    scenario: &Scenario,
+    seed: u64,
+    policy: &mut impl FnMut(&Observation) -> [f32; 2],
+) -> EvalReport {
+    evaluate_with(scenario, seed, &mut FnController(policy))
+}
+
+/// Evaluates a controller that may use privileged state.
+pub fn evaluate_with(
+    scenario: &Scenario,
+    seed: u64,
+    controller: &mut impl Controller,
+) -> EvalReport {
+    run(scenario, seed, controller, None)
+}
+
+/// Like [`evaluate_with`], also recording the whole run (for pictures).
+pub fn evaluate_recorded(
+    scenario: &Scenario,
+    seed: u64,
+    controller: &mut impl Controller,
+) -> (EvalReport, EpisodeTrace) {
+    let mut env = Env::new(scenario, seed);
+    env.eval_mode = true;
+    let mut trace = EpisodeTrace::begin(&env);
+    trace.goals.clear();
+    let report = run_on(&mut env, scenario, seed, controller, Some(&mut trace));
+    (report, trace)
+}
+
+fn run(
+    scenario: &Scenario,
+    seed: u64,
+    controller: &mut impl Controller,
+    trace: Option<&mut EpisodeTrace>,
+) -> EvalReport {
+    let mut env = Env::new(scenario, seed);
+    env.eval_mode = true;
+    run_on(&mut env, scenario, seed, controller, trace)
+}
+
+fn run_on(
+    env: &mut Env,
+    scenario: &Scenario,
+    seed: u64,
+    controller: &mut impl Controller,
+    mut trace: Option<&mut EpisodeTrace>,
+) -> EvalReport {
+    let start = scenario.robot.start;
+    env.set_pose(start);
+    let mut goals = Vec::new();
+    for goal in eval_goals(scenario, seed) {
+        let mut obs = env.set_goal(goal.0, goal.1);
+        controller.reset();
+        let mut outcome = Outcome::Timeout;
+        let mut steps = 0;
+        while steps < scenario.eval.max_steps_per_goal {
+            let from = env.pose();
+            let action = controller.act(&obs, &EnvView::new(env));
+            let out = env.step(action);
+            steps += 1;
+            if let Some(t) = trace.as_deref_mut() {
+                t.record(from, goal, action, &out, env);
+            }
+            obs = out.obs;
+            if out.collided {
+                outcome = Outcome::Collision;
+                env.set_pose(start);
+                break;
+            }
+            if out.goal_reached {
+                outcome = Outcome::Success;
+                break;
+            }
+        }
+        tracing::debug!(?goal, ?outcome, steps, "evaluation goal done");
+        goals.push(GoalOutcome {
+            goal,
+            outcome,
+            steps,
+        });
+    }
+    let n = goals.len().max(1) as f64;
+    let rate = |o: Outcome| goals.iter().filter(|g| g.outcome == o).count() as f64 / n;
+    EvalReport {
+        scenario_name: scenario.name.clone(),
+        seed,
+        success_rate: rate(Outcome::Success),
+        collision_rate: rate(Outcome::Collision),
+        timeout_rate: rate(Outcome::Timeout),
+        goals,
+    }
+}

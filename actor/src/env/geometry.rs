@@ -1,0 +1,349 @@
+//! Exact planar geometry of the obstacles: where a (possibly moving) obstacle is at time t,
+//! how fast it moves there, and the signed distance from a point to it.
+//!
+//! Everything is a closed-form function of the scenario and the world clock, so the
+//! simulator, the validator, the expert view and the renderer agree without sharing state,
+//! and the tests can check them against hand-computed values.
+
+use super::scenario::{MotionSpec, ObstacleSpec};
+
+/// The shape of an obstacle in its own frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shape {
+    /// A disc (cylinder) of the given radius.
+    Circle { radius_m: f64 },
+    /// A rectangle with these half extents along its local x and y axes.
+    Rect { half_x_m: f64, half_y_m: f64 },
+}
+
+impl Shape {
+    /// Radius of the smallest disc about the centre that contains the shape.
+    pub fn bounding_radius_m(&self) -> f64 {
+        match *self {
+            Shape::Circle { radius_m } => radius_m,
+            Shape::Rect { half_x_m, half_y_m } => half_x_m.hypot(half_y_m),
+        }
+    }
+}
+
+/// An obstacle's pose and velocity at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObstacleState {
+    pub shape: Shape,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub angle_rad: f64,
+    pub vx_mps: f64,
+    pub vy_mps: f64,
+    /// Angular velocity of the body (non-zero for rotating obstacles, whose orientation
+    /// turns with them like a rigid arm about the pivot).
+    pub omega_radps: f64,
+}
+
+impl ObstacleState {
+    /// Signed distance from point (px, py) to the obstacle's boundary: positive outside,
+    /// zero on it, negative inside. A disc of radius r centred at p overlaps the obstacle
+    /// exactly when this is <= r, which is the collision rule.
+    pub fn signed_distance_m(&self, px: f64, py: f64) -> f64 {
+        let dx = px - self.x_m;
+        let dy = py - self.y_m;
+        match self.shape {
+            Shape::Circle { radius_m } => dx.hypot(dy) - radius_m,
+            Shape::Rect { half_x_m, half_y_m } => {
+                let (s, c) = self.angle_rad.sin_cos();
+                // Point in the box frame (rotate by -angle).
+                let lx = c * dx + s * dy;
+                let ly = -s * dx + c * dy;
+                let qx = lx.abs() - half_x_m;
+                let qy = ly.abs() - half_y_m;
+                let outside = qx.max(0.0).hypot(qy.max(0.0));
+                let inside = qx.max(qy).min(0.0);
+                outside + inside
+            }
+        }
+    }
+
+    /// Velocity of the material point of the obstacle at (px, py) (rigid-body motion).
+    pub fn point_velocity_mps(&self, px: f64, py: f64) -> (f64, f64) {
+        (
+            self.vx_mps - self.omega_radps * (py - self.y_m),
+            self.vy_mps + self.omega_radps * (px - self.x_m),
+        )
+    }
+
+    /// Corners of a rectangle (counter-clockwise), or None for a disc.
+    pub fn corners(&self) -> Option<[(f64, f64); 4]> {
+        match self.shape {
+            Shape::Circle { .. } => None,
+            Shape::Rect { half_x_m, half_y_m } => {
+                let (s, c) = self.angle_rad.sin_cos();
+                let local = [
+                    (-half_x_m, -half_y_m),
+                    (half_x_m, -half_y_m),
+                    (half_x_m, half_y_m),
+                    (-half_x_m, half_y_m),
+                ];
+                Some(local.map(|(lx, ly)| (self.x_m + c * lx - s * ly, self.y_m + s * lx + c * ly)))
+            }
+        }
+    }
+}
+
+/// An obstacle as the scenario describes it: shape, initial pose and motion law.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obstacle {
+    pub shape: Shape,
+    pub x0_m: f64,
+    pub y0_m: f64,
+    pub angle0_rad: f64,
+    pub motion: Motion,
+}
+
+/// Motion law of an obstacle (see the scenario format in the crate README).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Motion {
+    Static,
+    /// Rigid rotation about a pivot at a constant angular speed (positive counter-clockwise).
+    Rotate {
+        pivot_x_m: f64,
+        pivot_y_m: f64,
+        omega_radps: f64,
+    },
+    /// Back and forth between the initial centre and (to_x, to_y) at a constant speed,
+    /// `phase_s` seconds into the cycle at t = 0.
+    Shuttle {
+        to_x_m: f64,
+        to_y_m: f64,
+        speed_mps: f64,
+        phase_s: f64,
+    },
+}
+
+impl Obstacle {
+    /// Converts a validated spec (exactly one shape present) into the model.
+    pub(crate) fn from_spec(spec: &ObstacleSpec) -> Option<Obstacle> {
+        let (shape, [x, y], angle) = match (&spec.circle, &spec.rect) {
+            (Some(c), None) => (
+                Shape::Circle {
+                    radius_m: c.radius_m,
+                },
+                c.center_m,
+                0.0,
+            ),
+            (None, Some(b)) => (
+                Shape::Rect {
+                    half_x_m: b.half_extents_m[0],
+                    half_y_m: b.half_extents_m[1],
+                },
+                b.center_m,
+                b.angle_rad,
+            ),
+            _ => return None,
+        };
+        let motion = match spec.motion {
+            MotionSpec::Static => Motion::Static,
+            MotionSpec::Rotate {
+                pivot_m,
+                angular_speed_radps,
+            } => Motion::Rotate {
+                pivot_x_m: pivot_m[0],
+                pivot_y_m: pivot_m[1],
+                omega_radps: angular_speed_radps,
+            },
+            MotionSpec::Shuttle {
+                to_m,
+                speed_mps,
+                phase_s,
+            } => Motion::Shuttle {
+                to_x_m: to_m[0],
+                to_y_m: to_m[1],
+                speed_mps,
+                phase_s,
+            },
+        };
+        Some(Obstacle {
+            shape,
+            x0_m: x,
+            y0_m: y,
+            angle0_rad: angle,
+            motion,
+        })
+    }
+
+    /// Whether the obstacle ever moves.
+    pub fn is_moving(&self) -> bool {
+        match self.motion {
+            Motion::Static => false,
+            Motion::Rotate { omega_radps, .. } => omega_radps != 0.0,
+            Motion::Shuttle {
+                to_x_m,
+                to_y_m,
+                speed_mps,
+                ..
+            } => speed_mps > 0.0 && (to_x_m != self.x0_m || to_y_m != self.y0_m),
+        }
+    }
+
+    /// Pose and velocity at world time `t_s`.
+    pub fn state_at(&self, t_s: f64) -> ObstacleState {
+        let mut st = ObstacleState {
+            shape: self.shape,
+            x_m: self.x0_m,
+            y_m: self.y0_m,
+            angle_rad: self.angle0_rad,
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+            omega_radps: 0.0,
+        };
+        match self.motion {
+            Motion::Static => {}
+            Motion::Rotate {
+                pivot_x_m,
+                pivot_y_m,
+                omega_radps,
+            } => {
+                let (s, c) = (omega_radps * t_s).sin_cos();
+                let rx = self.x0_m - pivot_x_m;
+                let ry = self.y0_m - pivot_y_m;
+                let (qx, qy) = (c * rx - s * ry, s * rx + c * ry);
+                st.x_m = pivot_x_m + qx;
+                st.y_m = pivot_y_m + qy;
+                st.angle_rad = self.angle0_rad + omega_radps * t_s;
+                st.vx_mps = -omega_radps * qy;
+                st.vy_mps = omega_radps * qx;
+                st.omega_radps = omega_radps;
+            }
+            Motion::Shuttle { .. } if !self.is_moving() => {}
+            Motion::Shuttle {
+                to_x_m,
+                to_y_m,
+                speed_mps,
+                phase_s,
+            } => {
+                let (dx, dy) = (to_x_m - self.x0_m, to_y_m - self.y0_m);
+                let len = dx.hypot(dy);
+                let (ux, uy) = (dx / len, dy / len);
+                let period = 2.0 * len / speed_mps;
+                let s = (t_s + phase_s).rem_euclid(period) * speed_mps;
+                let (along, sign) = if s <= len {
+                    (s, 1.0)
+                } else {
+                    (2.0 * len - s, -1.0)
+                };
+                st.x_m = self.x0_m + ux * along;
+                st.y_m = self.y0_m + uy * along;
+                st.vx_mps = sign * ux * speed_mps;
+                st.vy_mps = sign * uy * speed_mps;
+            }
+        }
+        st
+    }
+
+    /// A lower bound on the distance from (px, py) to the obstacle over all time (exact for
+    /// discs). Used to check that the start pose is clear of every obstacle's swept region,
+    /// so respawning the robot there is safe at any world time.
+    pub fn swept_clearance_m(&self, px: f64, py: f64) -> f64 {
+        let rb = self.shape.bounding_radius_m();
+        match self.motion {
+            _ if !self.is_moving() => self.state_at(0.0).signed_distance_m(px, py),
+            Motion::Rotate {
+                pivot_x_m,
+                pivot_y_m,
+                ..
+            } => {
+                let rho = (self.x0_m - pivot_x_m).hypot(self.y0_m - pivot_y_m);
+                let d = (px - pivot_x_m).hypot(py - pivot_y_m);
+                (d - rho).abs() - rb
+            }
+            Motion::Shuttle { to_x_m, to_y_m, .. } => {
+                point_segment_distance_m(px, py, (self.x0_m, self.y0_m), (to_x_m, to_y_m)) - rb
+            }
+            Motion::Static => unreachable!("handled by the first arm"),
+        }
+    }
+
+    /// Axis-aligned bounds of everything the obstacle ever covers, (min_x, min_y, max_x, max_y).
+    pub fn swept_bounds_m(&self) -> (f64, f64, f64, f64) {
+        let rb = self.shape.bounding_radius_m();
+        match self.motion {
+            _ if !self.is_moving() => state_bounds(&self.state_at(0.0)),
+            Motion::Rotate {
+                pivot_x_m,
+                pivot_y_m,
+                ..
+            } => {
+                let reach = (self.x0_m - pivot_x_m).hypot(self.y0_m - pivot_y_m) + rb;
+                (
+                    pivot_x_m - reach,
+                    pivot_y_m - reach,
+                    pivot_x_m + reach,
+                    pivot_y_m + reach,
+                )
+            }
+            Motion::Shuttle { to_x_m, to_y_m, .. } => {
+                // The orientation is fixed, so the union of the two end poses' bounds
+                // contains the whole (convex) sweep.
+                let a = state_bounds(&self.state_at(0.0));
+                let mut end = self.state_at(0.0);
+                end.x_m = to_x_m;
+                end.y_m = to_y_m;
+                let b = state_bounds(&end);
+                (a.0.min(b.0), a.1.min(b.1), a.2.max(b.2), a.3.max(b.3))
+            }
+            Motion::Static => unreachable!("handled by the first arm"),
+        }
+    }
+}
+
+fn state_bounds(st: &ObstacleState) -> (f64, f64, f64, f64) {
+    match (st.shape, st.corners()) {
+        (Shape::Circle { radius_m }, _) => (
+            st.x_m - radius_m,
+            st.y_m - radius_m,
+            st.x_m + radius_m,
+            st.y_m + radius_m,
+        ),
+        (_, Some(cs)) => cs.iter().fold(
+            (
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ),
+            |b, &(x, y)| (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y)),
+        ),
+        (Shape::Rect { .. }, None) => unreachable!("a rectangle always has corners"),
+    }
+}
+
+/// Euclidean distance from a point to a segment.
+pub fn point_segment_distance_m(px: f64, py: f64, a: (f64, f64), b: (f64, f64)) -> f64 {
+    let (abx, aby) = (b.0 - a.0, b.1 - a.1);
+    let len2 = abx * abx + aby * aby;
+    let t = if len2 > 0.0 {
+        (((px - a.0) * abx + (py - a.1) * aby) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (px - a.0 - t * abx).hypot(py - a.1 - t * aby)
+}
+
+/// Wraps an angle to (-pi, pi].
+pub fn wrap_angle_rad(a: f64) -> f64 {
+    let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if w <= -std::f64::consts::PI {
+        w + std::f64::consts::TAU
+    } else {
+        w
+    }
+}
+
+/// Distance from (x, y) to the nearest of the arena's walls and the given obstacles
+/// (negative inside an obstacle or outside the arena).
+pub fn clearance_m(half_size_m: f64, obstacles: &[ObstacleState], x: f64, y: f64) -> f64 {
+    let wall = (half_size_m - x.abs()).min(half_size_m - y.abs());
+    obstacles
+        .iter()
+        .map(|o| o.signed_distance_m(x, y))
+        .fold(wall, f64::min)
+}

@@ -1,0 +1,273 @@
+//! Bird's-eye PNG of an episode, in the style of the paper's Fig. 3: arena, obstacles
+//! (moving ones drawn at a few instants, older ones fainter), goals, the path coloured by
+//! forward / backward motion, heading arrows and step numbers.
+//!
+//! Text uses a built-in 3x5 pixel font (see `font.rs`) so that no system font libraries
+//! (fontconfig, freetype) are needed: the crate builds on a fresh machine with cargo alone.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use super::font::draw_text;
+use super::geometry::{ObstacleState, Shape};
+use super::scenario::Scenario;
+use super::trace::EpisodeTrace;
+
+/// Why a picture could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot render `{path}`: {reason}")]
+pub struct RenderError {
+    pub path: String,
+    pub reason: String,
+}
+
+const SIZE_PX: u32 = 640;
+const MARGIN_PX: f64 = 28.0;
+const FORWARD: RGBColor = RGBColor(25, 90, 210);
+const BACKWARD: RGBColor = RGBColor(225, 70, 20);
+const STATIC_OBS: RGBColor = RGBColor(95, 95, 105);
+const MOVING_OBS: RGBColor = RGBColor(130, 60, 170);
+const GOAL: RGBColor = RGBColor(20, 150, 60);
+/// Instants at which moving obstacles are drawn.
+const MOVING_SNAPSHOTS: usize = 4;
+
+/// World-to-pixel mapping (y up in the world, down in the image).
+struct View {
+    h_m: f64,
+    px_per_m: f64,
+}
+
+impl View {
+    fn p(&self, x: f64, y: f64) -> (i32, i32) {
+        (
+            (MARGIN_PX + (x + self.h_m) * self.px_per_m).round() as i32,
+            (MARGIN_PX + (self.h_m - y) * self.px_per_m).round() as i32,
+        )
+    }
+    fn len(&self, m: f64) -> i32 {
+        (m * self.px_per_m).round().max(1.0) as i32
+    }
+}
+
+/// Renders `trace` (recorded in `scenario`) to a PNG at `path`.
+pub fn render_episode(
+    trace: &EpisodeTrace,
+    scenario: &Scenario,
+    path: impl AsRef<Path>,
+) -> Result<(), RenderError> {
+    let path = path.as_ref();
+    let err = |e: &dyn std::fmt::Display| RenderError {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, (SIZE_PX, SIZE_PX)).into_drawing_area();
+    draw(&root, trace, scenario).map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+type DrawResult<'a> =
+    Result<(), DrawingAreaErrorKind<<BitMapBackend<'a> as DrawingBackend>::ErrorType>>;
+
+fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'a> {
+    let half = s.arena.half_size_m;
+    let wall = s.arena.wall_thickness_m;
+    let h_m = half + wall;
+    let v = View {
+        h_m,
+        px_per_m: (SIZE_PX as f64 - 2.0 * MARGIN_PX) / (2.0 * h_m),
+    };
+    root.fill(&WHITE)?;
+    root.draw(&Rectangle::new(
+        [v.p(-h_m, h_m), v.p(h_m, -h_m)],
+        RGBColor(60, 60, 60).filled(),
+    ))?;
+    root.draw(&Rectangle::new(
+        [v.p(-half, half), v.p(half, -half)],
+        RGBColor(248, 248, 244).filled(),
+    ))?;
+    // 1 m grid for scale.
+    let grid = RGBColor(225, 225, 220);
+    let mut g = (-half).ceil();
+    while g <= half {
+        root.draw(&PathElement::new(vec![v.p(g, -half), v.p(g, half)], grid))?;
+        root.draw(&PathElement::new(vec![v.p(-half, g), v.p(half, g)], grid))?;
+        g += 1.0;
+    }
+
+    // Obstacles: moving ones at a few instants over the episode, faint to strong.
+    let (t0, t1) = (trace.start_time_s, trace.end_time_s());
+    for m in s.obstacle_models() {
+        if m.is_moving() {
+            for k in 0..MOVING_SNAPSHOTS {
+                let f = k as f64 / (MOVING_SNAPSHOTS - 1) as f64;
+                let alpha = 0.15 + 0.55 * f;
+                draw_obstacle(
+                    root,
+                    &v,
+                    &m.state_at(t0 + f * (t1 - t0)),
+                    MOVING_OBS.mix(alpha).filled(),
+                )?;
+            }
+        } else {
+            draw_obstacle(root, &v, &m.state_at(t0), STATIC_OBS.filled())?;
+        }
+    }
+
+    // Goals: tolerance circles, filled once reached, numbered in order.
+    let reached: Vec<(f64, f64)> = trace
+        .steps
+        .iter()
+        .filter(|st| st.goal_reached)
+        .map(|st| st.goal)
+        .collect();
+    let tol = v.len(s.task.goal_tolerance_m);
+    for (i, g) in trace.goals.iter().enumerate() {
+        let c = v.p(g.0, g.1);
+        if reached.contains(g) {
+            root.draw(&Circle::new(c, tol, GOAL.mix(0.35).filled()))?;
+        }
+        root.draw(&Circle::new(c, tol, GOAL.stroke_width(2)))?;
+        root.draw(&Circle::new(c, 2, GOAL.filled()))?;
+        draw_text(
+            root,
+            &format!("G{}", i + 1),
+            (c.0 + tol + 2, c.1 - 6),
+            2,
+            &GOAL,
+        )?;
+    }
+
+    // Path segments coloured by the sign of the commanded linear speed.
+    for st in &trace.steps {
+        let col = if st.action[0] >= 0.0 {
+            FORWARD
+        } else {
+            BACKWARD
+        };
+        root.draw(&PathElement::new(
+            vec![v.p(st.from.x_m, st.from.y_m), v.p(st.pose.x_m, st.pose.y_m)],
+            col.stroke_width(2),
+        ))?;
+    }
+    let n = trace.steps.len().max(1);
+    let arrow_every = (n / 30).max(1);
+    let label_every = pick_label_step(n);
+    for (i, st) in trace.steps.iter().enumerate() {
+        let step = i + 1;
+        if step % arrow_every == 0 {
+            draw_arrow(
+                root,
+                &v,
+                st.pose.x_m,
+                st.pose.y_m,
+                st.pose.theta_rad,
+                s.robot.radius_m,
+            )?;
+        }
+        if step % label_every == 0 {
+            let c = v.p(st.pose.x_m, st.pose.y_m);
+            root.draw(&Circle::new(c, 3, BLACK.filled()))?;
+            draw_text(root, &step.to_string(), (c.0 + 5, c.1 + 4), 2, &BLACK)?;
+        }
+        if st.collided {
+            let c = v.p(st.pose.x_m, st.pose.y_m);
+            let r = v.len(s.robot.radius_m);
+            root.draw(&Circle::new(c, r, RED.stroke_width(2)))?;
+            root.draw(&PathElement::new(
+                vec![(c.0 - r, c.1 - r), (c.0 + r, c.1 + r)],
+                RED.stroke_width(2),
+            ))?;
+            root.draw(&PathElement::new(
+                vec![(c.0 - r, c.1 + r), (c.0 + r, c.1 - r)],
+                RED.stroke_width(2),
+            ))?;
+        }
+    }
+    // Start pose: the robot disk and its heading.
+    let sp = trace.start;
+    root.draw(&Circle::new(
+        v.p(sp.x_m, sp.y_m),
+        v.len(s.robot.radius_m),
+        BLACK.stroke_width(2),
+    ))?;
+    draw_arrow(
+        root,
+        &v,
+        sp.x_m,
+        sp.y_m,
+        sp.theta_rad,
+        s.robot.radius_m * 1.6,
+    )?;
+
+    // Title and legend along the top margin.
+    let goals_hit = reached.len();
+    let title = format!(
+        "{}  STEPS {}  GOALS {}/{}",
+        trace.scenario_name.to_uppercase(),
+        trace.steps.len(),
+        goals_hit,
+        trace.goals.len()
+    );
+    draw_text(root, &title, (MARGIN_PX as i32, 8), 3, &BLACK)?;
+    let lx = SIZE_PX as i32 - 190;
+    root.draw(&PathElement::new(
+        vec![(lx, 14), (lx + 22, 14)],
+        FORWARD.stroke_width(3),
+    ))?;
+    draw_text(root, "FWD", (lx + 26, 9), 2, &FORWARD)?;
+    root.draw(&PathElement::new(
+        vec![(lx + 62, 14), (lx + 84, 14)],
+        BACKWARD.stroke_width(3),
+    ))?;
+    draw_text(root, "BACK", (lx + 88, 9), 2, &BACKWARD)?;
+    Ok(())
+}
+
+/// Label spacing giving roughly ten step numbers, at a round number of steps.
+fn pick_label_step(n: usize) -> usize {
+    [5, 10, 20, 25, 50, 100, 200, 250, 500, 1000, 2000, 5000]
+        .into_iter()
+        .find(|k| n / k <= 12)
+        .unwrap_or(10_000)
+}
+
+fn draw_obstacle<'a>(
+    root: &Area<'a>,
+    v: &View,
+    st: &ObstacleState,
+    style: ShapeStyle,
+) -> DrawResult<'a> {
+    match (st.shape, st.corners()) {
+        (Shape::Circle { radius_m }, _) => {
+            root.draw(&Circle::new(v.p(st.x_m, st.y_m), v.len(radius_m), style))
+        }
+        (_, Some(cs)) => root.draw(&Polygon::new(
+            cs.iter().map(|&(x, y)| v.p(x, y)).collect::<Vec<_>>(),
+            style,
+        )),
+        (Shape::Rect { .. }, None) => Ok(()),
+    }
+}
+
+fn draw_arrow<'a>(
+    root: &Area<'a>,
+    v: &View,
+    x: f64,
+    y: f64,
+    th: f64,
+    len_m: f64,
+) -> DrawResult<'a> {
+    let tip = (x + len_m * th.cos(), y + len_m * th.sin());
+    let head = 0.4 * len_m;
+    let wing = |a: f64| (tip.0 - head * (th + a).cos(), tip.1 - head * (th + a).sin());
+    let style = BLACK.mix(0.8).stroke_width(1);
+    root.draw(&PathElement::new(vec![v.p(x, y), v.p(tip.0, tip.1)], style))?;
+    let (l, r) = (wing(0.5), wing(-0.5));
+    root.draw(&PathElement::new(
+        vec![v.p(l.0, l.1), v.p(tip.0, tip.1), v.p(r.0, r.1)],
+        style,
+    ))
+}

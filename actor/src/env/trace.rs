@@ -1,0 +1,102 @@
+//! Recording of driven episodes, for pictures and for inspecting an evaluation.
+
+use serde::{Deserialize, Serialize};
+
+use super::eval::Controller;
+use super::sim::{Env, EnvView};
+use super::{Pose, StepOutcome};
+
+/// One recorded step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TraceStep {
+    /// World time after the step.
+    pub time_s: f64,
+    /// Pose before the step (a respawn makes this differ from the previous step's `pose`).
+    pub from: Pose,
+    /// Pose after the step.
+    pub pose: Pose,
+    /// The normalised action applied.
+    pub action: [f32; 2],
+    /// Goal in force during the step.
+    pub goal: (f64, f64),
+    pub goal_reached: bool,
+    pub collided: bool,
+    pub stuck: bool,
+}
+
+/// A driven run: start, every step, and the goals in the order they were in force.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct EpisodeTrace {
+    pub scenario_name: String,
+    pub start_time_s: f64,
+    pub start: Pose,
+    pub steps: Vec<TraceStep>,
+    pub goals: Vec<(f64, f64)>,
+}
+
+impl EpisodeTrace {
+    /// Starts a trace from the env's current state.
+    pub fn begin(env: &Env) -> EpisodeTrace {
+        EpisodeTrace {
+            scenario_name: env.scenario().name.clone(),
+            start_time_s: env.time_s(),
+            start: env.pose(),
+            steps: Vec::new(),
+            goals: vec![env.goal()],
+        }
+    }
+
+    /// Appends a step: `from` and `goal` as they were before `env.step`, `env` after it.
+    pub fn record(
+        &mut self,
+        from: Pose,
+        goal: (f64, f64),
+        action: [f32; 2],
+        out: &StepOutcome,
+        env: &Env,
+    ) {
+        if self.goals.last() != Some(&goal) {
+            self.goals.push(goal);
+        }
+        self.steps.push(TraceStep {
+            time_s: env.time_s(),
+            from,
+            pose: env.pose(),
+            action,
+            goal,
+            goal_reached: out.goal_reached,
+            collided: out.collided,
+            stuck: out.stuck,
+        });
+        if self.goals.last() != Some(&env.goal()) {
+            self.goals.push(env.goal());
+        }
+    }
+
+    /// Drives one episode from the env's current state until it ends (terminal or
+    /// truncated) or `max_steps` pass, recording every step.
+    pub fn run(env: &mut Env, controller: &mut impl Controller, max_steps: usize) -> EpisodeTrace {
+        let mut trace = EpisodeTrace::begin(env);
+        controller.reset();
+        let mut obs = env.observation();
+        for _ in 0..max_steps {
+            let (from, goal) = (env.pose(), env.goal());
+            let action = controller.act(&obs, &EnvView::new(env));
+            let out = env.step(action);
+            trace.record(from, goal, action, &out, env);
+            obs = out.obs;
+            if out.goal_reached {
+                controller.reset();
+            }
+            if out.terminal || out.truncated {
+                break;
+            }
+        }
+        trace
+    }
+
+    /// Time at the end of the trace.
+    pub fn end_time_s(&self) -> f64 {
+        self.steps.last().map_or(self.start_time_s, |s| s.time_s)
+    }
+}

@@ -1,0 +1,265 @@
+//! Scenario validation: every problem is reported as one line naming the file, the field
+//! and what is wrong, so a user can fix a world file without reading code.
+
+use super::geometry::{Obstacle, clearance_m};
+use super::scenario::Scenario;
+
+/// Why a scenario could not be loaded.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{file}: cannot read the scenario file: {reason}")]
+    Io { file: String, reason: String },
+    #[error("{file}{}: {message}", line.map(|l| format!(":{l}")).unwrap_or_default())]
+    Parse {
+        file: String,
+        line: Option<usize>,
+        message: String,
+    },
+    #[error("{file}: field `{field}`: {problem}")]
+    Invalid {
+        file: String,
+        field: String,
+        problem: String,
+    },
+    #[error("unknown world `{name}`: not a built-in world ({builtins}) and no such file")]
+    UnknownWorld { name: String, builtins: String },
+}
+
+impl ScenarioError {
+    /// The offending field, for `Invalid` errors.
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            ScenarioError::Invalid { field, .. } => Some(field),
+            _ => None,
+        }
+    }
+}
+
+/// Grid spacing of the free-space check (fine enough to find any usable pocket).
+const FREE_SPACE_GRID_M: f64 = 0.02;
+
+pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
+    let err = |field: String, problem: String| ScenarioError::Invalid {
+        file: file.to_string(),
+        field,
+        problem,
+    };
+    // Strictly positive, finite numbers.
+    let positive: [(&str, f64); 9] = [
+        ("arena.half_size_m", s.arena.half_size_m),
+        ("arena.wall_thickness_m", s.arena.wall_thickness_m),
+        ("robot.radius_m", s.robot.radius_m),
+        ("robot.max_linear_mps", s.robot.max_linear_mps),
+        ("robot.max_angular_radps", s.robot.max_angular_radps),
+        ("robot.dt_s", s.robot.dt_s),
+        ("lidar.max_range_m", s.lidar.max_range_m),
+        ("task.goal_tolerance_m", s.task.goal_tolerance_m),
+        ("task.goal_distance_scale_m", s.task.goal_distance_scale_m),
+    ];
+    for (field, v) in positive {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(err(
+                field.into(),
+                format!("must be a finite number > 0 (got {v})"),
+            ));
+        }
+    }
+    let non_negative: [(&str, f64); 6] = [
+        ("task.goal_clearance_m", s.task.goal_clearance_m),
+        (
+            "task.goal_min_robot_distance_m",
+            s.task.goal_min_robot_distance_m,
+        ),
+        ("task.stuck_distance_m", s.task.stuck_distance_m),
+        ("task.stuck_angle_rad", s.task.stuck_angle_rad),
+        ("noise.lidar_sigma_m", s.noise.lidar_sigma_m),
+        ("noise.goal_distance_sigma_m", s.noise.goal_distance_sigma_m),
+    ];
+    for (field, v) in non_negative {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(err(
+                field.into(),
+                format!("must be a finite number >= 0 (got {v})"),
+            ));
+        }
+    }
+    for (field, v) in [
+        ("task.goal_reward", s.task.goal_reward),
+        ("task.failure_reward", s.task.failure_reward),
+    ] {
+        if !v.is_finite() {
+            return Err(err(field.into(), format!("must be finite (got {v})")));
+        }
+    }
+    let counts = [
+        ("task.max_episode_steps", s.task.max_episode_steps),
+        ("task.stuck_steps", s.task.stuck_steps),
+        ("eval.goals", s.eval.goals),
+        ("eval.max_steps_per_goal", s.eval.max_steps_per_goal),
+    ];
+    for (field, v) in counts {
+        if v == 0 {
+            return Err(err(field.into(), "must be at least 1".into()));
+        }
+    }
+    let half = s.arena.half_size_m;
+    if s.robot.radius_m >= half {
+        return Err(err(
+            "robot.radius_m".into(),
+            format!(
+                "{} m does not fit in an arena of half size {half} m",
+                s.robot.radius_m
+            ),
+        ));
+    }
+
+    let mut models = Vec::with_capacity(s.obstacles.len());
+    for (i, o) in s.obstacles.iter().enumerate() {
+        let at = |f: &str| format!("obstacles[{i}].{f}");
+        let (pre, center) = match (&o.circle, &o.rect) {
+            (Some(c), None) => {
+                if !(c.radius_m.is_finite() && c.radius_m > 0.0) {
+                    return Err(err(
+                        at("circle.radius_m"),
+                        format!("must be a finite number > 0 (got {})", c.radius_m),
+                    ));
+                }
+                ("circle", c.center_m)
+            }
+            (None, Some(b)) => {
+                for (k, h) in b.half_extents_m.iter().enumerate() {
+                    if !(h.is_finite() && *h > 0.0) {
+                        return Err(err(
+                            at(&format!("box.half_extents_m[{k}]")),
+                            format!("must be a finite number > 0 (got {h})"),
+                        ));
+                    }
+                }
+                if !b.angle_rad.is_finite() {
+                    return Err(err(at("box.angle_rad"), "must be finite".into()));
+                }
+                ("box", b.center_m)
+            }
+            (Some(_), Some(_)) => {
+                return Err(err(
+                    format!("obstacles[{i}]"),
+                    "has both `circle` and `box`: give exactly one".into(),
+                ));
+            }
+            (None, None) => {
+                return Err(err(
+                    format!("obstacles[{i}]"),
+                    "has no shape: give `circle = {..}` or `box = {..}`".into(),
+                ));
+            }
+        };
+        if !(center[0].is_finite() && center[1].is_finite()) {
+            return Err(err(at(&format!("{pre}.center_m")), "must be finite".into()));
+        }
+        match o.motion {
+            super::scenario::MotionSpec::Static => {}
+            super::scenario::MotionSpec::Rotate {
+                pivot_m,
+                angular_speed_radps,
+            } => {
+                if !(pivot_m.iter().all(|v| v.is_finite()) && angular_speed_radps.is_finite()) {
+                    return Err(err(
+                        at("motion.rotate"),
+                        "pivot_m and angular_speed_radps must be finite".into(),
+                    ));
+                }
+            }
+            super::scenario::MotionSpec::Shuttle {
+                to_m,
+                speed_mps,
+                phase_s,
+            } => {
+                if !(to_m.iter().all(|v| v.is_finite()) && phase_s.is_finite()) {
+                    return Err(err(
+                        at("motion.shuttle"),
+                        "to_m and phase_s must be finite".into(),
+                    ));
+                }
+                if !(speed_mps.is_finite() && speed_mps >= 0.0) {
+                    return Err(err(
+                        at("motion.shuttle.speed_mps"),
+                        format!("must be a finite number >= 0 (got {speed_mps})"),
+                    ));
+                }
+            }
+        }
+        let model = Obstacle::from_spec(o).expect("exactly one shape was checked above");
+        let (x0, y0, x1, y1) = model.swept_bounds_m();
+        // Small tolerance so an obstacle placed flush against a wall is accepted.
+        let tol = 1e-9;
+        if x0 < -half - tol || y0 < -half - tol || x1 > half + tol || y1 > half + tol {
+            let when = if model.is_moving() {
+                " somewhere along its motion"
+            } else {
+                ""
+            };
+            return Err(err(
+                at(&format!("{pre}.center_m")),
+                format!(
+                    "obstacle lies outside the arena{when}: it spans x [{x0:.3}, {x1:.3}], y [{y0:.3}, {y1:.3}] but the arena is [-{half}, {half}]^2"
+                ),
+            ));
+        }
+        models.push(model);
+    }
+
+    let st = s.robot.start;
+    if !(st.x_m.is_finite() && st.y_m.is_finite() && st.theta_rad.is_finite()) {
+        return Err(err("robot.start".into(), "must be finite".into()));
+    }
+    let r = s.robot.radius_m;
+    if st.x_m.abs() + r > half || st.y_m.abs() + r > half {
+        return Err(err(
+            "robot.start".into(),
+            format!(
+                "the robot disk (radius {r} m) at ({}, {}) crosses the arena wall",
+                st.x_m, st.y_m
+            ),
+        ));
+    }
+    for (i, m) in models.iter().enumerate() {
+        let c = m.swept_clearance_m(st.x_m, st.y_m);
+        if c <= r {
+            let how = if m.is_moving() {
+                "the region swept by the moving obstacles"
+            } else {
+                "obstacles"
+            };
+            return Err(err(
+                "robot.start".into(),
+                format!(
+                    "start pose ({}, {}) is inside {how}[{i}] (clearance {c:.3} m, robot radius {r} m)",
+                    st.x_m, st.y_m
+                ),
+            ));
+        }
+    }
+
+    // Free space for goals: some grid point must keep the goal clearance from the walls and
+    // the obstacles (at t = 0; moving ones move away, static ones never do).
+    let states: Vec<_> = models.iter().map(|m| m.state_at(0.0)).collect();
+    let need = s.task.goal_clearance_m;
+    let n = (2.0 * half / FREE_SPACE_GRID_M).ceil() as usize;
+    let free = (0..=n).any(|ix| {
+        let x = -half + ix as f64 * FREE_SPACE_GRID_M;
+        (0..=n).any(|iy| {
+            let y = -half + iy as f64 * FREE_SPACE_GRID_M;
+            clearance_m(half, &states, x, y) >= need
+        })
+    });
+    if !free {
+        return Err(err(
+            "obstacles".into(),
+            format!(
+                "no free space left for goals: no point keeps task.goal_clearance_m = {} m from the walls and obstacles",
+                s.task.goal_clearance_m
+            ),
+        ));
+    }
+    Ok(())
+}
