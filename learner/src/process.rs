@@ -15,6 +15,7 @@ use shm_types::{ControlCommand, RunNamespace, TRANSITION_BUFFER};
 
 use crate::broadcast::{StatusPublisher, WeightsBroadcaster};
 use crate::checkpoint;
+use crate::rate_limit::fair_share;
 use crate::trainer::Trainer;
 
 /// Longest stretch of updates between two looks at the events.
@@ -47,8 +48,8 @@ pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::R
     std::fs::create_dir_all(run_dir)
         .map_err(|e| anyhow::anyhow!("cannot create run dir {}: {e}", run_dir.display()))?;
     let node = ns.node("learner")?;
-    let transitions = ns
-        .transitions(&node)?
+    let transitions_service = ns.transitions(&node)?;
+    let transitions = transitions_service
         .subscriber_builder()
         .buffer_size(TRANSITION_BUFFER)
         .create()
@@ -90,8 +91,18 @@ pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::R
         "learner started"
     );
     broadcast(&mut trainer, &weights)?;
-    let mut last_status = publish_status(&mut trainer, &status, false)?;
-    let mut last_allowed = trainer.transitions_allowed();
+    // One actor's share of the headroom (see `rate_limit`).
+    let allowance = |trainer: &Trainer| {
+        let accepted = trainer.ingest.counters.accepted;
+        let shares = if accepted < trainer.cfg.learning_starts {
+            trainer.cfg.max_actors as usize
+        } else {
+            transitions_service.dynamic_config().number_of_publishers() + 1
+        };
+        fair_share(trainer.transitions_allowed(), accepted, shares)
+    };
+    let mut last_allowed = allowance(&trainer);
+    let mut last_status = publish_status(&mut trainer, &status, last_allowed, false)?;
     let mut last_control_seq = None;
 
     let reason = loop {
@@ -155,9 +166,9 @@ pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::R
             save(&trainer, run_dir)?;
         }
 
-        let allowed = trainer.transitions_allowed();
+        let allowed = allowance(&trainer);
         if allowed != last_allowed || last_status.elapsed() >= STATUS_PERIOD {
-            last_status = publish_status(&mut trainer, &status, false)?;
+            last_status = publish_status(&mut trainer, &status, allowed, false)?;
             last_allowed = allowed;
         }
         if trainer.finished() {
@@ -168,7 +179,8 @@ pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::R
     tracing::info!(?reason, updates = trainer.updates, "learner stopping");
     broadcast(&mut trainer, &weights)?;
     let final_checkpoint = save(&trainer, run_dir)?;
-    publish_status(&mut trainer, &status, true)?;
+    let allowed = trainer.ingest.counters.accepted;
+    publish_status(&mut trainer, &status, allowed, true)?;
     let c = &trainer.ingest.counters;
     Ok(RunSummary {
         reason,
@@ -187,11 +199,14 @@ fn broadcast(trainer: &mut Trainer, weights: &WeightsBroadcaster) -> anyhow::Res
 fn publish_status(
     trainer: &mut Trainer,
     status: &StatusPublisher,
+    allowed: u64,
     finished: bool,
 ) -> anyhow::Result<Instant> {
     let rate = trainer.take_update_rate() as f32;
     let stats = trainer.agent.stats();
-    status.publish(&trainer.status(stats, rate, finished))?;
+    let mut s = trainer.status(stats, rate, finished);
+    s.transitions_allowed = allowed;
+    status.publish(&s)?;
     Ok(Instant::now())
 }
 

@@ -5,8 +5,14 @@
 //! - the actors publish only while `accepted + own_sends < allowed`, where the learner
 //!   publishes `allowed = learning_starts + ceil(updates / r) + lead` in its `LearnerStatus`.
 //!
-//! So the learner never runs ahead of the data, and the actors never run more than `lead`
-//! transitions (each) ahead of the learner. Neither side spins: the learner sleeps on the
+//! So the learner never runs ahead of the data. Each actor only knows its own sends, so with N
+//! actors a published headroom `allowed - accepted` could be used N times over (at start-up the
+//! headroom is `learning_starts + lead`). The learner therefore publishes one actor's fair
+//! share of the headroom ([`fair_share`]: `accepted + ceil(headroom / shares)`) and re-publishes
+//! whenever `accepted` or `updates` change, which keeps the whole fleet within about `lead` of
+//! the target. `shares` is the number of connected publishers + 1, because the status service
+//! keeps its last sample as history and an actor that joins gets a share computed before it
+//! was counted; during warm-up, when actors typically all join at once, it is `max_actors`. Neither side spins: the learner sleeps on the
 //! transitions event, the actors on the status event. The learner can always make progress
 //! because `lead >= ceil(1 / r)` (checked): the actors may always bring `accepted` to the next
 //! update's threshold.
@@ -57,9 +63,35 @@ impl RateLimiter {
     }
 }
 
+/// The `transitions_allowed` to publish so that `shares` actors, each spending the whole
+/// headroom it sees, together stay within `target`. Always leaves at least one transition of
+/// headroom while `target > accepted`, so the pipeline cannot stall.
+pub fn fair_share(target: u64, accepted: u64, shares: usize) -> u64 {
+    if target <= accepted {
+        return target;
+    }
+    let n = shares.max(1) as u64;
+    accepted + (target - accepted).div_ceil(n)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fair_share_splits_the_headroom() {
+        assert_eq!(fair_share(216, 0, 4), 54);
+        assert_eq!(fair_share(216, 0, 0), 216);
+        assert_eq!(fair_share(100, 97, 4), 98);
+        assert_eq!(fair_share(100, 120, 4), 100);
+        // Four actors each spending their share never pass the target.
+        let (mut accepted, target) = (10u64, 1_000u64);
+        while accepted < target {
+            let allowed = fair_share(target, accepted, 4);
+            accepted += 4 * (allowed - accepted);
+            assert!(accepted <= target + 3);
+        }
+    }
 
     #[test]
     fn learner_never_exceeds_the_ratio_and_actors_can_always_unblock_it() {

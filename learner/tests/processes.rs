@@ -33,7 +33,7 @@ fn spawn_learner(ns: &RunNamespace, run_dir: &Path, config: &Path, args: &[&str]
         .arg("--config")
         .arg(config)
         .args(args)
-        .env("RUST_LOG", "warn")
+        .env("RUST_LOG", std::env::var("LEARNER_TEST_LOG").unwrap_or_else(|_| "warn".into()))
         .stdin(Stdio::null())
         .spawn()
         .expect("spawn learner")
@@ -156,35 +156,23 @@ fn sigterm_and_stop_command_end_the_run_with_a_checkpoint() {
         let mut learner = spawn_learner(&ns, dir.path(), &config, &[]);
         let mut actor = spawn_actor(&ns, 0, 600, 0);
         assert!(wait(&mut actor, Duration::from_secs(60), "fake actor").success());
-        match how {
-            "sigterm" => {
-                let ok = Command::new("kill")
-                    .args(["-TERM", &learner.id().to_string()])
-                    .status()
-                    .unwrap();
-                assert!(ok.success());
-            }
-            _ => {
-                let node = ns.node("test-launcher").unwrap();
-                let publisher = ns
-                    .control(&node)
-                    .unwrap()
-                    .publisher_builder()
-                    .create()
-                    .unwrap();
-                let notifier = ns
-                    .event(&node, "control")
-                    .unwrap()
-                    .notifier_builder()
-                    .create()
-                    .unwrap();
-                publisher
-                    .send_copy(ControlMessage::new(1, ControlCommand::Stop))
-                    .unwrap();
-                notifier.notify().unwrap();
-            }
+        // The launcher side lives until the learner exits: a dropped publisher takes its
+        // undelivered samples with it.
+        let node = ns.node("test-launcher").unwrap();
+        let publisher = ns.control(&node).unwrap().publisher_builder().create().unwrap();
+        let notifier = ns.event(&node, "control").unwrap().notifier_builder().create().unwrap();
+        if how == "sigterm" {
+            let ok = Command::new("kill")
+                .args(["-TERM", &learner.id().to_string()])
+                .status()
+                .unwrap();
+            assert!(ok.success());
+        } else {
+            publisher.send_copy(ControlMessage::new(1, ControlCommand::Stop)).unwrap();
+            notifier.notify().unwrap();
         }
         let status = wait(&mut learner, Duration::from_secs(60), "learner");
+        drop((publisher, notifier, node));
         ns.remove_files().unwrap();
         assert!(status.success(), "{how}: learner exited with {status}");
         let state = checkpoint::read_state(&checkpoint::locate(dir.path()).unwrap()).unwrap();
