@@ -1,99 +1,17 @@
-//! Replay into a run: a fake learner (a thread with the learner's real services: transition
-//! subscriber, learner-status publisher and their events) checks what arrives.
+//! Replay into a run, checked by a fake learner (`common::learner`) that records what arrives.
 
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
-use std::thread::JoinHandle;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+use common::learner::{Script, fake_learner};
 use common::{small_chunks, transition, write_recording};
 use shm_types::cleanup::RunFilesGuard;
-use shm_types::{LearnerStatus, RunNamespace, TRANSITION_BUFFER, Transition};
+use shm_types::{RunNamespace, Transition};
 use transition_log::{ReadError, ReplayError, ReplayOptions, ReplayStop, replay_into_run};
-
-/// What the fake learner announces after each look at its subscriber, given how many
-/// transitions it has accepted: `Some((allowed, finished))` publishes a status, `None` stays
-/// silent (a dead learner).
-type Script = Box<dyn FnMut(u64) -> Option<(u64, bool)> + Send>;
-
-/// What the fake learner saw.
-struct Received {
-    transitions: Vec<Transition>,
-    /// Largest number of transitions waiting in its subscriber at one look.
-    max_backlog: usize,
-}
-
-/// Starts the fake learner; it runs until `stop` receives a message. Returns once its
-/// services exist, so a replay started afterwards finds them.
-fn fake_learner(ns: &RunNamespace, mut script: Script) -> (mpsc::Sender<()>, JoinHandle<Received>) {
-    let (stop_tx, stop_rx) = mpsc::channel::<()>();
-    let (ready_tx, ready_rx) = mpsc::channel::<()>();
-    let ns = ns.clone();
-    let handle = std::thread::spawn(move || {
-        let node = ns.node("fake-learner").unwrap();
-        let subscriber = ns
-            .transitions(&node)
-            .unwrap()
-            .subscriber_builder()
-            .buffer_size(TRANSITION_BUFFER)
-            .create()
-            .unwrap();
-        let listener = ns
-            .event(&node, "transitions")
-            .unwrap()
-            .listener_builder()
-            .create()
-            .unwrap();
-        let status = ns
-            .learner_status(&node)
-            .unwrap()
-            .publisher_builder()
-            .create()
-            .unwrap();
-        let status_event = ns
-            .event(&node, "learner-status")
-            .unwrap()
-            .notifier_builder()
-            .create()
-            .unwrap();
-        ready_tx.send(()).unwrap();
-        let mut received = Received {
-            transitions: Vec::new(),
-            max_backlog: 0,
-        };
-        let mut last_published = None;
-        while stop_rx.try_recv().is_err() {
-            let _ = listener.timed_wait(|_| {}, Duration::from_millis(2));
-            let mut backlog = 0;
-            while let Some(sample) = subscriber.receive().unwrap() {
-                received.transitions.push(*sample);
-                backlog += 1;
-            }
-            received.max_backlog = received.max_backlog.max(backlog);
-            let accepted = received.transitions.len() as u64;
-            if let Some((allowed, finished)) = script(accepted) {
-                // Like the real learner: announce changes at once, otherwise a heartbeat
-                // (here whenever it is caught up).
-                let state = (accepted, allowed, finished);
-                if last_published != Some(state) || backlog == 0 {
-                    let mut s = LearnerStatus::default();
-                    s.published_unix_ns = transition_log::unix_now_ns();
-                    s.transitions_accepted = accepted;
-                    s.transitions_allowed = allowed;
-                    s.set_finished(finished);
-                    status.send_copy(s).unwrap();
-                    status_event.notify().unwrap();
-                    last_published = Some(state);
-                }
-            }
-        }
-        received
-    });
-    ready_rx.recv().unwrap();
-    (stop_tx, handle)
-}
 
 fn recording(dir: &Path, name: &str, range: std::ops::Range<u64>) -> PathBuf {
     let path = dir.join(name);
@@ -112,20 +30,21 @@ fn replay_honours_the_allowance_and_stops_when_the_learner_goes_silent() {
     let guard = RunFilesGuard::new(RunNamespace::unique("tlallow"));
     let ns = guard.namespace();
     let dir = tempfile::tempdir().unwrap();
-    let path = recording(dir.path(), "a.mcap", 0..300);
-    // Allow 100; once they are in, wait 100 ms (the feeder must sit still), then allow 250;
-    // once those are in, fall silent.
-    let mut stage1_done: Option<Instant> = None;
-    let mut stage1_count = 0;
+    let path = recording(dir.path(), "a.mcap", 0..400);
+    // Allow 100; once they are in, hold for 100 ms (the feeder must sit still), then allow
+    // 250; once those are in, fall silent.
+    let stage1 = Arc::new(AtomicU64::new(0));
+    let stage1_seen = stage1.clone();
+    let mut hold_start: Option<Instant> = None;
     let script: Script = Box::new(move |accepted| {
-        if accepted < 100 && stage1_done.is_none() {
+        if accepted < 100 && hold_start.is_none() {
             return Some((100, false));
         }
-        let done = *stage1_done.get_or_insert_with(|| {
-            stage1_count = accepted;
+        let start = *hold_start.get_or_insert_with(|| {
+            stage1_seen.store(accepted, Ordering::SeqCst);
             Instant::now()
         });
-        if done.elapsed() < Duration::from_millis(100) {
+        if start.elapsed() < Duration::from_millis(100) {
             Some((100, false))
         } else if accepted < 250 {
             Some((250, false))
@@ -144,11 +63,16 @@ fn replay_honours_the_allowance_and_stops_when_the_learner_goes_silent() {
     let received = learner.join().unwrap();
 
     assert_eq!(report.stop, ReplayStop::LearnerTimeout);
-    // The contract allows an overshoot of what was in flight when a status was taken; with
-    // one feeder and a caught-up learner that is at most one notify batch.
+    // Exact with a caught-up learner; the slack only absorbs a feeder descheduled mid-burst
+    // on a loaded machine (the contract's in-flight overshoot).
+    let stage1 = stage1.load(Ordering::SeqCst);
     assert!(
-        (250..=250 + 64).contains(&report.published),
-        "published {}",
+        (100..150).contains(&stage1),
+        "first allowance 100, got {stage1}"
+    );
+    assert!(
+        (250..300).contains(&report.published),
+        "allowance 250, published {}",
         report.published
     );
     assert!(

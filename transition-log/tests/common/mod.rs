@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests: deterministic transitions and small recordings.
 #![allow(dead_code)] // each test binary uses a different subset
 
+pub mod learner;
+
 use std::path::Path;
 
 use shm_types::{ACT_DIM, ActionSource, OBS_DIM, Transition};

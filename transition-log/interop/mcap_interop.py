@@ -1,0 +1,101 @@
+#!/usr/bin/env python3
+"""Independent MCAP writer and decoder for the transition-log interop tests.
+
+Uses only the official `mcap` Python package and `mcap-ros2-support` (their own ros2msg parser
+and CDR encoder/decoder), and the schema exactly as documented in transition-log/README.md.
+
+  mcap_interop.py write PATH N [zstd|lz4|none]   write N transitions, print them as JSON
+  mcap_interop.py decode PATH                    decode every message, print JSON
+"""
+import json
+import sys
+
+from mcap.reader import make_reader
+from mcap.writer import CompressionType
+from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.writer import Writer
+
+SCHEMA_NAME = "mpcnav_msgs/msg/Transition"
+# Copied from the README's "Schema" section (the comment lines are optional).
+SCHEMA_TEXT = """\
+uint8 SOURCE_MPC=0
+uint8 SOURCE_POLICY=1
+uint8 SOURCE_REPLAY=2
+uint32 actor_id
+uint64 episode
+uint32 step
+float32[24] observation
+float32[2] action
+float32 reward
+float32[24] next_observation
+bool terminal
+bool truncated
+uint8 source
+uint64 policy_version
+"""
+FIELDS = [
+    "actor_id", "episode", "step", "observation", "action", "reward",
+    "next_observation", "terminal", "truncated", "source", "policy_version",
+]
+
+
+def transition(i):
+    """Message i; every float is a multiple of 1/8, exact in float32."""
+    observation = [(k - 12) / 8 + i / 4 for k in range(24)]
+    return {
+        "actor_id": i % 3,
+        "episode": 1000 + i,
+        "step": i,
+        "observation": observation,
+        "action": [(i % 5) / 4 - 0.5, -0.25],
+        "reward": [0.0, 100.0, -100.0][i % 3],
+        "next_observation": [x + 0.125 for x in observation],
+        "terminal": i % 4 == 3,
+        "truncated": i % 5 == 4,
+        "source": i % 3,
+        "policy_version": 2**40 + i,
+    }
+
+
+def write(path, n, compression):
+    kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+    messages = [transition(i) for i in range(n)]
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=4096, compression=kind[compression])
+        writer.add_metadata("mpcnav.run", {
+            "world": "python-world", "seed": "3", "algorithm": "td3", "eps0": "0.5",
+            "project_version": "python-interop", "schema_version": "1",
+            "created_unix_ns": "1700000000000000000",
+        })
+        schema = writer.register_msgdef(SCHEMA_NAME, SCHEMA_TEXT)
+        for i, m in enumerate(messages):
+            t = 1_700_000_000_000_000_000 + i * 1000
+            writer.write_message("/python/transitions", schema, m, log_time=t, publish_time=t, sequence=i)
+        writer.finish()
+    json.dump({"messages": messages}, sys.stdout)
+
+
+def decode(path):
+    out = {"messages": [], "metadata": {}, "schemas": set(), "encodings": set()}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            out["schemas"].add(f"{schema.name}/{schema.encoding}")
+            out["encodings"].add(channel.message_encoding)
+            row = {name: getattr(decoded, name) for name in FIELDS}
+            row["log_time"] = message.log_time
+            out["messages"].append(row)
+        for record in reader.iter_metadata():
+            out["metadata"][record.name] = dict(record.metadata)
+    out["schemas"] = sorted(out["schemas"])
+    out["encodings"] = sorted(out["encodings"])
+    json.dump(out, sys.stdout, default=list)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) >= 4 and sys.argv[1] == "write":
+        write(sys.argv[2], int(sys.argv[3]), sys.argv[4] if len(sys.argv) > 4 else "zstd")
+    elif len(sys.argv) == 3 and sys.argv[1] == "decode":
+        decode(sys.argv[2])
+    else:
+        sys.exit(__doc__)
