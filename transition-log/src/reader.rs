@@ -82,6 +82,8 @@ impl std::fmt::Debug for TranscriptReader {
 }
 
 /// Outcome of pulling the next record out of the file.
+// Moved once per message; boxing the transition would allocate per message instead.
+#[allow(clippy::large_enum_variant)]
 enum Step {
     Transition(StampedTransition),
     Other,

@@ -263,7 +263,7 @@ fn foreign_schemas_and_encodings_are_refused_with_the_reason() {
     ];
     for (name, schema, encoding, detail) in cases {
         let path = dir.path().join(name);
-        write_mcap(&path, schema, encoding, &[good.clone()]);
+        write_mcap(&path, schema, encoding, std::slice::from_ref(&good));
         let err = TranscriptReader::open(&path).unwrap_err();
         assert!(err.to_string().contains(detail), "{name}: {err}");
         assert_one_line_naming(&err, name);
