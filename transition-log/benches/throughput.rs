@@ -50,7 +50,11 @@ fn transitions(n: usize) -> Vec<Transition> {
                 next,
                 end,
                 false,
-                if (i / 400) % 4 == 0 { ActionSource::Mpc } else { ActionSource::Policy },
+                if (i / 400) % 4 == 0 {
+                    ActionSource::Mpc
+                } else {
+                    ActionSource::Policy
+                },
                 (i / 1000) as u64,
             );
             obs = next;
@@ -89,7 +93,11 @@ fn main() {
 
     let dir = tempfile::tempdir().unwrap();
     let meta = RunMetadata::new("static", 1, "sac", 0.25);
-    for compression in [ChunkCompression::Zstd, ChunkCompression::Lz4, ChunkCompression::None] {
+    for compression in [
+        ChunkCompression::Zstd,
+        ChunkCompression::Lz4,
+        ChunkCompression::None,
+    ] {
         let path = dir.path().join(format!("{compression:?}.mcap"));
         let options = RecordOptions {
             compression,
@@ -111,14 +119,16 @@ fn main() {
         }
         let read_time = start.elapsed();
         assert_eq!(count, n);
+        // Per transition on disk: the compressed chunk share plus 31 B of message header and
+        // 16 B of message index, which MCAP keeps outside the compression.
         println!(
-            "{:<5} record: {}   read+decode: {}   file {:.1} MB ({:.0} % of {:.1} MB CDR)",
+            "{:<5} record: {}   read+decode: {}   file {:.1} MB = {:.0} B/transition (CDR {} B)",
             format!("{compression:?}").to_lowercase(),
             rate(n, write_time),
             rate(n, read_time),
             summary.bytes as f64 / 1e6,
-            100.0 * summary.bytes as f64 / bytes as f64,
-            bytes as f64 / 1e6
+            summary.bytes as f64 / n as f64,
+            bytes / n
         );
     }
 
@@ -147,10 +157,24 @@ fn replay_end_to_end(path: &std::path::Path) -> (u64, u64, Duration) {
             .buffer_size(TRANSITION_BUFFER)
             .create()
             .unwrap();
-        let listener = drain_ns.event(&node, "transitions").unwrap().listener_builder().create().unwrap();
-        let status = drain_ns.learner_status(&node).unwrap().publisher_builder().create().unwrap();
-        let status_event =
-            drain_ns.event(&node, "learner-status").unwrap().notifier_builder().create().unwrap();
+        let listener = drain_ns
+            .event(&node, "transitions")
+            .unwrap()
+            .listener_builder()
+            .create()
+            .unwrap();
+        let status = drain_ns
+            .learner_status(&node)
+            .unwrap()
+            .publisher_builder()
+            .create()
+            .unwrap();
+        let status_event = drain_ns
+            .event(&node, "learner-status")
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
         ready_tx.send(()).unwrap();
         let mut received = 0u64;
         while stop_rx.try_recv().is_err() {

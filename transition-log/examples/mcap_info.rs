@@ -86,7 +86,11 @@ fn info(path: &str, first: usize) -> Result<(), transition_log::ReadError> {
     println!(
         "transitions: {} in {} episodes ({} actor/episode pairs); goals {goals}, terminal {terminal}, truncated {truncated}",
         report.messages,
-        episodes.iter().map(|e| e.1).collect::<std::collections::BTreeSet<_>>().len(),
+        episodes
+            .iter()
+            .map(|e| e.1)
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
         episodes.len()
     );
     println!("by source: {sources:?}");
@@ -94,7 +98,10 @@ fn info(path: &str, first: usize) -> Result<(), transition_log::ReadError> {
         println!("log time: {} .. {}", rfc3339_utc(a), rfc3339_utc(b));
     }
     if report.foreign_messages > 0 {
-        println!("other channels: {} messages skipped", report.foreign_messages);
+        println!(
+            "other channels: {} messages skipped",
+            report.foreign_messages
+        );
     }
     if report.recovered_from_truncated {
         println!(
