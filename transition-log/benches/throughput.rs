@@ -119,8 +119,8 @@ fn main() {
         }
         let read_time = start.elapsed();
         assert_eq!(count, n);
-        // Per transition on disk: the compressed chunk share plus 31 B of message header and
-        // 16 B of message index, which MCAP keeps outside the compression.
+        // Per transition on disk: its share of the compressed chunk (CDR plus a 31 B message
+        // record header) and a 16 B message-index entry, which MCAP keeps uncompressed.
         println!(
             "{:<5} record: {}   read+decode: {}   file {:.1} MB = {:.0} B/transition (CDR {} B)",
             format!("{compression:?}").to_lowercase(),
