@@ -27,7 +27,11 @@ fn python() -> Option<PathBuf> {
         .map(PathBuf::from)
         .or_else(|| {
             std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/mpcnav/py-mcap"))
-        })?;
+        });
+    let Some(venv) = venv else {
+        eprintln!("SKIPPED: neither MPCNAV_PY_MCAP nor HOME is set, no Python MCAP environment");
+        return None;
+    };
     let python = venv.join("bin/python");
     let ok = Command::new(&python)
         .args([

@@ -7,7 +7,7 @@
 mod common;
 
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{metadata, transition};
@@ -23,14 +23,29 @@ fn run_child_writer(path: PathBuf) -> ! {
         ..RecordOptions::default()
     };
     let mut writer = TranscriptWriter::create_with(&path, &metadata(), &options).unwrap();
+    let start = Instant::now();
     for i in 0.. {
         writer.write(&transition(i)).unwrap();
         if i % 50 == 49 {
             // About 50k transitions/s: a realistic run rate, and a file of modest size.
             std::thread::sleep(Duration::from_millis(1));
+            // Should the parent die without killing us, do not write forever.
+            if start.elapsed() > Duration::from_secs(30) {
+                std::process::abort();
+            }
         }
     }
     unreachable!()
+}
+
+/// Kills the child writer however the test ends (a failed assertion included).
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }
 
 #[test]
@@ -40,16 +55,18 @@ fn sigkilled_writer_leaves_a_readable_prefix() {
     }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.mcap");
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "sigkilled_writer_leaves_a_readable_prefix",
-            "--nocapture",
-        ])
-        .env(CHILD_ENV, &path)
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = KillOnDrop(
+        Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "sigkilled_writer_leaves_a_readable_prefix",
+                "--nocapture",
+            ])
+            .env(CHILD_ENV, &path)
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     // Let it write several chunks, then kill it mid-write.
     let start = Instant::now();
     while std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0) < 150_000 {
@@ -58,13 +75,13 @@ fn sigkilled_writer_leaves_a_readable_prefix() {
             "child wrote too little"
         );
         assert!(
-            child.try_wait().unwrap().is_none(),
+            child.0.try_wait().unwrap().is_none(),
             "child writer exited early"
         );
         std::thread::sleep(Duration::from_millis(10));
     }
-    child.kill().unwrap(); // SIGKILL on Unix: no destructor, no finish
-    let status = child.wait().unwrap();
+    child.0.kill().unwrap(); // SIGKILL on Unix: no destructor, no finish
+    let status = child.0.wait().unwrap();
     assert!(!status.success());
 
     let bytes = std::fs::read(&path).unwrap();
