@@ -187,3 +187,67 @@ fn every_file_is_validated_before_anything_is_published() {
         Err(ReplayError::NoFiles)
     ));
 }
+
+#[test]
+fn cut_off_and_bad_files_replay_what_they_hold_and_the_replay_goes_on() {
+    let guard = RunFilesGuard::new(RunNamespace::unique("tlcut"));
+    let ns = guard.namespace();
+    let dir = tempfile::tempdir().unwrap();
+    // A recording cut off mid-way, as a crash leaves it.
+    let full = recording(dir.path(), "full.mcap", 0..500);
+    let bytes = std::fs::read(&full).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let (recovered, _) = transition_log::TranscriptReader::read_all(&cut).unwrap();
+    assert!(!recovered.is_empty() && recovered.len() < 500);
+    // A file whose second message is garbage (written with the mcap crate directly).
+    let bad = dir.path().join("bad.mcap");
+    {
+        let file = std::io::BufWriter::new(std::fs::File::create(&bad).unwrap());
+        let mut w = mcap::Writer::new(file).unwrap();
+        let schema = transition_log::schema::SCHEMA_TEXT.as_bytes();
+        let s = w
+            .add_schema(transition_log::schema::SCHEMA_NAME, "ros2msg", schema)
+            .unwrap();
+        let c = w.add_channel(s, "/t", "cdr", &Default::default()).unwrap();
+        let good = transition_log::cdr::encode(&transition(1000));
+        for (i, data) in [good.clone(), vec![0, 1, 0, 0, 9], good].iter().enumerate() {
+            let header = mcap::records::MessageHeader {
+                channel_id: c,
+                sequence: i as u32,
+                log_time: i as u64,
+                publish_time: i as u64,
+            };
+            w.write_to_known_channel(&header, data).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let tail = recording(dir.path(), "tail.mcap", 2000..2010);
+
+    let (stop, learner) = fake_learner(ns, Box::new(|_| Some((0, false))));
+    let options = ReplayOptions {
+        ignore_allowance: true,
+        node_name: "replay-cut".into(),
+        ..ReplayOptions::default()
+    };
+    let report = replay_into_run(ns, &[&cut, &bad, &tail], &options).unwrap();
+    stop.send(()).unwrap();
+    let received = learner.join().unwrap();
+
+    assert_eq!(report.stop, ReplayStop::Completed);
+    assert!(report.files[0].read.recovered_from_truncated);
+    assert_eq!(report.files[0].published, recovered.len() as u64);
+    assert_eq!(report.files[1].published, 1);
+    assert!(
+        report.files[1]
+            .error
+            .as_deref()
+            .unwrap()
+            .contains("message 1")
+    );
+    assert_eq!(report.files[2].published, 10);
+    let mut want = recovered;
+    want.push(transition(1000));
+    want.extend((2000..2010).map(transition));
+    assert_eq!(received.transitions, want);
+}
