@@ -90,6 +90,19 @@ pub enum ReplayError {
     },
 }
 
+/// Maps an iceoryx2 error to a [`ReplayError`] naming the run and the step that failed.
+fn ipc_err<E: std::fmt::Debug>(
+    ns: &RunNamespace,
+    what: &'static str,
+) -> impl FnOnce(E) -> ReplayError {
+    let run = ns.prefix().to_string();
+    move |e| ReplayError::Ipc {
+        run,
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
 /// The feeder's view of the learner's rate limiter.
 #[derive(Debug, Default)]
 struct Gate {
@@ -147,41 +160,33 @@ struct Ports {
 
 impl Ports {
     fn open(ns: &RunNamespace, options: &ReplayOptions) -> Result<Self, ReplayError> {
-        let err = |what: &'static str| {
-            let run = ns.prefix().to_string();
-            move |e: &dyn std::fmt::Debug| ReplayError::Ipc {
-                run: run.clone(),
-                what,
-                detail: format!("{e:?}"),
-            }
-        };
         let node = ns
             .node(&options.node_name)
-            .map_err(|e| err("cannot create the feeder node")(&e))?;
+            .map_err(ipc_err(ns, "cannot create the feeder node"))?;
         let publisher = ns
             .transitions(&node)
-            .map_err(|e| err("cannot open the transition service")(&e))?
+            .map_err(ipc_err(ns, "cannot open the transition service"))?
             .publisher_builder()
             .create()
-            .map_err(|e| err("cannot create a transition publisher")(&e))?;
+            .map_err(ipc_err(ns, "cannot create a transition publisher"))?;
         let notifier = ns
             .event(&node, "transitions")
-            .map_err(|e| err("cannot open the transitions event")(&e))?
+            .map_err(ipc_err(ns, "cannot open the transitions event"))?
             .notifier_builder()
             .create()
-            .map_err(|e| err("cannot create the transitions notifier")(&e))?;
+            .map_err(ipc_err(ns, "cannot create the transitions notifier"))?;
         let status = ns
             .learner_status(&node)
-            .map_err(|e| err("cannot open the learner-status service")(&e))?
+            .map_err(ipc_err(ns, "cannot open the learner-status service"))?
             .subscriber_builder()
             .create()
-            .map_err(|e| err("cannot subscribe to the learner status")(&e))?;
+            .map_err(ipc_err(ns, "cannot subscribe to the learner status"))?;
         let status_event = ns
             .event(&node, "learner-status")
-            .map_err(|e| err("cannot open the learner-status event")(&e))?
+            .map_err(ipc_err(ns, "cannot open the learner-status event"))?
             .listener_builder()
             .create()
-            .map_err(|e| err("cannot listen to the learner-status event")(&e))?;
+            .map_err(ipc_err(ns, "cannot listen to the learner-status event"))?;
         Ok(Self {
             node,
             publisher,
@@ -230,18 +235,10 @@ pub fn replay_into_run(
     let ports = Ports::open(ns, options)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(|e| ReplayError::Ipc {
-            run: ns.prefix().to_string(),
-            what: "cannot create a WaitSet",
-            detail: format!("{e:?}"),
-        })?;
+        .map_err(ipc_err(ns, "cannot create a WaitSet"))?;
     let _guard = waitset
         .attach_notification(&ports.status_event)
-        .map_err(|e| ReplayError::Ipc {
-            run: ns.prefix().to_string(),
-            what: "cannot attach the learner-status event",
-            detail: format!("{e:?}"),
-        })?;
+        .map_err(ipc_err(ns, "cannot attach the learner-status event"))?;
     let timeout = Duration::from_millis(options.learner_timeout_ms);
     tracing::info!(
         run = ns.prefix(),
@@ -310,13 +307,7 @@ pub fn replay_into_run(
             match ports.publisher.send_copy(t) {
                 Ok(0) => report.undelivered += 1,
                 Ok(_) => {}
-                Err(e) => {
-                    return Err(ReplayError::Ipc {
-                        run: ns.prefix().to_string(),
-                        what: "publishing a transition failed",
-                        detail: format!("{e:?}"),
-                    });
-                }
+                Err(e) => return Err(ipc_err(ns, "publishing a transition failed")(e)),
             }
             gate.sent();
             file.published += 1;
