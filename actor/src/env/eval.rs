@@ -120,7 +120,9 @@ pub fn evaluate_with(
     seed: u64,
     controller: &mut impl Controller,
 ) -> EvalReport {
-    run(scenario, seed, controller, None)
+    let mut env = Env::new(scenario, seed);
+    env.eval_mode = true;
+    run_on(&mut env, scenario, seed, controller, None)
 }
 
 /// Like [`evaluate_with`], also recording the whole run (for pictures).
@@ -135,17 +137,6 @@ pub fn evaluate_recorded(
     trace.goals.clear();
     let report = run_on(&mut env, scenario, seed, controller, Some(&mut trace));
     (report, trace)
-}
-
-fn run(
-    scenario: &Scenario,
-    seed: u64,
-    controller: &mut impl Controller,
-    trace: Option<&mut EpisodeTrace>,
-) -> EvalReport {
-    let mut env = Env::new(scenario, seed);
-    env.eval_mode = true;
-    run_on(&mut env, scenario, seed, controller, trace)
 }
 
 fn run_on(

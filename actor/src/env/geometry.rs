@@ -330,6 +330,10 @@ pub fn point_segment_distance_m(px: f64, py: f64, a: (f64, f64), b: (f64, f64)) 
 
 /// Wraps an angle to (-pi, pi].
 pub fn wrap_angle_rad(a: f64) -> f64 {
+    // Leave angles already in range untouched, bit for bit.
+    if a > -std::f64::consts::PI && a <= std::f64::consts::PI {
+        return a;
+    }
     let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
     if w <= -std::f64::consts::PI {
         w + std::f64::consts::TAU

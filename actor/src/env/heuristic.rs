@@ -33,6 +33,7 @@ impl Controller for GoToGoal {
     fn act(&mut self, obs: &Observation, view: &EnvView<'_>) -> [f32; 2] {
         let max = view.scenario().lidar.max_range_m;
         let bearing = obs.goal_bearing() as f64 * PI;
+        let goal_m = obs.goal_distance() as f64 * view.scenario().task.goal_distance_scale_m;
         // Attraction: unit vector to the goal, in the robot frame.
         let (mut fx, mut fy) = (bearing.cos(), bearing.sin());
         let mut front_min = f64::INFINITY;
@@ -43,7 +44,8 @@ impl Controller for GoToGoal {
             if rel.abs() <= PI / 4.0 {
                 front_min = front_min.min(r);
             }
-            if r < self.influence_m {
+            // Returns beyond the goal do not matter (e.g. the wall behind a goal near it).
+            if r < self.influence_m && r < goal_m {
                 let push = 2.0 * (self.influence_m - r) / self.influence_m;
                 fx -= push * a.cos();
                 fy -= push * a.sin();

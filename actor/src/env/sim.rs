@@ -382,6 +382,15 @@ pub(crate) fn sample_free_point(
 ) -> (f64, f64) {
     let lo = -half + clearance;
     let hi = half - clearance;
+    if !(lo.is_finite() && hi.is_finite()) || lo > hi {
+        // Only reachable with an unvalidated scenario (validation guarantees free space).
+        tracing::warn!(
+            half,
+            clearance,
+            "no room for goals in this arena; using its centre"
+        );
+        return (0.0, 0.0);
+    }
     let mut best = ((0.0, 0.0), f64::NEG_INFINITY);
     for pass in 0..2 {
         for _ in 0..GOAL_TRIES {
