@@ -179,3 +179,13 @@ fn a_user_file_loads_by_path() {
     assert_eq!(s.name, "mine");
     assert!(s.has_moving_obstacles());
 }
+
+#[test]
+fn too_many_expert_discs_are_rejected() {
+    // A 4 m x 0.04 m wall needs 100 covering discs, more than an expert request carries.
+    let (msg, e) = error_of(
+        "name = \"x\"\n[robot]\nstart = { x_m = 0.0, y_m = -2.0, theta_rad = 0.0 }\n[[obstacles]]\nbox = { center_m = [0.0, 1.0], half_extents_m = [2.0, 0.02] }\n",
+    );
+    assert_eq!(e.field(), Some("obstacles"), "{msg}");
+    assert!(msg.contains("expert"), "{msg}");
+}

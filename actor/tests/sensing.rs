@@ -185,19 +185,27 @@ fn box_obstacles_are_covered_by_their_discs() {
         let after = later.expert_obstacles();
         for (b, a) in before.iter().zip(&after) {
             let (fx, fy) = ((a.x_m - b.x_m) / 0.2, (a.y_m - b.y_m) / 0.2);
-            // Over one step the velocity of a rotating point turns by w * dt; allow that.
-            let tol = 0.05 * b.vx_mps.hypot(b.vy_mps) + 1e-9;
-            let turning_back = (fx - b.vx_mps).hypot(fy - b.vy_mps) > tol;
-            // A shuttle may reverse within the step; skip those.
-            if turning_back && (fx + b.vx_mps).hypot(fy + b.vy_mps) > tol {
-                let reversed = (fx.hypot(fy) - b.vx_mps.hypot(b.vy_mps)).abs() > tol;
-                assert!(
-                    reversed,
-                    "{name}: velocity ({}, {}) vs finite difference ({fx}, {fy})",
-                    b.vx_mps, b.vy_mps
-                );
-            }
+            let speed = b.vx_mps.hypot(b.vy_mps);
+            // A rotating point's velocity turns by w * dt <= 0.08 rad within the step.
+            let agrees = (fx - b.vx_mps).hypot(fy - b.vy_mps) <= 0.1 * speed + 1e-9;
+            // A shuttle that reverses within the step covers less than speed * dt.
+            let reversed = fx.hypot(fy) < speed - 1e-9;
+            assert!(
+                agrees || reversed,
+                "{name}: velocity ({}, {}) vs finite difference ({fx}, {fy})",
+                b.vx_mps,
+                b.vy_mps
+            );
         }
+    }
+}
+
+#[test]
+fn every_builtin_world_fits_an_expert_request() {
+    for name in Scenario::builtin_names() {
+        let env = Env::new(&Scenario::builtin(name).unwrap(), 0);
+        let n = env.expert_obstacles().len();
+        assert!(n <= shm_types::MAX_EXPERT_OBSTACLES, "{name}: {n} discs");
     }
 }
 

@@ -208,6 +208,22 @@ pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
         models.push(model);
     }
 
+    // The expert view (boxes as rows of discs) must fit one expert request.
+    let mut discs = Vec::new();
+    for m in &models {
+        super::sim::push_covering_discs(&m.state_at(0.0), &mut discs);
+    }
+    if discs.len() > shm_types::MAX_EXPERT_OBSTACLES {
+        return Err(err(
+            "obstacles".into(),
+            format!(
+                "the expert view needs {} discs (a box is covered by ceil(long / short side) discs), more than the {} an expert request carries: use fewer, shorter or thicker boxes",
+                discs.len(),
+                shm_types::MAX_EXPERT_OBSTACLES
+            ),
+        ));
+    }
+
     let st = s.robot.start;
     if !(st.x_m.is_finite() && st.y_m.is_finite() && st.theta_rad.is_finite()) {
         return Err(err("robot.start".into(), "must be finite".into()));
