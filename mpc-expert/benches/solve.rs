@@ -65,6 +65,18 @@ fn cases(n: usize) -> Vec<Case> {
         .collect()
 }
 
+/// CPU time of this thread, microseconds: on a loaded shared machine wall time measures the
+/// neighbours too, CPU time measures the solver.
+fn cpu_us() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000 + ts.tv_nsec as u64 / 1000
+}
+
 fn report(name: &str, mut v: Vec<u64>) {
     v.sort_unstable();
     println!(
@@ -80,8 +92,10 @@ fn solve_times() {
     let p = MpcParams::default();
     let steps = 40;
     let mut rti = Vec::new();
+    let mut rti_cpu = Vec::new();
     let mut rti_static = Vec::new();
     let mut conv = Vec::new();
+    let mut conv_cpu = Vec::new();
     let mut conv_iters = Vec::new();
     let mut e_rti = Expert::new(p.clone()).unwrap();
     let mut e_conv = Expert::new(p.clone()).unwrap();
@@ -110,15 +124,20 @@ fn solve_times() {
             };
             let guess = ws.guess(x, c.goal, &p);
             let warm = guess.is_some();
+            let c0 = cpu_us();
             let s = e_rti.solve_with_mode(&pb, guess, SolveMode::Rti);
+            let c1 = cpu_us();
             if warm {
                 rti.push(s.solve_us);
+                rti_cpu.push(c1 - c0);
                 if i % 2 == 0 {
                     rti_static.push(s.solve_us);
                 }
             }
             ws.update(&s, c.goal);
+            let c0 = cpu_us();
             let sc = e_conv.solve_with_mode(&pb, None, SolveMode::Converged);
+            conv_cpu.push(cpu_us() - c0);
             conv.push(sc.solve_us);
             conv_iters.push(sc.iterations as u64);
             x = rk4(&x, &s.action, p.dt_s());
@@ -129,21 +148,27 @@ fn solve_times() {
         p.horizon_steps, p.rti_iterations
     );
     report("RTI (warm), all instances", rti);
+    report("RTI (warm), CPU time", rti_cpu);
     report("RTI (warm), static instances", rti_static);
     report("converged (cold start)", conv);
+    report("converged (cold start), CPU time", conv_cpu);
     report("converged: SQP iterations", conv_iters);
 }
 
 fn planner_times() {
     let p = MpcParams::default();
     let mut t = Vec::new();
+    let mut t_cpu = Vec::new();
     for c in cases(20) {
         let s = Instant::now();
+        let c0 = cpu_us();
         let f = GoalField::build(&p, c.goal, &c.obstacles);
         std::hint::black_box(f.lookahead([c.x0[0], c.x0[1]], p.lookahead_m));
+        t_cpu.push(cpu_us() - c0);
         t.push(s.elapsed().as_micros() as u64);
     }
     report("planner field build (Dijkstra)", t);
+    report("planner field build, CPU time", t_cpu);
 }
 
 fn ipc_round_trip() {
@@ -230,6 +255,14 @@ fn ipc_round_trip() {
 }
 
 fn main() {
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!(
+        "load average at start: {}",
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
     if std::env::args().any(|a| a == "--list") {
         return;
     }

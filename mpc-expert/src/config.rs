@@ -67,6 +67,11 @@ pub struct MpcParams {
     /// Band beyond the inflated obstacles where the planner pays extra, so paths keep some
     /// distance without closing narrow gaps.
     pub planner_margin_m: f64,
+    /// Put moving obstacles (non-zero velocity) into the planner's grid too. Off by default:
+    /// where a moving disc is now says little about the path, the MPC's predicted clearance
+    /// constraint handles it, and the grid then changes only with the goal (cache hits
+    /// instead of a Dijkstra every step).
+    pub plan_around_moving: bool,
     /// Hard linearised clearance constraint (half-spaces with a penalised slack) on/off.
     pub clearance: bool,
     /// Extra distance the clearance constraint keeps beyond touching.
@@ -75,6 +80,9 @@ pub struct MpcParams {
     pub slack_weight: f64,
     /// Clearance rows per stage: the nearest this many obstacles get a half-space.
     pub clearance_max_obstacles: usize,
+    /// Extra clearance from a moving obstacle per (m/s of its speed x s of prediction time):
+    /// covers the error of the constant-velocity prediction of obstacles that turn.
+    pub prediction_growth: f64,
     /// Only obstacles whose surface is within this distance of a stage's nominal position get
     /// a clearance row.
     pub clearance_radius_m: f64,
@@ -115,11 +123,13 @@ impl Default for MpcParams {
             lookahead_m: 1.2,
             planner_resolution_m: 0.05,
             planner_margin_m: 0.15,
+            plan_around_moving: false,
             clearance: true,
-            clearance_margin_m: 0.02,
+            clearance_margin_m: 0.05,
             slack_weight: 1000.0,
             clearance_max_obstacles: 3,
             clearance_radius_m: 1.0,
+            prediction_growth: 0.3,
             gps_weight: 1.0,
             mode: SolveMode::Rti,
             rti_iterations: 2,
@@ -219,6 +229,7 @@ impl MpcParams {
             ));
         }
         finite_nonneg("clearance_radius_m", self.clearance_radius_m)?;
+        finite_nonneg("prediction_growth", self.prediction_growth)?;
         finite_nonneg("gps_weight", self.gps_weight)?;
         if self.rti_iterations < 1 || self.rti_iterations > 20 {
             return Err(format!(

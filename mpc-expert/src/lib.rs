@@ -16,6 +16,10 @@
 //! look-ahead point on a grid shortest path ([`planner`]) under a hard linearised clearance
 //! constraint ([`ocp`]). Every number is a field of [`config::MpcParams`].
 
+// The 3x3 / 3x2 matrix and per-stage block code indexes several arrays with one index; the
+// iterator forms clippy suggests would hide which row meets which column.
+#![allow(clippy::needless_range_loop)]
+
 pub mod config;
 pub mod dynamics;
 pub mod eval;

@@ -123,9 +123,12 @@ pub fn obstacle_residual(
     (rho, [scale * ex, scale * ey])
 }
 
-/// Required centre distance to obstacle `o` for the hard clearance constraint.
-pub fn clearance_required(o: &Obstacle, prm: &MpcParams) -> f64 {
-    o.r + prm.robot_radius_m + prm.clearance_margin_m
+/// Required centre distance to obstacle `o`, `t` seconds ahead, for the hard clearance
+/// constraint. A moving obstacle's constant-velocity prediction drifts from its real path
+/// (the `dynamic` world's discs turn), so its clearance grows with speed x prediction time.
+pub fn clearance_required(o: &Obstacle, prm: &MpcParams, t: f64) -> f64 {
+    let speed = o.vx.hypot(o.vy);
+    o.r + prm.robot_radius_m + prm.clearance_margin_m + prm.prediction_growth * speed * t
 }
 
 impl Ocp<'_> {
@@ -187,7 +190,7 @@ impl Ocp<'_> {
             for o in self.obstacles {
                 let c = o.centre_at(t);
                 let dist = (x[0] - c[0]).hypot(x[1] - c[1]);
-                v = v.max(clearance_required(o, p) - dist);
+                v = v.max(clearance_required(o, p, t) - dist);
             }
         }
         v

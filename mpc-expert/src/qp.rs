@@ -163,7 +163,7 @@ impl Linearisation {
                     let c = o.centre_at(t);
                     let (ex, ey) = (x[0] - c[0], x[1] - c[1]);
                     let dist = ex.hypot(ey);
-                    let need = clearance_required(o, p);
+                    let need = clearance_required(o, p, t);
                     if dist - need > p.clearance_radius_m {
                         continue;
                     }

@@ -71,8 +71,8 @@ fn qp_step_satisfies_bounds_and_linearised_dynamics() {
         let l = *qp.layout();
         let dx = |k: usize| [step.dz[l.x(k)], step.dz[l.x(k) + 1], step.dz[l.x(k) + 2]];
         let du = |k: usize| [step.dz[l.u(k)], step.dz[l.u(k) + 1]];
-        for i in 0..3 {
-            assert!((traj.states[0][i] + dx(0)[i] - x0[i]).abs() < 1e-6);
+        for (i, want) in x0.iter().enumerate() {
+            assert!((traj.states[0][i] + dx(0)[i] - want).abs() < 1e-6);
         }
         for k in 0..n {
             let (f, a, b) = rk4_with_sensitivities(&traj.states[k], &traj.controls[k], p.dt_s());
