@@ -115,7 +115,7 @@ impl Ingest {
             *c += 1;
             // Log the first few of each kind and then every 1000th, so a broken actor cannot
             // flood the log.
-            if *c <= 5 || *c % 1000 == 0 {
+            if *c <= 5 || (*c).is_multiple_of(1000) {
                 tracing::warn!(
                     actor = t.actor_id,
                     episode = t.episode,

@@ -273,6 +273,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::needless_range_loop)] // rows index four parallel arrays
     fn sample_log_prob_matches_the_change_of_variables() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let actor = Actor::new(&mut rng, Device::Cpu, false);

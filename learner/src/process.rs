@@ -154,11 +154,14 @@ pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::R
         let burst = Instant::now();
         while trainer.may_update() && burst.elapsed() < BURST {
             trainer.update();
-            if trainer.updates % trainer.cfg.broadcast_every_updates == 0 {
+            if trainer
+                .updates
+                .is_multiple_of(trainer.cfg.broadcast_every_updates)
+            {
                 broadcast(&mut trainer, &weights)?;
             }
             let every = trainer.cfg.checkpoint_every_updates;
-            if every > 0 && trainer.updates % every == 0 {
+            if every > 0 && trainer.updates.is_multiple_of(every) {
                 checkpoint_now = true;
             }
         }

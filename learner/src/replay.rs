@@ -411,8 +411,8 @@ mod tests {
             [0.25, -0.5],
             k as f32,
             next,
-            k % 3 == 0,
-            k % 5 == 0,
+            k.is_multiple_of(3),
+            k.is_multiple_of(5),
             source,
             u64::from(k) * 7,
         )
@@ -456,7 +456,7 @@ mod tests {
                 // Every column of a row comes from the same transition.
                 assert_eq!(batch.observation[row * OBS_DIM], k as f32);
                 assert_eq!(batch.next_observation[row * OBS_DIM + 1], k as f32 + 0.5);
-                assert_eq!(batch.done[row], if k % 3 == 0 { 1.0 } else { 0.0 });
+                assert_eq!(batch.done[row], if k.is_multiple_of(3) { 1.0 } else { 0.0 });
             }
         }
         assert!(
@@ -485,7 +485,7 @@ mod tests {
             b.push(&numbered(k, src));
         }
         b.sample_mpc_into(&mut rng, 100, &mut batch).unwrap();
-        assert!(batch.reward.iter().all(|&r| r as u32 % 8 == 0));
+        assert!(batch.reward.iter().all(|&r| (r as u32).is_multiple_of(8)));
     }
 
     #[test]

@@ -83,7 +83,7 @@ impl Td3 {
         let grad = Tensor::run_backward(&[&critic_loss], &[&self.critic.theta], false, false);
         self.critic_opt.step(&self.critic.theta, &grad[0]);
 
-        let actor_loss = if self.critic_opt.step % self.policy_delay == 0 {
+        let actor_loss = if self.critic_opt.step.is_multiple_of(self.policy_delay) {
             let a = self.actor.deterministic(&b.observation);
             let actor_loss = -self.critic.q(&b.observation, &a).get(0).mean(Kind::Float);
             let grad = Tensor::run_backward(&[&actor_loss], &[&self.actor.theta], false, false);

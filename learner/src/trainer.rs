@@ -142,7 +142,7 @@ impl Trainer {
             self.skipped_updates += 1;
         }
         self.updates += 1;
-        if self.updates % self.cfg.curve_every_updates == 0 {
+        if self.updates.is_multiple_of(self.cfg.curve_every_updates) {
             self.record_curve_point();
         }
     }

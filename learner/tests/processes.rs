@@ -33,7 +33,10 @@ fn spawn_learner(ns: &RunNamespace, run_dir: &Path, config: &Path, args: &[&str]
         .arg("--config")
         .arg(config)
         .args(args)
-        .env("RUST_LOG", std::env::var("LEARNER_TEST_LOG").unwrap_or_else(|_| "warn".into()))
+        .env(
+            "RUST_LOG",
+            std::env::var("LEARNER_TEST_LOG").unwrap_or_else(|_| "warn".into()),
+        )
         .stdin(Stdio::null())
         .spawn()
         .expect("spawn learner")
@@ -78,11 +81,7 @@ fn ratio_run(
 ) -> (checkpoint::CheckpointState, learner::Trainer) {
     let ns = RunNamespace::unique("lrnratio");
     let dir = tempfile::tempdir().unwrap();
-    let bad_per_actor = if bad_every > 0 {
-        per_actor / bad_every
-    } else {
-        0
-    };
+    let bad_per_actor = per_actor.checked_div(bad_every).unwrap_or(0);
     let valid = u64::from(actors) * (per_actor - bad_per_actor);
     let total_updates = valid - LEARNING_STARTS;
     let config = write_config(dir.path(), &format!("total_updates = {total_updates}\n"));
@@ -159,8 +158,18 @@ fn sigterm_and_stop_command_end_the_run_with_a_checkpoint() {
         // The launcher side lives until the learner exits: a dropped publisher takes its
         // undelivered samples with it.
         let node = ns.node("test-launcher").unwrap();
-        let publisher = ns.control(&node).unwrap().publisher_builder().create().unwrap();
-        let notifier = ns.event(&node, "control").unwrap().notifier_builder().create().unwrap();
+        let publisher = ns
+            .control(&node)
+            .unwrap()
+            .publisher_builder()
+            .create()
+            .unwrap();
+        let notifier = ns
+            .event(&node, "control")
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
         if how == "sigterm" {
             let ok = Command::new("kill")
                 .args(["-TERM", &learner.id().to_string()])
@@ -168,7 +177,9 @@ fn sigterm_and_stop_command_end_the_run_with_a_checkpoint() {
                 .unwrap();
             assert!(ok.success());
         } else {
-            publisher.send_copy(ControlMessage::new(1, ControlCommand::Stop)).unwrap();
+            publisher
+                .send_copy(ControlMessage::new(1, ControlCommand::Stop))
+                .unwrap();
             notifier.notify().unwrap();
         }
         let status = wait(&mut learner, Duration::from_secs(60), "learner");

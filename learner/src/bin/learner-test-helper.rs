@@ -141,7 +141,7 @@ fn actor(
         }
         let episode = sent / u64::from(episode_len);
         let step = (sent % u64::from(episode_len)) as u32;
-        let source = if episode % 2 == 0 {
+        let source = if episode.is_multiple_of(2) {
             ActionSource::Mpc
         } else {
             ActionSource::Policy
@@ -164,7 +164,7 @@ fn actor(
             st.policy_version,
         );
         sent += 1;
-        if bad_every > 0 && sent % bad_every == 0 {
+        if bad_every > 0 && sent.is_multiple_of(bad_every) {
             t.reward = f32::NAN;
         }
         publisher
