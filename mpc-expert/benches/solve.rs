@@ -155,6 +155,37 @@ fn solve_times() {
     report("converged: SQP iterations", conv_iters);
 }
 
+/// One QP (update + solve) in isolation, on the linearisation of a cold start.
+fn qp_times() {
+    use mpc_expert::ocp::{Ocp, Trajectory, heading_reference};
+    use mpc_expert::qp::{Linearisation, QpSolver};
+    let p = MpcParams::default();
+    let c = &cases(1)[0];
+    let traj = Trajectory::standing(c.x0, p.horizon_steps);
+    let reference = [c.goal[0], c.goal[1], heading_reference(&c.x0, c.goal)];
+    let ocp = Ocp {
+        params: &p,
+        x0: c.x0,
+        reference,
+        obstacles: &c.obstacles,
+        policy_action: None,
+    };
+    let mut lin = Linearisation::default();
+    let mut qp = QpSolver::new(&p);
+    let (mut wall, mut cpu, mut ipm) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..200 {
+        let (t0, c0) = (Instant::now(), cpu_us());
+        lin.build(&ocp, &traj);
+        let step = qp.solve(&lin, p.slack_weight).unwrap();
+        cpu.push(cpu_us() - c0);
+        wall.push(t0.elapsed().as_micros() as u64);
+        ipm.push(step.ipm_iterations as u64);
+    }
+    report("one QP (linearise + update + solve)", wall);
+    report("one QP, CPU time", cpu);
+    report("one QP: interior-point iterations", ipm);
+}
+
 fn planner_times() {
     let p = MpcParams::default();
     let mut t = Vec::new();
@@ -266,6 +297,7 @@ fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
+    qp_times();
     solve_times();
     planner_times();
     ipc_round_trip();

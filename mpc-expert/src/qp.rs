@@ -421,6 +421,11 @@ impl QpSolver {
                     .presolve_enable(false)
                     .input_sparse_dropzeros(false)
                     .max_iter(self.max_iter)
+                    // An SQP step feeds a line search, so a 1e-6 duality gap is plenty; the
+                    // default 1e-8 costs ~4 more interior-point iterations per QP. Feasibility
+                    // keeps its 1e-8: the linearised dynamics must hold tightly.
+                    .tol_gap_abs(1e-6)
+                    .tol_gap_rel(1e-6)
                     .build()
                     .map_err(|e| QpError::Setup(e.to_string()))?;
                 let solver = DefaultSolver::new(&pm, &self.q, &am, &self.b, &cones, settings)
