@@ -78,7 +78,8 @@ pub struct MpcParams {
     pub clearance_margin_m: f64,
     /// Linear (exact-penalty) weight on the clearance/arena slack, per metre and stage.
     pub slack_weight: f64,
-    /// Clearance rows per stage: the nearest this many obstacles get a half-space.
+    /// Half-space rows per stage: the most urgent this many among the obstacle clearances and
+    /// the four arena walls (1..=16; walls always count, obstacles only with `clearance`).
     pub clearance_max_obstacles: usize,
     /// Extra clearance from a moving obstacle per (m/s of its speed x s of prediction time):
     /// covers the error of the constant-velocity prediction of obstacles that turn.
@@ -222,9 +223,9 @@ impl MpcParams {
         finite_nonneg("planner_margin_m", self.planner_margin_m)?;
         finite_nonneg("clearance_margin_m", self.clearance_margin_m)?;
         finite_nonneg("slack_weight", self.slack_weight)?;
-        if self.clearance_max_obstacles > 16 {
+        if !(1..=16).contains(&self.clearance_max_obstacles) {
             return Err(format!(
-                "params.clearance_max_obstacles must be in 0..=16, got {}",
+                "params.clearance_max_obstacles must be in 1..=16, got {}",
                 self.clearance_max_obstacles
             ));
         }

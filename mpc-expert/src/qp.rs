@@ -2,9 +2,11 @@
 //! that is built once and refreshed in place.
 //!
 //! Variables are increments `dz = (dx_0, du_0, ..., dx_{N-1}, du_{N-1}, dx_N)` followed by one
-//! slack `s_k >= 0` per stage k = 1..N shared by that stage's clearance and arena rows. Rows:
-//! `[ZeroCone: initial state (3), dynamics (3N) | Nonneg: control bounds (4N), arena (4N),
-//! clearance (M N), slack >= 0 (N)]`. The sparsity pattern never changes: unused clearance
+//! slack `s_k >= 0` per stage k = 1..N shared by that stage's constraint rows. Rows:
+//! `[ZeroCone: initial state (3), dynamics (3N) | Nonneg: control bounds (4N), half-spaces
+//! (M N), slack >= 0 (N)]`. The M half-spaces of a stage are its most urgent among the obstacle
+//! clearances and the four arena walls (a wall is a half-space too): far walls never bind, so
+//! giving each its own row would only grow the KKT system. The sparsity pattern never changes: unused clearance
 //! rows keep a unit normal and a far-away bound, so clarabel's equilibration (computed once,
 //! at construction) stays representative, and `update_P/A/q/b` can overwrite values in place.
 
@@ -54,7 +56,7 @@ impl Layout {
         3 + 3 * self.n
     }
     pub fn n_ineq(&self) -> usize {
-        (4 + 4 + self.m_clear + 1) * self.n
+        (4 + self.m_clear + 1) * self.n
     }
 }
 
@@ -74,8 +76,6 @@ pub struct Linearisation {
     pub gu: Vec<[f64; 2]>,
     /// Per stage 1..=N (index k-1) and row: (n_x, n_y, rhs).
     pub clear_rows: Vec<[f64; 3]>,
-    /// Per stage 1..=N: rhs of x <= .., -x <= .., y <= .., -y <= ...
-    pub arena_rhs: Vec<[f64; 4]>,
     /// Per interval: rhs of v <= .., -v <= .., w <= .., -w <= ...
     pub control_rhs: Vec<[f64; 4]>,
 }
@@ -95,7 +95,6 @@ impl Linearisation {
         self.hu.clear();
         self.gu.clear();
         self.clear_rows.clear();
-        self.arena_rhs.clear();
         self.control_rhs.clear();
         for i in 0..3 {
             self.eq_rhs.push(ocp.x0[i] - traj.states[0][i]);
@@ -150,13 +149,18 @@ impl Linearisation {
         let mut near: Vec<(f64, [f64; 3])> = Vec::with_capacity(ocp.obstacles.len());
         for k in 1..=n {
             let x = &traj.states[k];
-            self.arena_rhs.push([
-                p.arena_x_m[1] - wall - x[0],
-                x[0] - (p.arena_x_m[0] + wall),
-                p.arena_y_m[1] - wall - x[1],
-                x[1] - (p.arena_y_m[0] + wall),
-            ]);
             near.clear();
+            // Walls as half-spaces n^T p >= c, rhs = signed distance to the boundary.
+            for (nrm, rhs) in [
+                ([-1.0, 0.0], p.arena_x_m[1] - wall - x[0]),
+                ([1.0, 0.0], x[0] - (p.arena_x_m[0] + wall)),
+                ([0.0, -1.0], p.arena_y_m[1] - wall - x[1]),
+                ([0.0, 1.0], x[1] - (p.arena_y_m[0] + wall)),
+            ] {
+                if rhs <= p.clearance_radius_m {
+                    near.push((rhs, [nrm[0], nrm[1], rhs]));
+                }
+            }
             if p.clearance {
                 let t = k as f64 * dt;
                 for o in ocp.obstacles {
@@ -177,8 +181,8 @@ impl Linearisation {
                     let rhs = nrm[0] * ex + nrm[1] * ey - need;
                     near.push((dist - need, [nrm[0], nrm[1], rhs]));
                 }
-                near.sort_by(|a, b| a.0.total_cmp(&b.0));
             }
+            near.sort_by(|a, b| a.0.total_cmp(&b.0));
             for j in 0..m {
                 match near.get(j) {
                     Some((_, row)) => self.clear_rows.push(*row),
@@ -229,13 +233,6 @@ fn emit_a(l: &Layout, lin: &Linearisation, put: &mut dyn FnMut(usize, usize, f64
     for k in 0..l.n {
         for (j, sign) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)] {
             put(row, l.u(k) + j, sign);
-            row += 1;
-        }
-    }
-    for k in 1..=l.n {
-        for (j, sign) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)] {
-            put(row, l.x(k) + j, sign);
-            put(row, l.s(k), -1.0);
             row += 1;
         }
     }
@@ -390,9 +387,6 @@ impl QpSolver {
         self.b.clear();
         self.b.extend_from_slice(&lin.eq_rhs);
         for r in &lin.control_rhs {
-            self.b.extend_from_slice(r);
-        }
-        for r in &lin.arena_rhs {
             self.b.extend_from_slice(r);
         }
         self.b.extend(lin.clear_rows.iter().map(|r| r[2]));

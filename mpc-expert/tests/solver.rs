@@ -262,3 +262,34 @@ fn plain_ocp_is_available_for_ablation() {
     assert_eq!(&sol.reference[..2], &[2.0, 0.0]);
     assert_ne!(sol.status, SolveStatus::Failed);
 }
+
+#[test]
+fn closed_loop_keeps_the_robot_inside_the_arena() {
+    // Heading straight at the +x wall at full speed, goal up the wall: the wall half-space
+    // must turn the robot before its disc touches the wall.
+    let p = MpcParams::default();
+    let goal = [2.6, 2.4];
+    let mut x = [2.2, -2.0, 0.0];
+    let mut e = Expert::new(p.clone()).unwrap();
+    let mut ws = WarmStart::default();
+    let limit = p.arena_x_m[1] - p.robot_radius_m;
+    for _ in 0..150 {
+        let pb = Problem {
+            x0: x,
+            goal,
+            obstacles: &[],
+            policy_action: None,
+        };
+        let sol = e.solve(&pb, ws.guess(x, goal, &p));
+        ws.update(&sol, goal);
+        x = rk4(&x, &sol.action, p.dt_s());
+        assert!(
+            x[0] <= limit && x[1] <= p.arena_y_m[1] - p.robot_radius_m,
+            "left the arena: {x:?}"
+        );
+        if (x[0] - goal[0]).hypot(x[1] - goal[1]) < 0.2 {
+            return;
+        }
+    }
+    panic!("goal by the wall not reached, final state {x:?}");
+}
