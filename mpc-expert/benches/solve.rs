@@ -262,7 +262,8 @@ fn ipc_round_trip() {
                 if let Some(r) = pending.receive().unwrap() {
                     break *r;
                 }
-                std::hint::spin_loop();
+                // Yield, not spin: the expert needs a core of this 2-core machine to answer.
+                std::thread::yield_now();
             };
             let total = t0.elapsed().as_micros() as u64;
             if k % 40 != 0 && k > 40 {

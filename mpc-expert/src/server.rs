@@ -255,7 +255,9 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyho
                         answered += 1;
                         last = Instant::now();
                     }
-                    Ok(None) if last.elapsed() < opts.spin => std::hint::spin_loop(),
+                    // Yield rather than spin: on a machine with fewer cores than busy
+                    // processes a pure spin holds the core the client needs to send.
+                    Ok(None) if last.elapsed() < opts.spin => std::thread::yield_now(),
                     Ok(None) => break,
                     Err(e) => {
                         failure = Some(anyhow::anyhow!("receiving requests failed: {e:?}"));
