@@ -15,6 +15,15 @@ fn main() -> anyhow::Result<()> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(500);
     println!("learner update throughput, batch 256, 24-d obs, 2-d action, 2x256 MLPs, CPU");
+    // Other processes on the machine change these numbers a lot: print the load with them.
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!(
+        "load average at start: {}",
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
     for algo in [Algo::Sac, Algo::Td3, Algo::Gps] {
         for threads in [1usize, 2] {
             let rate = measure(algo, threads, timed)?;

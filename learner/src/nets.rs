@@ -6,8 +6,8 @@
 //! handful per layer; and checkpoints hold one tensor per network. Layers are views (`narrow` +
 //! `view`) into the flat tensor, so autograd delivers one flat gradient.
 //!
-//! The twin critics are stored layer-major (`[critic, out, in]` per layer) so both run as one
-//! batched matmul per layer.
+//! The twin critics share one flat tensor, stored layer-major (`[critic, out, in]` weights then
+//! `[critic, out]` biases per layer), so Adam and Polyak averaging treat both at once.
 
 use rand::Rng;
 use shm_types::policy::{ActorLayout, LOG_STD_MAX, LOG_STD_MIN, LinearSlot};
@@ -144,7 +144,7 @@ pub fn twin_param_count() -> usize {
     (last.bias + 2 * last.outputs) as usize
 }
 
-/// Two Q networks (obs, action) -> 256 -> 256 -> 1, evaluated together.
+/// Two Q networks (obs, action) -> 256 -> 256 -> 1 in one flat tensor.
 #[derive(Debug)]
 pub struct TwinCritic {
     pub theta: Tensor,
@@ -172,20 +172,35 @@ impl TwinCritic {
     /// Q values of both critics, `[2, B, 1]`, computed with parameters `theta` (the online
     /// tensor or a target copy of the same layout).
     pub fn q_with(&self, theta: &Tensor, obs: &Tensor, action: &Tensor) -> Tensor {
-        let mut h = Tensor::cat(&[obs, action], 1).unsqueeze(0);
-        for (k, s) in self.slots.iter().enumerate() {
-            let w = theta
-                .narrow(0, s.weight, 2 * s.inputs * s.outputs)
-                .view([2, s.outputs, s.inputs]);
-            let b = theta
-                .narrow(0, s.bias, 2 * s.outputs)
-                .view([2, 1, s.outputs]);
-            h = h.matmul(&w.transpose(1, 2)) + b;
-            if k < 2 {
-                h = h.relu();
-            }
-        }
-        h
+        let x = Tensor::cat(&[obs, action], 1);
+        let layers: Vec<(Tensor, Tensor)> = self
+            .slots
+            .iter()
+            .map(|s| {
+                let w = theta
+                    .narrow(0, s.weight, 2 * s.inputs * s.outputs)
+                    .view([2, s.outputs, s.inputs]);
+                (
+                    w,
+                    theta.narrow(0, s.bias, 2 * s.outputs).view([2, s.outputs]),
+                )
+            })
+            .collect();
+        // One plain `addmm` per critic and layer: measured ~20 % faster on the CPU than a
+        // batched matmul over both critics (libtorch's CPU bmm path is slower at these shapes).
+        let q: Vec<Tensor> = (0..2)
+            .map(|c| {
+                let mut h = x.shallow_clone();
+                for (k, (w, b)) in layers.iter().enumerate() {
+                    h = h.linear(&w.get(c), Some(&b.get(c)));
+                    if k < 2 {
+                        h = h.relu();
+                    }
+                }
+                h
+            })
+            .collect();
+        Tensor::stack(&q, 0)
     }
 
     pub fn q(&self, obs: &Tensor, action: &Tensor) -> Tensor {

@@ -34,7 +34,8 @@ pub struct Td3 {
     pub critic_target: Tensor,
     pub actor_opt: Adam,
     pub critic_opt: Adam,
-    /// Critic updates done (drives the policy delay; checkpointed through `critic_opt.step`).
+    /// Losses of the latest update. (The policy delay counts critic updates through
+    /// `critic_opt.step`, so it is checkpointed with the optimiser.)
     last: Option<[Tensor; 2]>,
 }
 

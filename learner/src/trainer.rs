@@ -215,8 +215,8 @@ impl Trainer {
         self.curves.push(point);
     }
 
-    /// The status for the actors and the launcher (without the timestamp's freshness: the
-    /// caller stamps and publishes it).
+    /// The status for the actors and the launcher, stamped now. `transitions_allowed` is the
+    /// fleet-wide target; the process replaces it with one actor's share before publishing.
     pub fn status(&self, stats: UpdateStats, updates_per_s: f32, finished: bool) -> LearnerStatus {
         let c = &self.ingest.counters;
         let mut s = LearnerStatus::default();
