@@ -6,9 +6,10 @@
 //! `[ZeroCone: initial state (3), dynamics (3N) | Nonneg: control bounds (4N), half-spaces
 //! (M N), slack >= 0 (N)]`. The M half-spaces of a stage are its most urgent among the obstacle
 //! clearances and the four arena walls (a wall is a half-space too): far walls never bind, so
-//! giving each its own row would only grow the KKT system. The sparsity pattern never changes: unused clearance
-//! rows keep a unit normal and a far-away bound, so clarabel's equilibration (computed once,
-//! at construction) stays representative, and `update_P/A/q/b` can overwrite values in place.
+//! giving each its own row would only grow the KKT system. The sparsity pattern never changes:
+//! unused rows keep explicit zeros for the position and their slack entry, so clarabel's
+//! equilibration (computed once, at construction) stays representative, and `update_P/A/q/b`
+//! overwrite values in place.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -19,9 +20,11 @@ use crate::config::MpcParams;
 use crate::dynamics::{Mat3, Mat32, rk4_with_sensitivities};
 use crate::ocp::{Ocp, Trajectory, clearance_required, obstacle_residual};
 
-/// Right-hand side of an unused clearance row `-n^T dp - s <= INACTIVE_RHS_M`: far beyond any
-/// step the arena allows, so the row never binds.
-const INACTIVE_RHS_M: f64 = 100.0;
+/// Right-hand side of an unused half-space row. The row keeps its (explicitly zero) position
+/// entries and its slack entry, so it reads `-s <= INACTIVE_RHS_M`: always slack, and with a
+/// unit-size entry the row's equilibration scale matches the active rows'. (A unit normal with
+/// a far bound, tried first, cost ~4 extra interior-point iterations per QP.)
+const INACTIVE_RHS_M: f64 = 1.0;
 
 /// Index arithmetic of the decision vector and the constraint rows.
 #[derive(Clone, Copy, Debug)]
@@ -186,7 +189,7 @@ impl Linearisation {
             for j in 0..m {
                 match near.get(j) {
                     Some((_, row)) => self.clear_rows.push(*row),
-                    None => self.clear_rows.push([1.0, 0.0, INACTIVE_RHS_M]),
+                    None => self.clear_rows.push([0.0, 0.0, INACTIVE_RHS_M]),
                 }
             }
         }
