@@ -1,14 +1,18 @@
 # The two commands of the README: `make run` (train MPC_SAC with two actors on the static world)
-# and `make test` (the whole test suite). Both run `make setup` first, which installs libtorch
-# once per machine into ~/.cache/mpcnav (see scripts/setup-libtorch.sh).
+# and `make test` (the whole test suite). Both run `make setup` first, which installs, once per
+# machine into ~/.cache/mpcnav, libtorch (scripts/setup-libtorch.sh) and, for `make test`, the
+# official Python MCAP reader the interop tests compare against (transition-log/interop/setup.sh).
 
 CARGO ?= cargo
 RUN_ARGS ?= --actors 2
 
-.PHONY: setup build run test bench lint
+.PHONY: setup setup-test build run test bench lint
 
 setup:
 	@bash scripts/setup-libtorch.sh
+
+setup-test: setup
+	@bash transition-log/interop/setup.sh
 
 build: setup
 	$(CARGO) build --release --workspace --bins
@@ -17,7 +21,7 @@ run: build
 	target/release/launcher $(RUN_ARGS)
 
 # The end-to-end tests spawn the real binaries, so build them before the tests run.
-test: setup
+test: setup-test
 	$(CARGO) build --workspace --bins
 	$(CARGO) test --workspace
 

@@ -6,3 +6,4 @@
 //! process (policy runner, expert client, transition publisher) will build on it.
 
 pub mod env;
+pub mod process;

@@ -1,1 +1,16 @@
-//! launcher
+//! The launcher: starts and supervises a whole training run, shows its progress, and
+//! evaluates what it learned.
+//!
+//! Data in: a [`config::RunConfig`] (flags or a TOML run file). It creates a unique iceoryx2
+//! run prefix and a run directory, spawns the learner, the experts and the actors as child
+//! processes ([`children`]), reads the actors' episode summaries and the learner's status to
+//! show progress and write CSV metrics ([`progress`]), stops everything on a signal or when
+//! the learner has consumed the step budget, removes the run's shared-memory files, and
+//! finally evaluates the policy with the 70-goal protocol ([`evaluation`]). It never links
+//! libtorch: it reads policies from the learner's libtorch-free `policy.bin`.
+
+pub mod children;
+pub mod config;
+pub mod evaluation;
+pub mod progress;
+pub mod run;

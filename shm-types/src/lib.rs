@@ -18,8 +18,10 @@
 //! by the receiving process; nothing here allocates on the hot path.
 
 pub mod cleanup;
+pub mod cli;
 mod messages;
 pub mod policy;
+pub mod policy_file;
 mod services;
 
 pub use messages::*;

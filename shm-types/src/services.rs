@@ -118,6 +118,16 @@ impl RunNamespace {
     /// Creates a node of this run. Signal handling stays with iceoryx2 (its default): callers
     /// loop on `node.wait(..)` or their WaitSet and exit when it reports a termination request.
     pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, NamespaceError> {
+        self.node_with_signals(name, SignalHandlingMode::HandleTerminationRequests)
+    }
+
+    /// Creates a node that leaves SIGINT/SIGTERM alone, for a process with its own handler
+    /// (the launcher counts signals: the second one ends everything at once).
+    pub fn node_with_signals(
+        &self,
+        name: &str,
+        mode: SignalHandlingMode,
+    ) -> Result<Node<ipc::Service>, NamespaceError> {
         let node_err = |reason: String| NamespaceError::Node {
             name: name.to_string(),
             reason,
@@ -125,6 +135,7 @@ impl RunNamespace {
         let node_name = NodeName::new(name).map_err(|e| node_err(format!("{e:?}")))?;
         NodeBuilder::new()
             .name(&node_name)
+            .signal_handling_mode(mode)
             .config(&self.config)
             .create::<ipc::Service>()
             .map_err(|e| node_err(format!("{e:?}")))

@@ -92,3 +92,26 @@ fn bad_weights_are_rejected_with_a_reason() {
         [0.0, 0.0]
     );
 }
+
+#[test]
+fn policy_files_round_trip_and_reject_garbage() {
+    use shm_types::policy_file::{PolicyFile, PolicyFileError};
+    let dir = std::env::temp_dir().join(format!("mpcnav-policy-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let layout = ActorLayout::v1();
+    let params: Vec<f32> = (0..layout.param_count()).map(|i| i as f32 * 1e-4).collect();
+    let path = dir.join("policy.bin");
+    PolicyFile::write(&path, 7, 7000, &layout, &params).unwrap();
+    let back = PolicyFile::read(&dir).unwrap();
+    assert_eq!((back.version, back.updates, back.layout_id), (7, 7000, 1));
+    assert_eq!(back.params, params);
+    assert!(back.network().is_ok());
+    std::fs::write(&path, b"not a policy at all, just some text").unwrap();
+    assert!(matches!(
+        PolicyFile::read(&path),
+        Err(PolicyFileError::BadMagic { .. })
+    ));
+    let err = PolicyFile::read(&dir.join("missing.bin")).unwrap_err();
+    assert!(err.to_string().contains("missing.bin"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

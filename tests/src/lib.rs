@@ -1,1 +1,266 @@
-//! tests
+//! Helpers for the end-to-end tests: they start the real binaries of the workspace (built by
+//! `make test` before the tests run) and read what a run leaves in its run directory.
+//!
+//! Every helper has a deadline: a test fails with a message instead of hanging.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// The directory of the workspace's binaries: the test executable lives in `<target>/<profile>/deps`.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("<target>/<profile>/deps layout")
+        .to_path_buf();
+    for bin in ["launcher", "actor", "learner", "mpc-expert"] {
+        assert!(
+            dir.join(bin).is_file(),
+            "{} is missing: build the binaries first (`make test` does: cargo build --workspace --bins)",
+            dir.join(bin).display()
+        );
+    }
+    dir
+}
+
+/// Runs that share two cores must not overlap, or their timing assumptions break.
+pub fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|poison| poison.into_inner())
+}
+
+/// A fresh scratch directory, removed when dropped.
+pub struct Scratch(pub PathBuf);
+
+impl Scratch {
+    pub fn new(tag: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!(
+            "mpcnav-e2e-{tag}-{}-{}",
+            std::process::id(),
+            Instant::now().elapsed().as_nanos()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("scratch dir");
+        Self(dir)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A launcher started by a test, with its stdout lines collected on a thread.
+pub struct Launcher {
+    pub child: Child,
+    lines: Receiver<String>,
+    pub stdout: Vec<String>,
+}
+
+impl Launcher {
+    /// Starts `launcher` with `args` (plus `--config run_file`).
+    pub fn start(run_file: &Path, args: &[&str]) -> Self {
+        let bins = bin_dir();
+        let mut child = Command::new(bins.join("launcher"))
+            .arg("--config")
+            .arg(run_file)
+            .args(args)
+            .env("MPCNAV_BIN_DIR", &bins)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start launcher");
+        let lines = collect_lines(child.stdout.take().expect("stdout"));
+        Self {
+            child,
+            lines,
+            stdout: Vec::new(),
+        }
+    }
+
+    /// Waits for a stdout line containing `needle`; returns it.
+    pub fn wait_line(&mut self, needle: &str, timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        if let Some(l) = self.stdout.iter().find(|l| l.contains(needle)) {
+            return l.clone();
+        }
+        while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.stdout.push(line.clone());
+                    if line.contains(needle) {
+                        return line;
+                    }
+                }
+                Err(_) => break,
+            }
+        }
+        panic!(
+            "launcher printed no line with {needle:?} within {timeout:?}; stdout so far: {:#?}",
+            self.stdout
+        );
+    }
+
+    /// The run prefix the launcher printed (`run <prefix>`).
+    pub fn prefix(&mut self) -> String {
+        let line = self.wait_line("run mpcnav_", Duration::from_secs(30));
+        line.trim_start_matches("run ").trim().to_string()
+    }
+
+    /// The run directory the launcher printed.
+    pub fn run_dir(&mut self) -> PathBuf {
+        let line = self.wait_line("directory:", Duration::from_secs(30));
+        PathBuf::from(line.split("directory:").nth(1).unwrap().trim())
+    }
+
+    /// Waits for the launcher to exit; returns its exit code (None: killed by a signal).
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<i32> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                while let Ok(line) = self.lines.recv_timeout(Duration::from_millis(200)) {
+                    self.stdout.push(line);
+                }
+                return status.code();
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                panic!(
+                    "launcher did not exit within {timeout:?}; stdout: {:#?}",
+                    self.stdout
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child.
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, signal);
+        }
+    }
+}
+
+impl Drop for Launcher {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.signal(libc::SIGINT);
+            std::thread::sleep(Duration::from_millis(200));
+            self.signal(libc::SIGINT);
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn collect_lines(stdout: ChildStdout) -> Receiver<String> {
+    let (tx, rx) = channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+/// Pids of processes whose command line contains every one of `parts`.
+pub fn pids_with_args(parts: &[&str]) -> Vec<u32> {
+    let mut pids = Vec::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return pids;
+    };
+    for entry in entries.flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmdline
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).to_string())
+            .collect();
+        let joined = args.join(" ");
+        if parts.iter().all(|p| joined.contains(p)) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// Sends SIGKILL to `pid`.
+pub fn kill9(pid: u32) {
+    // SAFETY: kill(2); the pid was just read from /proc.
+    unsafe {
+        libc::kill(pid as libc::pid_t, libc::SIGKILL);
+    }
+}
+
+/// Rows of a CSV file written by the launcher, as header-keyed maps.
+pub fn read_csv(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else {
+        return Vec::new();
+    };
+    let keys: Vec<&str> = header.split(',').collect();
+    lines
+        .map(|l| {
+            keys.iter()
+                .zip(l.split(','))
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect()
+        })
+        .collect()
+}
+
+/// Polls `cond` every 100 ms until it holds or `timeout` passes.
+pub fn wait_until(timeout: Duration, what: &str, mut cond: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !cond() {
+        assert!(
+            Instant::now() < deadline,
+            "timed out after {timeout:?} waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// A run file for short test runs: small budget, early learning and frequent broadcasts.
+pub fn write_run_file(dir: &Path, steps: u64, actors: u32, experts: u32, eps0: f64) -> PathBuf {
+    let text = format!(
+        r#"[launcher]
+actors = {actors}
+experts = {experts}
+env_steps = {steps}
+runs_root = "{root}"
+progress_interval_s = 1.0
+restart_backoff_s = 0.2
+
+[actor]
+world = "static"
+eps0 = {eps0}
+eps_decay = 1.0
+seed = 3
+
+[learner]
+learning_starts = 200
+broadcast_every_updates = 50
+checkpoint_every_updates = 500
+replay_capacity = 100000
+"#,
+        root = dir.join("runs").display()
+    );
+    let path = dir.join("run.toml");
+    std::fs::write(&path, text).expect("write run file");
+    path
+}

@@ -1,0 +1,163 @@
+//! The actor process's configuration: one struct, serde-loadable, with the paper's defaults.
+
+use serde::{Deserialize, Serialize};
+
+/// Which learner the run trains; it decides how the actor explores with the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// SAC: sample the squashed Gaussian policy.
+    #[default]
+    Sac,
+    /// TD3: deterministic policy plus clipped Gaussian action noise.
+    Td3,
+    /// Guided Policy Search baseline: the expert is told the policy's action and penalises
+    /// deviating from it; policy episodes explore like TD3.
+    Gps,
+}
+
+impl std::str::FromStr for Algorithm {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "sac" => Ok(Self::Sac),
+            "td3" => Ok(Self::Td3),
+            "gps" => Ok(Self::Gps),
+            other => Err(format!("unknown algorithm {other:?}: use sac, td3 or gps")),
+        }
+    }
+}
+
+impl Algorithm {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sac => "sac",
+            Self::Td3 => "td3",
+            Self::Gps => "gps",
+        }
+    }
+}
+
+/// Everything an actor needs besides the run prefix and its id.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorConfig {
+    /// Built-in world name (`static`, `dynamic`, `train1`..`train5`, `unseen`) or a TOML path.
+    pub world: String,
+    /// Base seed of the run; the actor's environment uses `seed + actor_id`.
+    pub seed: u64,
+    pub algorithm: Algorithm,
+    /// MPC rate at the start, eps_0 (the paper: 0.25).
+    pub eps0: f64,
+    /// Per-period decay factor of the MPC rate (the paper: 0.995).
+    pub eps_decay: f64,
+    /// Episodes per decay period: eps_n = eps0 * eps_decay^(n / period) (the paper: 4).
+    pub eps_decay_period_episodes: f64,
+    /// Actors in the run. The schedule counts the run's episodes, estimated as this actor's
+    /// episodes times this number, so the MPC share of the run's data does not depend on how
+    /// many actors collect it.
+    pub run_actors: u32,
+    /// Run episodes already done before this actor started (resume).
+    pub start_run_episode: u64,
+    /// Standard deviation of TD3/GPS exploration noise, in normalised action units.
+    pub exploration_noise: f32,
+    /// How long to wait for an expert's answer before the policy takes over the episode, ms.
+    pub expert_timeout_ms: u64,
+    /// The same for the first request of an episode or after a new goal, when the expert
+    /// starts cold and iterates to convergence, ms.
+    pub expert_cold_timeout_ms: u64,
+    /// How often to look for experts that joined the run, ms.
+    pub expert_rescan_ms: u64,
+    /// A learner status older than this means the learner is gone: stop waiting for it, s.
+    pub learner_timeout_s: f64,
+    /// Stop after this many environment steps (None: until told to stop).
+    pub max_env_steps: Option<u64>,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        Self {
+            world: "static".into(),
+            seed: 0,
+            algorithm: Algorithm::Sac,
+            eps0: 0.25,
+            eps_decay: 0.995,
+            eps_decay_period_episodes: 4.0,
+            run_actors: 1,
+            start_run_episode: 0,
+            exploration_noise: 0.1,
+            expert_timeout_ms: 200,
+            expert_cold_timeout_ms: 1000,
+            expert_rescan_ms: 1000,
+            learner_timeout_s: 5.0,
+            max_env_steps: None,
+        }
+    }
+}
+
+impl ActorConfig {
+    /// The MPC rate for the run's episode `n`.
+    pub fn mpc_rate(&self, run_episode: u64) -> f64 {
+        let periods = run_episode as f64 / self.eps_decay_period_episodes;
+        (self.eps0 * self.eps_decay.powf(periods)).clamp(0.0, 1.0)
+    }
+
+    /// Rejects values that would make the run meaningless, with the field's name.
+    pub fn validate(&self) -> Result<(), String> {
+        let check = |ok: bool, msg: &str| if ok { Ok(()) } else { Err(msg.to_string()) };
+        check((0.0..=1.0).contains(&self.eps0), "eps0 must be in [0, 1]")?;
+        check(
+            self.eps_decay > 0.0 && self.eps_decay <= 1.0,
+            "eps_decay must be in (0, 1]",
+        )?;
+        check(
+            self.eps_decay_period_episodes > 0.0,
+            "eps_decay_period_episodes must be positive",
+        )?;
+        check(self.run_actors >= 1, "run_actors must be at least 1")?;
+        check(
+            self.exploration_noise >= 0.0 && self.exploration_noise.is_finite(),
+            "exploration_noise must be finite and >= 0",
+        )?;
+        check(
+            self.expert_timeout_ms >= 1,
+            "expert_timeout_ms must be >= 1",
+        )?;
+        check(
+            self.learner_timeout_s > 0.0,
+            "learner_timeout_s must be positive",
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mpc_rate_follows_the_paper_formula() {
+        let c = ActorConfig::default();
+        assert_eq!(c.mpc_rate(0), 0.25);
+        // After 4 episodes one decay period has passed.
+        assert!((c.mpc_rate(4) - 0.25 * 0.995).abs() < 1e-12);
+        // 0.995^(n/4) halves after 4 * ln 2 / -ln 0.995 = 553 episodes.
+        let half = (4.0 * 2f64.ln() / -(0.995f64.ln())).round() as u64;
+        assert!((c.mpc_rate(half) - 0.125).abs() < 1e-3);
+        let mut c = c;
+        c.eps0 = 1.0;
+        c.eps_decay = 1.0;
+        assert_eq!(c.mpc_rate(10_000), 1.0);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let c = ActorConfig {
+            eps0: 1.5,
+            ..ActorConfig::default()
+        };
+        assert!(c.validate().unwrap_err().contains("eps0"));
+        assert!(ActorConfig::default().validate().is_ok());
+        assert_eq!("TD3".parse::<Algorithm>(), Ok(Algorithm::Td3));
+        assert!("ppo".parse::<Algorithm>().is_err());
+    }
+}

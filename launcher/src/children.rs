@@ -1,0 +1,287 @@
+//! The run's child processes: how each is started, watched, restarted and stopped.
+//!
+//! A child that exits with status 0 has finished its work. One that dies any other way
+//! (crash, kill -9, non-zero exit) is restarted after a backoff that doubles per consecutive
+//! failure; the learner comes back from its latest checkpoint. Children write their logs to
+//! `<run dir>/logs/<name>.log`.
+
+use std::fs::OpenOptions;
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// What a child is in the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Role {
+    Learner,
+    Expert(u32),
+    Actor(u32),
+    /// Replays recorded transitions into the learner.
+    Feeder,
+}
+
+impl Role {
+    /// Name used for its log file and in messages.
+    pub fn name(self) -> String {
+        match self {
+            Role::Learner => "learner".into(),
+            Role::Expert(id) => format!("expert-{id}"),
+            Role::Actor(id) => format!("actor-{id}"),
+            Role::Feeder => "feeder".into(),
+        }
+    }
+}
+
+/// How to start one child.
+#[derive(Debug, Clone)]
+pub struct ChildSpec {
+    pub role: Role,
+    pub program: PathBuf,
+    pub args: Vec<String>,
+    /// Arguments used instead of `args` on a restart when `resume_if` exists (the learner
+    /// resumes from its checkpoint).
+    pub restart_args: Option<(PathBuf, Vec<String>)>,
+    pub log: PathBuf,
+    /// Whether a death is worth a restart (a feeder would replay its files again: no).
+    pub restartable: bool,
+}
+
+/// Something that happened to a child during [`Supervisor::poll`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum ChildEvent {
+    /// Exited with status 0: its work is done.
+    Finished(Role),
+    /// Died; it will be restarted after `after`.
+    Died {
+        role: Role,
+        status: String,
+        after: Duration,
+    },
+    Restarted {
+        role: Role,
+        pid: u32,
+    },
+    /// Died more often than allowed: the run cannot go on.
+    GaveUp(Role),
+}
+
+struct Supervised {
+    spec: ChildSpec,
+    process: Option<Child>,
+    restarts: u32,
+    consecutive_failures: u32,
+    restart_at: Option<Instant>,
+    started_at: Instant,
+    finished: bool,
+}
+
+/// Starts, watches and stops the run's children.
+pub struct Supervisor {
+    children: Vec<Supervised>,
+    backoff: Duration,
+    backoff_max: Duration,
+    max_restarts: u32,
+    restarting: bool,
+}
+
+impl Supervisor {
+    pub fn new(backoff: Duration, backoff_max: Duration, max_restarts: u32) -> Self {
+        Self {
+            children: Vec::new(),
+            backoff,
+            backoff_max,
+            max_restarts,
+            restarting: true,
+        }
+    }
+
+    /// Starts a child now.
+    pub fn start(&mut self, spec: ChildSpec) -> std::io::Result<u32> {
+        let process = spawn(&spec, &spec.args)?;
+        let pid = process.id();
+        tracing::info!(child = %spec.role.name(), pid, "started");
+        self.children.push(Supervised {
+            spec,
+            process: Some(process),
+            restarts: 0,
+            consecutive_failures: 0,
+            restart_at: None,
+            started_at: Instant::now(),
+            finished: false,
+        });
+        Ok(pid)
+    }
+
+    /// Reaps exited children and restarts dead ones whose backoff has passed.
+    pub fn poll(&mut self) -> Vec<ChildEvent> {
+        let mut events = Vec::new();
+        for child in &mut self.children {
+            if let Some(process) = &mut child.process
+                && let Ok(Some(status)) = process.try_wait()
+            {
+                child.process = None;
+                if status.success() {
+                    child.finished = true;
+                    events.push(ChildEvent::Finished(child.spec.role));
+                    continue;
+                }
+                // A child that ran for a while before dying starts its backoff afresh.
+                if child.started_at.elapsed() > Duration::from_secs(60) {
+                    child.consecutive_failures = 0;
+                }
+                child.consecutive_failures += 1;
+                if !child.spec.restartable || child.restarts >= self.max_restarts {
+                    events.push(ChildEvent::GaveUp(child.spec.role));
+                    child.finished = true;
+                    continue;
+                }
+                let after = self
+                    .backoff
+                    .mul_f64(2f64.powi(child.consecutive_failures as i32 - 1))
+                    .min(self.backoff_max);
+                child.restart_at = Some(Instant::now() + after);
+                events.push(ChildEvent::Died {
+                    role: child.spec.role,
+                    status: describe(status),
+                    after,
+                });
+            }
+            if self.restarting
+                && child.process.is_none()
+                && child.restart_at.is_some_and(|t| Instant::now() >= t)
+            {
+                child.restart_at = None;
+                let args = match &child.spec.restart_args {
+                    Some((resume_if, args)) if resume_if.exists() => args.clone(),
+                    _ => child.spec.args.clone(),
+                };
+                match spawn(&child.spec, &args) {
+                    Ok(process) => {
+                        child.restarts += 1;
+                        child.started_at = Instant::now();
+                        events.push(ChildEvent::Restarted {
+                            role: child.spec.role,
+                            pid: process.id(),
+                        });
+                        child.process = Some(process);
+                    }
+                    Err(e) => {
+                        tracing::error!(child = %child.spec.role.name(), "restart failed: {e}");
+                        child.restart_at = Some(Instant::now() + self.backoff_max);
+                    }
+                }
+            }
+        }
+        events
+    }
+
+    /// Pid of a running child.
+    pub fn pid(&self, role: Role) -> Option<u32> {
+        self.children
+            .iter()
+            .find(|c| c.spec.role == role)
+            .and_then(|c| c.process.as_ref().map(Child::id))
+    }
+
+    /// Whether `role` died and waits for its restart.
+    pub fn restart_pending(&self, role: Role) -> bool {
+        self.restarting
+            && self
+                .children
+                .iter()
+                .any(|c| c.spec.role == role && c.restart_at.is_some())
+    }
+
+    /// Whether any child is still running (or waiting to be restarted).
+    pub fn any_alive(&self) -> bool {
+        self.children
+            .iter()
+            .any(|c| c.process.is_some() || (self.restarting && c.restart_at.is_some()))
+    }
+
+    /// Stops restarting children (shutdown has begun).
+    pub fn stop_restarting(&mut self) {
+        self.restarting = false;
+        for child in &mut self.children {
+            child.restart_at = None;
+        }
+    }
+
+    /// Sends `signal` to every running child.
+    pub fn signal_all(&self, signal: i32) {
+        for child in &self.children {
+            if let Some(process) = &child.process {
+                // SAFETY: kill(2) on a pid we spawned and have not reaped yet.
+                unsafe {
+                    libc::kill(process.id() as libc::pid_t, signal);
+                }
+            }
+        }
+    }
+
+    /// Waits up to `grace` for every child to exit; returns the roles still running.
+    pub fn wait_all(
+        &mut self,
+        grace: Duration,
+        mut interrupted: impl FnMut() -> bool,
+    ) -> Vec<Role> {
+        let deadline = Instant::now() + grace;
+        while Instant::now() < deadline && !interrupted() {
+            self.poll();
+            if !self.any_alive() {
+                return Vec::new();
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.children
+            .iter()
+            .filter(|c| c.process.is_some())
+            .map(|c| c.spec.role)
+            .collect()
+    }
+
+    /// Kills every child at once and reaps it.
+    pub fn kill_all(&mut self) {
+        for child in &mut self.children {
+            if let Some(mut process) = child.process.take() {
+                let _ = process.kill();
+                let _ = process.wait();
+            }
+        }
+    }
+}
+
+impl Drop for Supervisor {
+    fn drop(&mut self) {
+        // Never leave orphans behind, whatever path led here.
+        self.kill_all();
+    }
+}
+
+fn spawn(spec: &ChildSpec, args: &[String]) -> std::io::Result<Child> {
+    let log = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&spec.log)?;
+    Command::new(&spec.program)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .map_err(|e| {
+            std::io::Error::new(
+                e.kind(),
+                format!("cannot start {}: {e}", spec.program.display()),
+            )
+        })
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit code {code}"),
+        (None, Some(sig)) => format!("killed by signal {sig}"),
+        _ => "unknown status".into(),
+    }
+}

@@ -1,0 +1,119 @@
+//! The launcher's configuration: what to run, how many of each process, and the budget.
+//!
+//! A run file (`--config FILE.toml`) has one table per process; the launcher validates its
+//! own table and the actor's, and passes the learner's and the expert's tables through
+//! verbatim to those processes (each validates its own), so every process keeps exactly one
+//! config type.
+
+use std::path::{Path, PathBuf};
+
+use actor::process::{ActorConfig, Algorithm};
+use serde::{Deserialize, Serialize};
+
+/// How the run is laid out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LauncherConfig {
+    /// Actor processes.
+    pub actors: u32,
+    /// MPC expert processes started by the launcher (more can be attached by hand).
+    pub experts: u32,
+    /// Environment steps of the whole run (all actors together).
+    pub env_steps: u64,
+    /// Directory under which each run gets its own directory.
+    pub runs_root: PathBuf,
+    /// Seed of the final evaluation's 70-goal sequence.
+    pub eval_seed: u64,
+    /// Evaluate the final policy at the end of the run.
+    pub evaluate_at_end: bool,
+    /// Torch device for the learner: cpu, cuda or auto.
+    pub device: String,
+    /// First restart delay of a crashed child, seconds (doubles up to `restart_backoff_max_s`).
+    pub restart_backoff_s: f64,
+    pub restart_backoff_max_s: f64,
+    /// Restarts of one child after which the run is abandoned.
+    pub max_restarts: u32,
+    /// Seconds between progress lines when the output is not a terminal.
+    pub progress_interval_s: f64,
+    /// Seconds a child gets to stop after the Stop command before it is killed.
+    pub shutdown_grace_s: f64,
+    /// Record every accepted transition to this MCAP file (relative: inside the run directory).
+    pub record: Option<PathBuf>,
+}
+
+impl Default for LauncherConfig {
+    fn default() -> Self {
+        Self {
+            actors: 2,
+            experts: 1,
+            env_steps: 30_000,
+            runs_root: PathBuf::from("runs"),
+            eval_seed: 12345,
+            evaluate_at_end: true,
+            device: "auto".into(),
+            restart_backoff_s: 0.5,
+            restart_backoff_max_s: 10.0,
+            max_restarts: 10,
+            progress_interval_s: 10.0,
+            shutdown_grace_s: 4.0,
+            record: None,
+        }
+    }
+}
+
+/// A whole run file: the launcher's table plus one per process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub launcher: LauncherConfig,
+    pub actor: ActorConfig,
+    /// Passed to `learner --config` as is.
+    pub learner: toml::Table,
+    /// Passed to `mpc-expert --params` as is.
+    pub expert: toml::Table,
+    /// Recording and replay options.
+    pub transition_log: transition_log::TransitionLogConfig,
+}
+
+impl RunConfig {
+    /// Loads a run file; errors name the file and the offending key.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message().trim()))
+    }
+
+    /// Checks the tables the launcher owns.
+    pub fn validate(&self) -> Result<(), String> {
+        let l = &self.launcher;
+        if l.actors as usize > shm_types::MAX_ACTORS {
+            return Err(format!(
+                "launcher.actors must be at most {}",
+                shm_types::MAX_ACTORS
+            ));
+        }
+        if l.experts as usize > shm_types::MAX_EXPERTS {
+            return Err(format!(
+                "launcher.experts must be at most {}",
+                shm_types::MAX_EXPERTS
+            ));
+        }
+        if l.env_steps == 0 {
+            return Err("launcher.env_steps must be positive".into());
+        }
+        if !matches!(l.device.as_str(), "cpu" | "cuda" | "auto") {
+            return Err(format!(
+                "launcher.device {:?}: use cpu, cuda or auto",
+                l.device
+            ));
+        }
+        self.actor.validate().map_err(|e| format!("actor.{e}"))?;
+        actor::env::Scenario::by_name_or_path(&self.actor.world).map_err(|e| e.to_string())?;
+        Ok(())
+    }
+
+    /// The algorithm every process of the run agrees on.
+    pub fn algorithm(&self) -> Algorithm {
+        self.actor.algorithm
+    }
+}

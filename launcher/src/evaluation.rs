@@ -1,0 +1,130 @@
+//! Evaluation of a saved policy with the 70-goal protocol, as a table and optional pictures.
+
+use std::path::{Path, PathBuf};
+
+use actor::env::{Controller, EnvView, EpisodeTrace, EvalReport, Observation, Scenario};
+use shm_types::policy::ActorNetwork;
+use shm_types::policy_file::PolicyFile;
+
+/// Goals per picture when an evaluation is rendered (70 goals in one picture are unreadable).
+const GOALS_PER_PICTURE: usize = 10;
+
+/// The deterministic (mean) policy, as evaluation prescribes.
+struct MeanPolicy(ActorNetwork);
+
+impl Controller for MeanPolicy {
+    fn act(&mut self, obs: &Observation, _view: &EnvView<'_>) -> [f32; 2] {
+        self.0.act_deterministic(&obs.0)
+    }
+}
+
+/// Evaluates the policy in `policy` (a checkpoint directory or a `policy.bin`) on `world`;
+/// renders the run as pictures into `render_dir` when given.
+pub fn evaluate_policy(
+    policy: &Path,
+    world: &str,
+    seed: u64,
+    render_dir: Option<&Path>,
+) -> Result<(EvalReport, Vec<PathBuf>), String> {
+    let file = PolicyFile::read(policy).map_err(|e| e.to_string())?;
+    let network = file
+        .network()
+        .map_err(|e| format!("{}: {e}", policy.display()))?;
+    let scenario = Scenario::by_name_or_path(world).map_err(|e| e.to_string())?;
+    let mut controller = MeanPolicy(network);
+    let Some(dir) = render_dir else {
+        return Ok((
+            actor::env::evaluate_with(&scenario, seed, &mut controller),
+            Vec::new(),
+        ));
+    };
+    let (report, trace) = actor::env::evaluate_recorded(&scenario, seed, &mut controller);
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let mut pictures = Vec::new();
+    for (i, part) in split_by_goals(&trace, GOALS_PER_PICTURE).iter().enumerate() {
+        let path = dir.join(format!(
+            "{}-goals-{:02}.png",
+            scenario.name,
+            i * GOALS_PER_PICTURE + 1
+        ));
+        actor::env::render_episode(part, &scenario, &path).map_err(|e| e.to_string())?;
+        pictures.push(path);
+    }
+    Ok((report, pictures))
+}
+
+/// Cuts a long recorded run into pieces of `goals` consecutive goals each.
+fn split_by_goals(trace: &EpisodeTrace, goals: usize) -> Vec<EpisodeTrace> {
+    let mut parts: Vec<EpisodeTrace> = Vec::new();
+    let mut seen_goals = 0usize;
+    let mut current_goal = None;
+    for step in &trace.steps {
+        if current_goal != Some(step.goal) {
+            current_goal = Some(step.goal);
+            if seen_goals.is_multiple_of(goals) {
+                parts.push(EpisodeTrace {
+                    scenario_name: trace.scenario_name.clone(),
+                    start_time_s: step.time_s,
+                    start: step.from,
+                    steps: Vec::new(),
+                    goals: Vec::new(),
+                });
+            }
+            seen_goals += 1;
+            if let Some(part) = parts.last_mut() {
+                part.goals.push(step.goal);
+            }
+        }
+        if let Some(part) = parts.last_mut() {
+            part.steps.push(*step);
+        }
+    }
+    parts
+}
+
+/// The success / collision / timeout table, one row per evaluated world.
+pub fn table(reports: &[(String, EvalReport)]) -> String {
+    let mut out = String::from(
+        "| policy | world | goals | success % | collision % | timeout % |\n|---|---|---|---|---|---|\n",
+    );
+    for (label, r) in reports {
+        out.push_str(&format!(
+            "| {label} | {} | {} | {:.1} | {:.1} | {:.1} |\n",
+            r.scenario_name,
+            r.goals.len(),
+            100.0 * r.success_rate,
+            100.0 * r.collision_rate,
+            100.0 * r.timeout_rate
+        ));
+    }
+    out
+}
+
+/// The newest policy under `dir`: `dir/policy.bin`, or that of the newest `ckpt-*` checkpoint
+/// in `dir`, `dir/checkpoints` or `dir/learner/checkpoints` (a run directory).
+pub fn latest_policy(dir: &Path) -> Result<PathBuf, String> {
+    if dir.is_file() || dir.join("policy.bin").is_file() {
+        return Ok(dir.to_path_buf());
+    }
+    for root in [
+        dir.to_path_buf(),
+        dir.join("checkpoints"),
+        dir.join("learner").join("checkpoints"),
+    ] {
+        let Ok(entries) = std::fs::read_dir(&root) else {
+            continue;
+        };
+        let newest = entries
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .filter(|n| n.starts_with("ckpt-"))
+            .max();
+        if let Some(name) = newest {
+            return Ok(root.join(name).join("policy.bin"));
+        }
+    }
+    Err(format!(
+        "no policy in {}: pass a checkpoint directory, a run directory or a policy.bin",
+        dir.display()
+    ))
+}

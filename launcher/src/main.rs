@@ -1,0 +1,373 @@
+//! `launcher`: train (`launcher --actors 2`), evaluate (`launcher eval`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use actor::process::Algorithm;
+use clap::{Args, Parser, Subcommand};
+use launcher::config::RunConfig;
+use launcher::evaluation;
+use launcher::run::{FeedPlan, Signals, run_training};
+use shm_types::RunNamespace;
+
+/// Trains a navigation policy with MPC-guided off-policy RL: actors, MPC experts and a learner
+/// as separate processes over shared memory.
+#[derive(Debug, Parser)]
+#[command(version, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(flatten)]
+    train: TrainArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Args)]
+struct TrainArgs {
+    /// Run file with [launcher], [actor], [learner] and [expert] tables; flags override it.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    /// Actor processes (default 2).
+    #[arg(long)]
+    actors: Option<u32>,
+    /// MPC expert processes (default 1; attach more by hand while the run goes on).
+    #[arg(long)]
+    experts: Option<u32>,
+    /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path.
+    #[arg(long)]
+    world: Option<String>,
+    /// sac, td3 or gps.
+    #[arg(long)]
+    algo: Option<Algorithm>,
+    /// Initial MPC rate (share of episodes driven by the expert).
+    #[arg(long)]
+    eps0: Option<f64>,
+    /// Environment steps of the whole run (default 30000).
+    #[arg(long)]
+    steps: Option<u64>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Learner device: cpu, cuda or auto.
+    #[arg(long)]
+    device: Option<String>,
+    /// Directory under which the run directory is created (default ./runs).
+    #[arg(long, value_name = "DIR")]
+    runs_root: Option<PathBuf>,
+    /// Skip the final evaluation.
+    #[arg(long)]
+    no_eval: bool,
+    /// Record every transition the learner accepts to this MCAP file (relative paths land in
+    /// the run directory).
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+    /// Prefill the replay buffer from these recordings before and while the actors run.
+    #[arg(long, value_name = "FILE.mcap")]
+    prefill: Vec<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Train offline from recorded transitions alone: a learner and a feeder, no actors.
+    Replay {
+        /// Recordings (MCAP) to train from, in order.
+        #[arg(long, value_name = "FILE.mcap", required = true)]
+        mcap: Vec<PathBuf>,
+        /// Run file (its [learner] and [launcher] tables apply).
+        #[arg(long, value_name = "FILE.toml")]
+        config: Option<PathBuf>,
+        /// sac, td3 or gps.
+        #[arg(long)]
+        algo: Option<Algorithm>,
+        /// World to evaluate the trained policy on (default: the recording's world).
+        #[arg(long)]
+        world: Option<String>,
+        #[arg(long, value_name = "DIR")]
+        runs_root: Option<PathBuf>,
+        #[arg(long)]
+        no_eval: bool,
+    },
+    /// (internal) Feed recordings into run PREFIX's learner; started by the launcher.
+    #[command(hide = true)]
+    Feed {
+        #[arg(long)]
+        run: String,
+        #[arg(long, value_name = "FILE.mcap", required = true)]
+        mcap: Vec<PathBuf>,
+        #[arg(long)]
+        prefill: bool,
+    },
+    /// Evaluate a saved policy with the 70-goal protocol.
+    Eval {
+        /// A checkpoint directory, a run directory, or a policy.bin.
+        #[arg(long, value_name = "DIR")]
+        checkpoint: PathBuf,
+        /// World(s) to evaluate on (repeat the flag for several).
+        #[arg(long, default_value = "static")]
+        world: Vec<String>,
+        /// Seed of the goal sequence.
+        #[arg(long, default_value_t = 12345)]
+        seed: u64,
+        /// Render the evaluation as PNG pictures into this directory.
+        #[arg(long, value_name = "DIR")]
+        render: Option<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        // --help and --version are not errors: clap prints and exits 0.
+        Err(e) if !e.use_stderr() => e.exit(),
+        Err(e) => {
+            eprintln!(
+                "{}",
+                shm_types::cli::one_line_error("launcher", &e.to_string())
+            );
+            return ExitCode::from(2);
+        }
+    };
+    let result = match cli.command {
+        Some(Command::Eval {
+            checkpoint,
+            world,
+            seed,
+            render,
+        }) => eval(&checkpoint, &world, seed, render),
+        Some(Command::Replay {
+            mcap,
+            config,
+            algo,
+            world,
+            runs_root,
+            no_eval,
+        }) => replay(mcap, config, algo, world, runs_root, no_eval),
+        Some(Command::Feed { run, mcap, prefill }) => feed(&run, &mcap, prefill),
+        None => train(cli.train),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("launcher: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn train(args: TrainArgs) -> Result<ExitCode, String> {
+    let mut config = match &args.config {
+        Some(path) => RunConfig::load(path)?,
+        None => RunConfig::default(),
+    };
+    let l = &mut config.launcher;
+    if let Some(v) = args.actors {
+        l.actors = v;
+    }
+    if let Some(v) = args.experts {
+        l.experts = v;
+    }
+    if let Some(v) = args.steps {
+        l.env_steps = v;
+    }
+    if let Some(v) = args.device {
+        l.device = v;
+    }
+    if let Some(v) = args.runs_root {
+        l.runs_root = v;
+    }
+    if args.no_eval {
+        l.evaluate_at_end = false;
+    }
+    if args.record.is_some() {
+        l.record = args.record;
+    }
+    let a = &mut config.actor;
+    if let Some(v) = args.world {
+        a.world = v;
+    }
+    if let Some(v) = args.algo {
+        a.algorithm = v;
+    }
+    if let Some(v) = args.eps0 {
+        a.eps0 = v;
+    }
+    if let Some(v) = args.seed {
+        a.seed = v;
+    }
+    let feed = if args.prefill.is_empty() {
+        None
+    } else {
+        // The learner's budget covers the prefilled transitions as well as the actors' steps.
+        config.launcher.env_steps += count_transitions(&args.prefill)?;
+        Some(FeedPlan {
+            files: args.prefill,
+            prefill: true,
+        })
+    };
+    finish(&config, feed.as_ref())
+}
+
+/// Runs the training and prints its outcome and evaluation table.
+fn finish(config: &RunConfig, feed: Option<&FeedPlan>) -> Result<ExitCode, String> {
+    let signals = Signals::install().map_err(|e| format!("cannot install signal handler: {e}"))?;
+    let outcome = run_training(config, feed, &signals)?;
+    println!(
+        "run {} {} after {} env steps: {}",
+        outcome.prefix,
+        if outcome.interrupted {
+            "interrupted"
+        } else {
+            "finished"
+        },
+        outcome.env_steps,
+        outcome.stats_line
+    );
+    println!("run directory: {}", outcome.run_dir.display());
+    if let Some(report) = &outcome.evaluation {
+        let label = format!(
+            "{}{}",
+            if config.actor.eps0 > 0.0 { "MPC_" } else { "" },
+            config.actor.algorithm.name().to_uppercase()
+        );
+        print!("{}", evaluation::table(&[(label, report.clone())]));
+    }
+    Ok(if outcome.interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// Transitions in the recordings, counted by reading them (which also validates them all
+/// before any process starts).
+fn count_transitions(files: &[PathBuf]) -> Result<u64, String> {
+    let mut total = 0;
+    for file in files {
+        let mut reader = transition_log::TranscriptReader::open(file).map_err(|e| e.to_string())?;
+        for t in reader.by_ref() {
+            t.map_err(|e| e.to_string())?;
+            total += 1;
+        }
+        let report = reader.report();
+        if report.recovered_from_truncated {
+            eprintln!(
+                "launcher: warning: {} was cut short; recovered {} transitions",
+                file.display(),
+                report.messages
+            );
+        }
+    }
+    if total == 0 {
+        return Err("the recordings hold no transitions".into());
+    }
+    Ok(total)
+}
+
+fn replay(
+    files: Vec<PathBuf>,
+    config: Option<PathBuf>,
+    algo: Option<Algorithm>,
+    world: Option<String>,
+    runs_root: Option<PathBuf>,
+    no_eval: bool,
+) -> Result<ExitCode, String> {
+    let mut config = match &config {
+        Some(path) => RunConfig::load(path)?,
+        None => RunConfig::default(),
+    };
+    let total = count_transitions(&files)?;
+    let recorded_world = transition_log::TranscriptReader::open(&files[0])
+        .ok()
+        .and_then(|r| r.metadata().map(|m| m.world.clone()));
+    let l = &mut config.launcher;
+    l.actors = 0;
+    l.experts = 0;
+    l.env_steps = total;
+    if let Some(v) = runs_root {
+        l.runs_root = v;
+    }
+    if no_eval {
+        l.evaluate_at_end = false;
+    }
+    if let Some(v) = algo {
+        config.actor.algorithm = v;
+    }
+    if let Some(w) = world.or(recorded_world) {
+        config.actor.world = w;
+    }
+    println!("replaying {total} transitions from {} file(s)", files.len());
+    finish(
+        &config,
+        Some(&FeedPlan {
+            files,
+            prefill: false,
+        }),
+    )
+}
+
+fn feed(prefix: &str, files: &[PathBuf], prefill: bool) -> Result<ExitCode, String> {
+    use transition_log::ReplayStop;
+    let namespace = RunNamespace::new(prefix).map_err(|e| e.to_string())?;
+    let options = transition_log::ReplayOptions {
+        ignore_allowance: prefill,
+        ..Default::default()
+    };
+    let report =
+        transition_log::replay_into_run(&namespace, files, &options).map_err(|e| e.to_string())?;
+    for f in &report.files {
+        let cut = if f.read.recovered_from_truncated {
+            " (file was cut short: recovered up to its last complete chunk)"
+        } else {
+            ""
+        };
+        eprintln!(
+            "{}: published {} of {} transitions{cut}{}",
+            f.path.display(),
+            f.published,
+            f.read.messages,
+            f.error
+                .as_ref()
+                .map(|e| format!("; {e}"))
+                .unwrap_or_default()
+        );
+    }
+    eprintln!(
+        "replay: {:?} after {} transitions ({:.0}/s)",
+        report.stop,
+        report.published,
+        report.rate_per_s()
+    );
+    Ok(match report.stop {
+        ReplayStop::Completed | ReplayStop::MaxTransitions | ReplayStop::LearnerFinished => {
+            ExitCode::SUCCESS
+        }
+        ReplayStop::Interrupted => ExitCode::from(130),
+        ReplayStop::LearnerTimeout => ExitCode::from(1),
+    })
+}
+
+fn eval(
+    checkpoint: &std::path::Path,
+    worlds: &[String],
+    seed: u64,
+    render: Option<PathBuf>,
+) -> Result<ExitCode, String> {
+    let policy = evaluation::latest_policy(checkpoint)?;
+    let mut rows = Vec::new();
+    for world in worlds {
+        let dir = render
+            .as_ref()
+            .map(|d| d.join(world.replace(['/', '.'], "_")));
+        let (report, pictures) = evaluation::evaluate_policy(&policy, world, seed, dir.as_deref())?;
+        for p in pictures {
+            println!("picture: {}", p.display());
+        }
+        rows.push((policy.display().to_string(), report));
+    }
+    print!("{}", evaluation::table(&rows));
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,246 @@
+//! What the launcher shows and records while a run goes on: a progress bar on a terminal,
+//! periodic plain lines otherwise, and CSV metrics in the run directory.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::fs::File;
+use std::io::{BufWriter, IsTerminal, Write};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use indicatif::{ProgressBar, ProgressStyle};
+use shm_types::{ActionSource, EpisodeEnd, EpisodeSummary, LearnerStatus};
+
+/// Episodes the "recent" figures average over.
+const RECENT_EPISODES: usize = 100;
+
+/// Run-wide counters derived from the actors' episode summaries and the learner's status.
+#[derive(Debug, Default)]
+pub struct RunStats {
+    /// Latest total step count per actor (restarted actors count from their restart).
+    steps_per_actor: BTreeMap<u32, u64>,
+    steps_before_restarts: u64,
+    pub episodes: u64,
+    pub mpc_episodes: u64,
+    pub expert_fallbacks: u64,
+    recent: VecDeque<EpisodeSummary>,
+    pub learner: Option<LearnerStatus>,
+}
+
+impl RunStats {
+    pub fn on_episode(&mut self, e: &EpisodeSummary) {
+        let entry = self.steps_per_actor.entry(e.actor_id).or_default();
+        if e.actor_env_steps < *entry {
+            // The actor was restarted and counts from zero again.
+            self.steps_before_restarts += *entry;
+        }
+        *entry = e.actor_env_steps;
+        self.episodes += 1;
+        self.mpc_episodes += u64::from(e.action_source() == Some(ActionSource::Mpc));
+        self.expert_fallbacks += u64::from(e.expert_fallbacks);
+        self.recent.push_back(*e);
+        if self.recent.len() > RECENT_EPISODES {
+            self.recent.pop_front();
+        }
+    }
+
+    /// Environment steps of the whole run, as far as finished episodes tell.
+    pub fn env_steps(&self) -> u64 {
+        self.steps_before_restarts + self.steps_per_actor.values().sum::<u64>()
+    }
+
+    /// Goals reached per episode over the recent episodes.
+    pub fn goals_per_episode(&self) -> f64 {
+        let goals: u64 = self.recent.iter().map(|e| u64::from(e.goals_reached)).sum();
+        goals as f64 / self.recent.len().max(1) as f64
+    }
+
+    /// Share of recent goal attempts that succeeded: goals reached over goals reached plus
+    /// episodes that ended in a collision, a stall or the step limit.
+    pub fn recent_success_rate(&self) -> f64 {
+        let goals: u64 = self.recent.iter().map(|e| u64::from(e.goals_reached)).sum();
+        let failures = self
+            .recent
+            .iter()
+            .filter(|e| e.episode_end() != Some(EpisodeEnd::Interrupted))
+            .count() as u64;
+        goals as f64 / (goals + failures).max(1) as f64
+    }
+
+    /// Policy versions between the learner's newest and the one recent episodes ran with.
+    pub fn policy_lag(&self) -> f64 {
+        let Some(latest) = self.learner.map(|s| s.policy_version) else {
+            return 0.0;
+        };
+        let Some(last) = self.recent.back() else {
+            return 0.0;
+        };
+        latest.saturating_sub(last.policy_version) as f64
+    }
+
+    /// Median of the recent MPC episodes' median expert round trips, milliseconds.
+    pub fn expert_latency_ms(&self) -> f64 {
+        let mut v: Vec<f32> = self
+            .recent
+            .iter()
+            .filter(|e| e.expert_latency_p50_us > 0.0)
+            .map(|e| e.expert_latency_p50_us)
+            .collect();
+        if v.is_empty() {
+            return 0.0;
+        }
+        v.sort_by(f32::total_cmp);
+        f64::from(v[v.len() / 2]) / 1000.0
+    }
+
+    /// One line with every figure, for logs and the progress bar.
+    pub fn line(&self) -> String {
+        let (updates, ups) = self
+            .learner
+            .map(|s| (s.updates, s.updates_per_s))
+            .unwrap_or((0, 0.0));
+        format!(
+            "episodes {} (mpc {}) | goals/ep {:.2} | success {:.0} % | updates {} ({:.0}/s) | policy lag {:.0} | expert {:.2} ms | fallbacks {}",
+            self.episodes,
+            self.mpc_episodes,
+            self.goals_per_episode(),
+            100.0 * self.recent_success_rate(),
+            updates,
+            ups,
+            self.policy_lag(),
+            self.expert_latency_ms(),
+            self.expert_fallbacks,
+        )
+    }
+}
+
+/// Writes `episodes.csv` and `learner.csv` in the run directory.
+pub struct MetricsWriter {
+    started: Instant,
+    episodes: BufWriter<File>,
+    learner: BufWriter<File>,
+    last_learner_row: Option<Instant>,
+}
+
+impl MetricsWriter {
+    pub fn create(run_dir: &Path) -> std::io::Result<Self> {
+        let mut episodes = BufWriter::new(File::create(run_dir.join("episodes.csv"))?);
+        writeln!(
+            episodes,
+            "wall_s,actor_id,episode,source,end,steps,goals,return,mpc_rate,policy_version,expert_fallbacks,expert_latency_p50_us,actor_env_steps"
+        )?;
+        let mut learner = BufWriter::new(File::create(run_dir.join("learner.csv"))?);
+        writeln!(
+            learner,
+            "wall_s,updates,transitions_accepted,transitions_rejected,transitions_allowed,buffer_len,policy_version,updates_per_s,alpha,critic_loss,actor_loss"
+        )?;
+        Ok(Self {
+            started: Instant::now(),
+            episodes,
+            learner,
+            last_learner_row: None,
+        })
+    }
+
+    pub fn episode(&mut self, e: &EpisodeSummary) -> std::io::Result<()> {
+        writeln!(
+            self.episodes,
+            "{:.3},{},{},{},{},{},{},{},{:.5},{},{},{:.1},{}",
+            self.started.elapsed().as_secs_f64(),
+            e.actor_id,
+            e.episode,
+            e.action_source().map_or("unknown", ActionSource::name),
+            e.episode_end().map_or("unknown", EpisodeEnd::name),
+            e.steps,
+            e.goals_reached,
+            e.episode_return,
+            e.mpc_rate,
+            e.policy_version,
+            e.expert_fallbacks,
+            e.expert_latency_p50_us,
+            e.actor_env_steps
+        )
+    }
+
+    /// Appends a learner row at most once per second.
+    pub fn learner(&mut self, s: &LearnerStatus) -> std::io::Result<()> {
+        if self
+            .last_learner_row
+            .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        {
+            return Ok(());
+        }
+        self.last_learner_row = Some(Instant::now());
+        writeln!(
+            self.learner,
+            "{:.3},{},{},{},{},{},{},{:.2},{:.5},{:.5},{:.5}",
+            self.started.elapsed().as_secs_f64(),
+            s.updates,
+            s.transitions_accepted,
+            s.transitions_rejected,
+            s.transitions_allowed,
+            s.buffer_len,
+            s.policy_version,
+            s.updates_per_s,
+            s.alpha,
+            s.critic_loss,
+            s.actor_loss
+        )
+    }
+
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.episodes.flush()?;
+        self.learner.flush()
+    }
+}
+
+/// A progress bar on a terminal, or a plain log line every `interval` elsewhere.
+pub struct ProgressView {
+    bar: Option<ProgressBar>,
+    interval: Duration,
+    last_line: Instant,
+    started: Instant,
+}
+
+impl ProgressView {
+    pub fn new(total_env_steps: u64, interval: Duration) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = ProgressBar::new(total_env_steps);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{elapsed_precise} [{bar:30}] {pos}/{len} env steps ({per_sec}, eta {eta})\n{msg}",
+                )
+                .expect("static template")
+                .progress_chars("=> "),
+            );
+            bar
+        });
+        Self {
+            bar,
+            interval,
+            last_line: Instant::now(),
+            started: Instant::now(),
+        }
+    }
+
+    pub fn update(&mut self, stats: &RunStats) {
+        let steps = stats.env_steps();
+        match &self.bar {
+            Some(bar) => {
+                bar.set_position(steps);
+                bar.set_message(stats.line());
+            }
+            None if self.last_line.elapsed() >= self.interval => {
+                self.last_line = Instant::now();
+                let rate = steps as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
+                tracing::info!("env steps {steps} ({rate:.0}/s) | {}", stats.line());
+            }
+            None => {}
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish();
+        }
+    }
+}

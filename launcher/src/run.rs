@@ -1,0 +1,437 @@
+//! One training run, start to end: namespace and run directory, children, progress, shutdown,
+//! cleanup and the final evaluation.
+
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant, SystemTime};
+
+use actor::env::EvalReport;
+use iceoryx2::prelude::*;
+use shm_types::cleanup::leftover_files;
+use shm_types::{ControlCommand, ControlMessage, RunNamespace};
+
+use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
+use crate::config::RunConfig;
+use crate::evaluation;
+use crate::progress::{MetricsWriter, ProgressView, RunStats};
+
+/// How a run ended.
+#[derive(Debug)]
+pub struct RunOutcome {
+    pub run_dir: PathBuf,
+    pub prefix: String,
+    /// True when a signal cut the run short.
+    pub interrupted: bool,
+    pub stats_line: String,
+    pub env_steps: u64,
+    pub evaluation: Option<EvalReport>,
+}
+
+/// SIGINT/SIGTERM counter shared with the signal thread.
+#[derive(Clone, Default)]
+pub struct Signals(Arc<AtomicUsize>);
+
+impl Signals {
+    /// Installs the handler: every SIGINT or SIGTERM increments the counter.
+    pub fn install() -> std::io::Result<Self> {
+        let counter = Self::default();
+        let mut signals = signal_hook::iterator::Signals::new([
+            signal_hook::consts::SIGINT,
+            signal_hook::consts::SIGTERM,
+        ])?;
+        let count = counter.0.clone();
+        std::thread::spawn(move || {
+            for _ in signals.forever() {
+                count.fetch_add(1, Ordering::SeqCst);
+            }
+        });
+        Ok(counter)
+    }
+
+    pub fn count(&self) -> usize {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// Where the run's binaries are: beside the launcher unless `MPCNAV_BIN_DIR` says otherwise.
+pub fn bin_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("MPCNAV_BIN_DIR") {
+        return PathBuf::from(dir);
+    }
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+fn err(context: &str) -> impl FnOnce(String) -> String + '_ {
+    move |e| format!("{context}: {e}")
+}
+
+/// Recorded transitions to feed into the run's learner, by a feeder process that publishes
+/// them exactly as an actor does.
+#[derive(Debug, Clone)]
+pub struct FeedPlan {
+    pub files: Vec<PathBuf>,
+    /// Publish as fast as the learner drains (prefill) instead of at its update rate.
+    pub prefill: bool,
+}
+
+/// Runs a whole training and returns when it ended (budget, signal, or a child that could not
+/// be kept alive). With `feed`, a feeder process replays recorded transitions too.
+pub fn run_training(
+    config: &RunConfig,
+    feed: Option<&FeedPlan>,
+    signals: &Signals,
+) -> Result<RunOutcome, String> {
+    config.validate()?;
+    if config.launcher.actors == 0 && feed.is_none() {
+        return Err("launcher.actors must be at least 1 (or replay recordings)".into());
+    }
+    // Everything the run creates (run directory, shared memory) is for its owner only.
+    // SAFETY: umask(2) only changes this process's file-mode creation mask.
+    unsafe {
+        libc::umask(0o077);
+    }
+    let l = &config.launcher;
+    let namespace = RunNamespace::unique("run");
+    let run_dir = create_run_dir(config)?;
+    let logs = run_dir.join("logs");
+    std::fs::create_dir_all(&logs).map_err(|e| err("cannot create logs")(e.to_string()))?;
+    let files = write_child_configs(config, &run_dir)?;
+    let prefix = namespace.prefix().to_string();
+    let bins = bin_dir();
+    let learner_dir = run_dir.join("learner");
+
+    let node = namespace
+        .node_with_signals("launcher", SignalHandlingMode::Disabled)
+        .map_err(|e| e.to_string())?;
+    let port = |e: String| format!("launcher port: {e}");
+    let control = namespace
+        .control(&node)
+        .map_err(|e| e.to_string())?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port(format!("{e:?}")))?;
+    let episodes = namespace
+        .episodes(&node)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port(format!("{e:?}")))?;
+    let status = namespace
+        .learner_status(&node)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port(format!("{e:?}")))?;
+
+    let mut supervisor = Supervisor::new(
+        Duration::from_secs_f64(l.restart_backoff_s),
+        Duration::from_secs_f64(l.restart_backoff_max_s),
+        l.max_restarts,
+    );
+    let start = |sup: &mut Supervisor, spec: ChildSpec| {
+        let name = spec.role.name();
+        sup.start(spec)
+            .map_err(|e| format!("cannot start {name}: {e}"))
+    };
+    let common = |extra: &[&str]| -> Vec<String> {
+        ["--run", prefix.as_str()]
+            .iter()
+            .chain(extra)
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let max_transitions = l.env_steps.to_string();
+    let learner_dir_s = learner_dir.display().to_string();
+    let mut learner_args = common(&[
+        "--run-dir",
+        &learner_dir_s,
+        "--algo",
+        config.algorithm().name(),
+        "--device",
+        &l.device,
+        "--max-transitions",
+        &max_transitions,
+    ]);
+    let resume_args = common(&[
+        "--run-dir",
+        &learner_dir_s,
+        "--resume",
+        &learner_dir_s,
+        "--device",
+        &l.device,
+        "--max-transitions",
+        &max_transitions,
+    ]);
+    if let Some(path) = &files.learner {
+        learner_args.extend(["--config".to_string(), path.display().to_string()]);
+    }
+    if let Some(record) = &l.record {
+        let path = run_dir.join(record);
+        learner_args.extend(["--record".to_string(), path.display().to_string()]);
+    }
+    start(
+        &mut supervisor,
+        ChildSpec {
+            role: Role::Learner,
+            program: bins.join("learner"),
+            args: learner_args,
+            restart_args: Some((learner_dir.join("checkpoints"), resume_args)),
+            log: logs.join("learner.log"),
+            restartable: true,
+        },
+    )?;
+    if let Some(plan) = feed {
+        let mut args = common(&[]);
+        args.insert(0, "feed".to_string());
+        if plan.prefill {
+            args.push("--prefill".to_string());
+        }
+        for f in &plan.files {
+            args.extend(["--mcap".to_string(), f.display().to_string()]);
+        }
+        start(
+            &mut supervisor,
+            ChildSpec {
+                role: Role::Feeder,
+                program: std::env::current_exe().map_err(|e| e.to_string())?,
+                args,
+                restart_args: None,
+                log: logs.join("feeder.log"),
+                restartable: false,
+            },
+        )?;
+    }
+    for id in 0..l.experts {
+        let mut args = common(&["--id", &id.to_string()]);
+        if let Some(path) = &files.expert {
+            args.extend(["--params".to_string(), path.display().to_string()]);
+        }
+        start(
+            &mut supervisor,
+            ChildSpec {
+                role: Role::Expert(id),
+                program: bins.join("mpc-expert"),
+                args,
+                restart_args: None,
+                log: logs.join(format!("expert-{id}.log")),
+                restartable: true,
+            },
+        )?;
+    }
+    for id in 0..l.actors {
+        let args = common(&[
+            "--id",
+            &id.to_string(),
+            "--config",
+            &files.actor.display().to_string(),
+            "--actors",
+            &l.actors.to_string(),
+        ]);
+        start(
+            &mut supervisor,
+            ChildSpec {
+                role: Role::Actor(id),
+                program: bins.join("actor"),
+                args,
+                restart_args: None,
+                log: logs.join(format!("actor-{id}.log")),
+                restartable: true,
+            },
+        )?;
+    }
+    println!("run {prefix}");
+    println!("  directory: {}", run_dir.display());
+    println!("  attach another expert: mpc-expert --run {prefix}");
+
+    let mut metrics = MetricsWriter::create(&run_dir).map_err(|e| err("metrics")(e.to_string()))?;
+    let mut stats = RunStats::default();
+    let mut view = ProgressView::new(l.env_steps, Duration::from_secs_f64(l.progress_interval_s));
+    let mut interrupted = false;
+    let mut failed: Option<String> = None;
+    // Offline replay: when the feeder is done, the learner may never reach its budget if it
+    // rejected some transitions; stop once its update count has not moved for 10 s.
+    let mut feeder_done_at: Option<(Instant, u64)> = None;
+    loop {
+        for event in supervisor.poll() {
+            match event {
+                ChildEvent::Died {
+                    role,
+                    status,
+                    after,
+                } => tracing::warn!(
+                    "{} died ({status}); restarting in {:.1} s (log: {})",
+                    role.name(),
+                    after.as_secs_f64(),
+                    logs.join(format!("{}.log", role.name())).display()
+                ),
+                ChildEvent::Restarted { role, pid } => {
+                    tracing::info!("{} restarted (pid {pid})", role.name())
+                }
+                ChildEvent::GaveUp(role) => {
+                    failed = Some(format!(
+                        "{} keeps dying; see {}",
+                        role.name(),
+                        logs.join(format!("{}.log", role.name())).display()
+                    ))
+                }
+                ChildEvent::Finished(Role::Feeder) => {
+                    feeder_done_at = Some((Instant::now(), stats.learner.map_or(0, |s| s.updates)));
+                }
+                ChildEvent::Finished(role) => tracing::debug!("{} finished", role.name()),
+            }
+        }
+        while let Ok(Some(sample)) = episodes.receive() {
+            stats.on_episode(&sample);
+            let _ = metrics.episode(&sample);
+        }
+        while let Ok(Some(sample)) = status.receive() {
+            stats.learner = Some(*sample);
+            let _ = metrics.learner(&sample);
+        }
+        view.update(&stats);
+        let learner_done = stats.learner.is_some_and(|s| s.finished != 0)
+            || supervisor.pid(Role::Learner).is_none() && !learner_restarting(&supervisor);
+        let updates = stats.learner.map_or(0, |s| s.updates);
+        if let Some((at, last)) = &mut feeder_done_at
+            && updates != *last
+        {
+            (*at, *last) = (Instant::now(), updates);
+        }
+        let replay_drained = l.actors == 0
+            && feeder_done_at.is_some_and(|(at, _)| at.elapsed() > Duration::from_secs(10));
+        if learner_done || failed.is_some() || replay_drained {
+            break;
+        }
+        if signals.count() > 0 {
+            interrupted = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    view.finish();
+
+    // Shutdown: tell everyone, then SIGTERM (the learner writes its final checkpoint), then
+    // kill what is left after the grace period. A second signal skips the waiting.
+    supervisor.stop_restarting();
+    let _ = control.send_copy(ControlMessage::new(1, ControlCommand::Stop));
+    let signals_at_stop = signals.count();
+    let grace = Duration::from_secs_f64(l.shutdown_grace_s);
+    let stopping = Instant::now();
+    let second_signal = || signals.count() > signals_at_stop.max(1);
+    let mut left = supervisor.wait_all(Duration::from_millis(500).min(grace), second_signal);
+    if !left.is_empty() {
+        supervisor.signal_all(libc::SIGTERM);
+        left = supervisor.wait_all(grace.saturating_sub(stopping.elapsed()), second_signal);
+    }
+    if !left.is_empty() {
+        let names: Vec<String> = left.iter().map(|r| r.name()).collect();
+        tracing::warn!("killing {} after the grace period", names.join(", "));
+    }
+    supervisor.kill_all();
+    drop((control, episodes, status, node));
+    let _ = metrics.flush();
+    if let Err(e) = namespace.remove_files() {
+        tracing::warn!("could not remove the run's shared-memory files: {e}");
+    }
+    let leftover = leftover_files(&prefix, &namespace.root_dir());
+    if !leftover.is_empty() {
+        tracing::warn!("files of the run left behind: {leftover:?}");
+    }
+    if let Some(reason) = failed {
+        return Err(reason);
+    }
+
+    let mut outcome = RunOutcome {
+        run_dir: run_dir.clone(),
+        prefix,
+        interrupted,
+        stats_line: stats.line(),
+        env_steps: stats.env_steps(),
+        evaluation: None,
+    };
+    if !interrupted && l.evaluate_at_end {
+        let policy = evaluation::latest_policy(&learner_dir)?;
+        println!(
+            "evaluating {} on {} (70-goal protocol)",
+            policy.display(),
+            config.actor.world
+        );
+        let (report, _) =
+            evaluation::evaluate_policy(&policy, &config.actor.world, l.eval_seed, None)?;
+        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        std::fs::write(run_dir.join("eval.json"), json)
+            .map_err(|e| err("cannot write eval.json")(e.to_string()))?;
+        outcome.evaluation = Some(report);
+    }
+    Ok(outcome)
+}
+
+fn learner_restarting(supervisor: &Supervisor) -> bool {
+    supervisor.restart_pending(Role::Learner)
+}
+
+/// `runs/<UTC time>-<world>-<algo>/`, readable by the owner only.
+fn create_run_dir(config: &RunConfig) -> Result<PathBuf, String> {
+    let stamp = humantime::format_rfc3339_seconds(SystemTime::now())
+        .to_string()
+        .replace(':', "-");
+    let world = Path::new(&config.actor.world)
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "world".into());
+    let dir = config.launcher.runs_root.join(format!(
+        "{stamp}-{world}-{}-{}",
+        config.algorithm().name(),
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir)
+        .and_then(|()| std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)))
+        .map_err(|e| format!("cannot create run directory {}: {e}", dir.display()))?;
+    Ok(dir)
+}
+
+/// The per-process configuration files the children are started with.
+struct ChildConfigs {
+    actor: PathBuf,
+    learner: Option<PathBuf>,
+    expert: Option<PathBuf>,
+}
+
+fn write_child_configs(config: &RunConfig, run_dir: &Path) -> Result<ChildConfigs, String> {
+    let write = |name: &str, text: String| -> Result<PathBuf, String> {
+        let path = run_dir.join(name);
+        std::fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        Ok(path)
+    };
+    write(
+        "run.toml",
+        toml::to_string_pretty(config).map_err(|e| e.to_string())?,
+    )?;
+    let actor = write(
+        "actor.toml",
+        toml::to_string_pretty(&config.actor).map_err(|e| e.to_string())?,
+    )?;
+    let learner = if config.learner.is_empty() {
+        None
+    } else {
+        Some(write("learner.toml", config.learner.to_string())?)
+    };
+    let expert = if config.expert.is_empty() {
+        None
+    } else {
+        Some(write(
+            "expert.json",
+            serde_json::to_string_pretty(&config.expert).map_err(|e| e.to_string())?,
+        )?)
+    };
+    Ok(ChildConfigs {
+        actor,
+        learner,
+        expert,
+    })
+}

@@ -1,0 +1,27 @@
+//! One-line command-line errors, shared by every binary of the project.
+//!
+//! clap's own error for an unknown flag spans several lines (error, usage, hint); scripts and
+//! supervisors read the first line of stderr, so every binary prints exactly one.
+
+/// Condenses a rendered command-line parse error to one line ending with what to do.
+pub fn one_line_error(program: &str, rendered: &str) -> String {
+    let first = rendered
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty())
+        .unwrap_or("invalid arguments");
+    let first = first.strip_prefix("error: ").unwrap_or(first);
+    format!("{program}: error: {first} (see `{program} --help`)")
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn keeps_the_reason_and_adds_the_remedy() {
+        let rendered = "error: unexpected argument '--bogus' found\n\nUsage: launcher [OPTIONS]\n\nFor more information, try '--help'.\n";
+        assert_eq!(
+            super::one_line_error("launcher", rendered),
+            "launcher: error: unexpected argument '--bogus' found (see `launcher --help`)"
+        );
+    }
+}
