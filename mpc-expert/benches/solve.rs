@@ -77,10 +77,14 @@ fn cpu_us() -> u64 {
     ts.tv_sec as u64 * 1_000_000 + ts.tv_nsec as u64 / 1000
 }
 
-fn report(name: &str, mut v: Vec<u64>) {
+fn report(name: &str, v: Vec<u64>) {
+    report_in(name, v, "us");
+}
+
+fn report_in(name: &str, mut v: Vec<u64>, unit: &str) {
     v.sort_unstable();
     println!(
-        "{name:<34} n={:<5} p50={:>6} us  p99={:>6} us  max={:>6} us",
+        "{name:<36} n={:<5} p50={:>6} {unit}  p99={:>6} {unit}  max={:>6} {unit}",
         v.len(),
         percentile(&v, 50.0),
         percentile(&v, 99.0),
@@ -152,7 +156,7 @@ fn solve_times() {
     report("RTI (warm), static instances", rti_static);
     report("converged (cold start)", conv);
     report("converged (cold start), CPU time", conv_cpu);
-    report("converged: SQP iterations", conv_iters);
+    report_in("converged: SQP iterations", conv_iters, "it");
 }
 
 /// One QP (update + solve) in isolation, on the linearisation of a cold start.
@@ -183,7 +187,7 @@ fn qp_times() {
     }
     report("one QP (linearise + update + solve)", wall);
     report("one QP, CPU time", cpu);
-    report("one QP: interior-point iterations", ipm);
+    report_in("one QP: interior-point iterations", ipm, "it");
 }
 
 fn planner_times() {
