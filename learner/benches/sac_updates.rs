@@ -1,6 +1,7 @@
 //! SAC (and TD3/GPS) gradient updates per second at batch 256 on the CPU, for 1 and 2 torch
 //! intra-op threads. Run: `cargo bench -p learner --bench sac_updates` (release).
-//! `BENCH_UPDATES` sets the timed updates per configuration (default 500).
+//! `BENCH_UPDATES` sets the timed updates per configuration (default 500); `BENCH_ALGOS`
+//! (e.g. `sac,td3`) and `BENCH_THREADS` (e.g. `1`) narrow the grid.
 
 use std::time::Instant;
 
@@ -24,8 +25,16 @@ fn main() -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(" ")
     );
+    let algos = std::env::var("BENCH_ALGOS").unwrap_or_else(|_| "sac,td3,gps".into());
+    let threads_list = std::env::var("BENCH_THREADS").unwrap_or_else(|_| "1,2".into());
     for algo in [Algo::Sac, Algo::Td3, Algo::Gps] {
-        for threads in [1usize, 2] {
+        if !algos.split(',').any(|a| a.trim() == algo.name()) {
+            continue;
+        }
+        for threads in threads_list
+            .split(',')
+            .filter_map(|t| t.trim().parse::<usize>().ok())
+        {
             let rate = measure(algo, threads, timed)?;
             println!(
                 "{:<4} threads={threads}: {rate:7.1} updates/s ({:.2} ms/update, {timed} updates)",

@@ -131,6 +131,16 @@ fn write_into(trainer: &Trainer, dir: &Path) -> anyhow::Result<()> {
     File::open(&agent_path)?.sync_all()?;
     let agent_crc32 = file_crc32(&agent_path)?;
 
+    // The actor alone, in the broadcast layout: evaluation and deployment read it without
+    // libtorch (`shm_types::policy_file`).
+    shm_types::policy_file::PolicyFile::write(
+        &dir.join("policy.bin"),
+        trainer.policy_version,
+        trainer.updates,
+        &ActorLayout::v1(),
+        &trainer.agent.actor().to_flat(),
+    )?;
+
     let state = CheckpointState {
         format_version: FORMAT_VERSION,
         layout_id: ActorLayout::v1().layout_id,
