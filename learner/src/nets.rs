@@ -173,34 +173,34 @@ impl TwinCritic {
     /// tensor or a target copy of the same layout).
     pub fn q_with(&self, theta: &Tensor, obs: &Tensor, action: &Tensor) -> Tensor {
         let x = Tensor::cat(&[obs, action], 1);
-        let layers: Vec<(Tensor, Tensor)> = self
-            .slots
-            .iter()
-            .map(|s| {
-                let w = theta
-                    .narrow(0, s.weight, 2 * s.inputs * s.outputs)
-                    .view([2, s.outputs, s.inputs]);
-                (
-                    w,
-                    theta.narrow(0, s.bias, 2 * s.outputs).view([2, s.outputs]),
-                )
-            })
-            .collect();
         // One plain `addmm` per critic and layer: measured ~20 % faster on the CPU than a
         // batched matmul over both critics (libtorch's CPU bmm path is slower at these shapes).
-        let q: Vec<Tensor> = (0..2)
-            .map(|c| {
-                let mut h = x.shallow_clone();
-                for (k, (w, b)) in layers.iter().enumerate() {
-                    h = h.linear(&w.get(c), Some(&b.get(c)));
-                    if k < 2 {
-                        h = h.relu();
-                    }
-                }
-                h
-            })
-            .collect();
-        Tensor::stack(&q, 0)
+        Tensor::stack(&[self.one(theta, &x, 0), self.one(theta, &x, 1)], 0)
+    }
+
+    /// Q values of the first critic only, `[B, 1]` (TD3's actor loss needs no more).
+    pub fn q1(&self, obs: &Tensor, action: &Tensor) -> Tensor {
+        self.one(&self.theta, &Tensor::cat(&[obs, action], 1), 0)
+    }
+
+    /// Critic `c` (0 or 1) on the concatenated input `x`.
+    fn one(&self, theta: &Tensor, x: &Tensor, c: i64) -> Tensor {
+        let mut h = x.shallow_clone();
+        for (k, s) in self.slots.iter().enumerate() {
+            let w = theta
+                .narrow(0, s.weight, 2 * s.inputs * s.outputs)
+                .view([2, s.outputs, s.inputs])
+                .get(c);
+            let b = theta
+                .narrow(0, s.bias, 2 * s.outputs)
+                .view([2, s.outputs])
+                .get(c);
+            h = h.linear(&w, Some(&b));
+            if k < 2 {
+                h = h.relu();
+            }
+        }
+        h
     }
 
     pub fn q(&self, obs: &Tensor, action: &Tensor) -> Tensor {
@@ -281,6 +281,7 @@ mod tests {
             }
             q1.push(h[0]);
         }
+        assert!(critic.q1(&obs, &act).equal(&q.get(0)));
         let got = tensor_to_vec(&q.get(1));
         for (g, w) in got.iter().zip(&q1) {
             assert!((g - w).abs() < 1e-4, "{got:?} vs {q1:?}");

@@ -210,9 +210,10 @@ mod tests {
     fn alpha_after_updates(log_std: f32) -> f64 {
         let mut sac = sac_with_log_std(log_std);
         let b = batch(64);
+        let mut rng = ChaCha12Rng::seed_from_u64(6);
         for _ in 0..20 {
-            let n1 = Tensor::randn([64, ACT_DIM as i64], (Kind::Float, Device::Cpu));
-            let n2 = Tensor::randn([64, ACT_DIM as i64], (Kind::Float, Device::Cpu));
+            let n1 = agent::normal_noise(&mut rng, 64, Device::Cpu);
+            let n2 = agent::normal_noise(&mut rng, 64, Device::Cpu);
             sac.update_with(&b, &n1, &n2);
         }
         sac.alpha()
@@ -220,15 +221,19 @@ mod tests {
 
     #[test]
     fn temperature_falls_when_entropy_is_above_target_and_rises_below() {
-        // std = e^1 per dimension: entropy far above the target -2 nats -> alpha must shrink.
-        let high = alpha_after_updates(1.0);
+        // std = 1 per dimension: the squashed entropy (~1.1 nats) is far above the target of
+        // -2 nats -> alpha must shrink. (A much wider std would saturate tanh and *lower* the
+        // squashed entropy.)
+        let high = alpha_after_updates(0.0);
         // std = e^-4: entropy far below the target -> alpha must grow.
         let low = alpha_after_updates(-4.0);
         assert!(high < 1.0, "alpha {high} should fall from 1.0");
         assert!(low > 1.0, "alpha {low} should rise from 1.0");
-        // Adam moves log(alpha) by ~lr per step in a consistent direction: 20 steps of 3e-4.
-        assert!((high.ln() + 20.0 * 3e-4).abs() < 1e-3, "{high}");
-        assert!((low.ln() - 20.0 * 3e-4).abs() < 1e-3, "{low}");
+        // Adam moves log(alpha) by about lr per step when the gradient's sign is consistent:
+        // 20 steps of 3e-4.
+        let step = 20.0 * 3e-4;
+        assert!((0.5 * step..1.5 * step).contains(&-high.ln()), "{high}");
+        assert!((0.5 * step..1.5 * step).contains(&low.ln()), "{low}");
     }
 
     #[test]

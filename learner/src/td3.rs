@@ -86,7 +86,7 @@ impl Td3 {
 
         let actor_loss = if self.critic_opt.step.is_multiple_of(self.policy_delay) {
             let a = self.actor.deterministic(&b.observation);
-            let actor_loss = -self.critic.q(&b.observation, &a).get(0).mean(Kind::Float);
+            let actor_loss = -self.critic.q1(&b.observation, &a).mean(Kind::Float);
             let grad = Tensor::run_backward(&[&actor_loss], &[&self.actor.theta], false, false);
             self.actor_opt.step(&self.actor.theta, &grad[0]);
             polyak_update(&self.actor_target.theta, &self.actor.theta, self.tau);
