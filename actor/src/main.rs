@@ -50,17 +50,9 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = match Cli::try_parse() {
+    let cli = match shm_types::cli::parse::<Cli>("actor") {
         Ok(cli) => cli,
-        // --help and --version are not errors: clap prints and exits 0.
-        Err(e) if !e.use_stderr() => e.exit(),
-        Err(e) => {
-            eprintln!(
-                "{}",
-                shm_types::cli::one_line_error("actor", &e.to_string())
-            );
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

@@ -119,17 +119,9 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = match Cli::try_parse() {
+    let cli = match shm_types::cli::parse::<Cli>("launcher") {
         Ok(cli) => cli,
-        // --help and --version are not errors: clap prints and exits 0.
-        Err(e) if !e.use_stderr() => e.exit(),
-        Err(e) => {
-            eprintln!(
-                "{}",
-                shm_types::cli::one_line_error("launcher", &e.to_string())
-            );
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     let result = match cli.command {
         Some(Command::Eval {

@@ -158,14 +158,17 @@ impl MetricsWriter {
             e.expert_fallbacks,
             e.expert_latency_p50_us,
             e.actor_env_steps
-        )
+        )?;
+        // Rows are few (one per episode) and read live by users and tests: flush each.
+        self.episodes.flush()
     }
 
-    /// Appends a learner row at most once per second.
+    /// Appends a learner row at most once per second, and always the learner's final one.
     pub fn learner(&mut self, s: &LearnerStatus) -> std::io::Result<()> {
-        if self
-            .last_learner_row
-            .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        if s.finished == 0
+            && self
+                .last_learner_row
+                .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
         {
             return Ok(());
         }
@@ -184,7 +187,8 @@ impl MetricsWriter {
             s.alpha,
             s.critic_loss,
             s.actor_loss
-        )
+        )?;
+        self.learner.flush()
     }
 
     pub fn flush(&mut self) -> std::io::Result<()> {

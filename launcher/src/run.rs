@@ -172,7 +172,14 @@ pub fn run_training(
     }
     if let Some(record) = &l.record {
         let path = run_dir.join(record);
-        learner_args.extend(["--record".to_string(), path.display().to_string()]);
+        learner_args.extend([
+            "--record".to_string(),
+            path.display().to_string(),
+            "--record-meta".to_string(),
+            format!("world={}", config.actor.world),
+            "--record-meta".to_string(),
+            format!("eps0={}", config.actor.eps0),
+        ]);
     }
     start(
         &mut supervisor,

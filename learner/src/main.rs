@@ -45,6 +45,12 @@ struct Cli {
     /// Checkpoint every N updates (0 = only at shutdown and on request).
     #[arg(long)]
     checkpoint_every: Option<u64>,
+    /// Record every accepted transition to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+    /// Metadata of the recording, `KEY=VALUE` (world, eps0, or any extra key); repeatable.
+    #[arg(long, value_name = "KEY=VALUE", requires = "record")]
+    record_meta: Vec<String>,
 }
 
 fn main() -> ExitCode {
@@ -55,7 +61,11 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    match run(Cli::parse()) {
+    let cli = match shm_types::cli::parse::<Cli>("learner") {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("learner: {e:#}");
@@ -106,7 +116,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Trainer::new(cfg)?
         }
     };
-    let summary = learner::process::run(trainer, &ns, &cli.run_dir)?;
+    let recorder = match &cli.record {
+        Some(path) => Some(open_recording(
+            path,
+            &cli.record_meta,
+            &trainer,
+            &cli.prefix,
+        )?),
+        None => None,
+    };
+    let summary = learner::process::run(trainer, &ns, &cli.run_dir, recorder)?;
     tracing::info!(
         reason = ?summary.reason,
         updates = summary.updates,
@@ -116,4 +135,38 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         "learner finished"
     );
     Ok(())
+}
+
+/// Opens the MCAP recording with the run's metadata: the learner's own algorithm and seed, and
+/// what the launcher passes with `--record-meta` (world, eps0, ...).
+fn open_recording(
+    path: &std::path::Path,
+    meta: &[String],
+    trainer: &learner::trainer::Trainer,
+    prefix: &str,
+) -> anyhow::Result<transition_log::TranscriptWriter> {
+    let mut metadata = transition_log::RunMetadata::new(
+        "unknown",
+        trainer.cfg.seed,
+        trainer.cfg.algo.name(),
+        f64::NAN,
+    );
+    metadata.extra.insert("run_prefix".into(), prefix.into());
+    for kv in meta {
+        let (key, value) = kv
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("--record-meta {kv:?}: expected KEY=VALUE"))?;
+        match key {
+            "world" => metadata.world = value.to_string(),
+            "eps0" => {
+                metadata.eps0 = value
+                    .parse()
+                    .map_err(|_| anyhow::anyhow!("--record-meta eps0={value}: not a number"))?
+            }
+            _ => {
+                metadata.extra.insert(key.to_string(), value.to_string());
+            }
+        }
+    }
+    transition_log::TranscriptWriter::create(path, &metadata).map_err(|e| anyhow::anyhow!("{e}"))
 }

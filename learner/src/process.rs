@@ -44,7 +44,15 @@ pub struct RunSummary {
 }
 
 /// Runs the learner in the namespace `ns` until it stops; checkpoints go under `run_dir`.
-pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::Result<RunSummary> {
+///
+/// With `recorder`, every transition the learner accepts is also written to that MCAP
+/// recording (rejected ones are not); a write error stops the recording, not the training.
+pub fn run(
+    mut trainer: Trainer,
+    ns: &RunNamespace,
+    run_dir: &Path,
+    mut recorder: Option<transition_log::TranscriptWriter>,
+) -> anyhow::Result<RunSummary> {
     std::fs::create_dir_all(run_dir)
         .map_err(|e| anyhow::anyhow!("cannot create run dir {}: {e}", run_dir.display()))?;
     let node = ns.node("learner")?;
@@ -148,7 +156,13 @@ pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::R
             .receive()
             .map_err(|e| anyhow::anyhow!("receiving transitions: {e:?}"))?
         {
-            let _ = trainer.offer(&sample);
+            if let Ok(true) = trainer.offer(&sample)
+                && let Some(writer) = recorder.as_mut()
+                && let Err(e) = writer.write(&sample)
+            {
+                tracing::error!("recording stopped, training goes on: {e}");
+                recorder = None;
+            }
         }
 
         let burst = Instant::now();
@@ -182,6 +196,16 @@ pub fn run(mut trainer: Trainer, ns: &RunNamespace, run_dir: &Path) -> anyhow::R
     tracing::info!(?reason, updates = trainer.updates, "learner stopping");
     broadcast(&mut trainer, &weights)?;
     let final_checkpoint = save(&trainer, run_dir)?;
+    if let Some(writer) = recorder {
+        match writer.finish() {
+            Ok(done) => tracing::info!(
+                path = %done.path.display(),
+                transitions = done.messages,
+                "recording finished"
+            ),
+            Err(e) => tracing::error!("recording could not be finished: {e}"),
+        }
+    }
     let allowed = trainer.ingest.counters.accepted;
     publish_status(&mut trainer, &status, allowed, true)?;
     let c = &trainer.ingest.counters;

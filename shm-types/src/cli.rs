@@ -3,6 +3,21 @@
 //! clap's own error for an unknown flag spans several lines (error, usage, hint); scripts and
 //! supervisors read the first line of stderr, so every binary prints exactly one.
 
+use std::process::ExitCode;
+
+/// Parses the command line; on a usage error prints one line and returns exit code 2
+/// (`--help` and `--version` print as usual and exit 0).
+pub fn parse<C: clap::Parser>(program: &str) -> Result<C, ExitCode> {
+    match C::try_parse() {
+        Ok(cli) => Ok(cli),
+        Err(e) if !e.use_stderr() => e.exit(),
+        Err(e) => {
+            eprintln!("{}", one_line_error(program, &e.to_string()));
+            Err(ExitCode::from(2))
+        }
+    }
+}
+
 /// Condenses a rendered command-line parse error to one line ending with what to do.
 pub fn one_line_error(program: &str, rendered: &str) -> String {
     let first = rendered

@@ -339,10 +339,14 @@ impl WeightsHeader {
 /// the actors (published at least every 100 ms and whenever the allowance grows).
 ///
 /// Rate-limiter contract: an actor may publish a transition while
-/// `transitions_accepted + (its own sends since this status) < transitions_allowed`. The
-/// learner keeps `transitions_allowed = updates / update_to_data_ratio + lead`, so with several
-/// actors the overshoot is bounded by `lead` per actor. A status older than the actor's
-/// `learner_timeout` means the learner is gone: the actor stops waiting for it.
+/// `transitions_accepted + (its own sends since this status) < transitions_allowed`, and
+/// restarts counting its own sends at every new status. The learner's target is
+/// `learning_starts + ceil(updates / update_to_data_ratio) + lead`; it publishes one feeder's
+/// fair share of the headroom, `accepted + ceil((target - accepted) / shares)` with `shares` the
+/// connected publishers plus one, so N actors together cannot overshoot the target by more
+/// than one share. A status older than the feeder's `learner_timeout` means the learner is
+/// gone: the feeder stops waiting for it (a checkpoint of a full buffer pauses the heartbeat
+/// for 1-2 s, so use several seconds).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("mpcnav.v1.LearnerStatus")]
 #[repr(C)]

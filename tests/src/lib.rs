@@ -61,20 +61,37 @@ pub struct Launcher {
     pub child: Child,
     lines: Receiver<String>,
     pub stdout: Vec<String>,
+    /// Where the launcher's stderr (progress and log lines) goes.
+    pub stderr_log: PathBuf,
 }
 
 impl Launcher {
-    /// Starts `launcher` with `args` (plus `--config run_file`).
+    /// Starts `launcher --config run_file` with `args`.
     pub fn start(run_file: &Path, args: &[&str]) -> Self {
+        let mut all = vec!["--config", run_file.to_str().expect("utf-8 path")];
+        all.extend_from_slice(args);
+        Self::start_with(&all)
+    }
+
+    /// Starts `launcher` with exactly `args`.
+    pub fn start_with(args: &[&str]) -> Self {
         let bins = bin_dir();
+        static STARTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = STARTED.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let stderr_log = std::env::temp_dir().join(format!(
+            "mpcnav-e2e-launcher-{}-{n}.log",
+            std::process::id()
+        ));
         let mut child = Command::new(bins.join("launcher"))
-            .arg("--config")
-            .arg(run_file)
             .args(args)
             .env("MPCNAV_BIN_DIR", &bins)
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
+            // Progress lines go to stderr every second: into a file, named in failure messages.
+            .stderr(Stdio::from(
+                std::fs::File::create(&stderr_log).expect("launcher stderr log"),
+            ))
             .spawn()
             .expect("start launcher");
         let lines = collect_lines(child.stdout.take().expect("stdout"));
@@ -82,6 +99,7 @@ impl Launcher {
             child,
             lines,
             stdout: Vec::new(),
+            stderr_log,
         }
     }
 
@@ -251,6 +269,9 @@ world = "static"
 eps0 = {eps0}
 eps_decay = 1.0
 seed = 3
+# Debug builds on a loaded 2-core machine: give the expert room before the policy takes over.
+expert_timeout_ms = 1000
+expert_cold_timeout_ms = 5000
 
 [learner]
 learning_starts = 200

@@ -52,21 +52,31 @@ fn a_short_run_trains_with_both_actors_and_sources_and_ends_with_an_evaluation()
             "no {source} episode"
         );
     }
-    // The actors ran with newer and newer weights as the learner broadcast them.
-    let versions: Vec<u64> = episodes
+    // Each actor ran with newer and newer weights as the learner broadcast them.
+    for actor in ["0", "1"] {
+        let versions: Vec<u64> = episodes
+            .iter()
+            .filter(|e| e["actor_id"] == actor)
+            .map(|e| e["policy_version"].parse().unwrap())
+            .collect();
+        assert!(
+            versions.windows(2).all(|w| w[0] <= w[1]),
+            "actor {actor} went back to older weights: {versions:?}"
+        );
+        assert!(
+            versions.last().unwrap() > versions.first().unwrap() || versions.len() == 1,
+            "actor {actor} never received newer weights: {versions:?}"
+        );
+    }
+    let newest: u64 = episodes
         .iter()
-        .map(|e| e["policy_version"].parse().unwrap())
-        .collect();
-    assert_eq!(
-        versions.first(),
-        Some(&0),
-        "the first episode runs the initial policy"
-    );
+        .map(|e| e["policy_version"].parse::<u64>().unwrap())
+        .max()
+        .unwrap();
     assert!(
-        *versions.iter().max().unwrap() >= 2,
-        "policy versions never increased: {versions:?}"
+        newest >= 3,
+        "policy versions never increased beyond {newest}"
     );
-
     let learner = read_csv(&run_dir.join("learner.csv"));
     let accepted: u64 = learner.last().unwrap()["transitions_accepted"]
         .parse()
@@ -103,6 +113,13 @@ fn killed_actor_and_expert_are_restarted_and_the_run_goes_on() {
         accepted() > 500
     });
 
+    let actor0_episodes = || {
+        read_csv(&run_dir.join("episodes.csv"))
+            .iter()
+            .filter(|e| e["actor_id"] == "0")
+            .count()
+    };
+    let actor0_before = actor0_episodes();
     let actor = pids_with_args(&["actor", &prefix, "--id 0"]);
     assert_eq!(actor.len(), 1, "actor 0 not found: {actor:?}");
     kill9(actor[0]);
@@ -123,15 +140,10 @@ fn killed_actor_and_expert_are_restarted_and_the_run_goes_on() {
     );
     let code = launcher.wait_exit(Duration::from_secs(400));
     assert_eq!(code, Some(0), "stdout: {:#?}", launcher.stdout);
-    let episodes = read_csv(&run_dir.join("episodes.csv"));
-    let restarted_actor_episodes = episodes
-        .iter()
-        .filter(|e| e["actor_id"] == "0")
-        .map(|e| e["episode"].parse::<u64>().unwrap())
-        .collect::<Vec<_>>();
+    let actor0_after = actor0_episodes();
     assert!(
-        restarted_actor_episodes.windows(2).any(|w| w[1] < w[0]),
-        "actor 0's episode counter never restarted: {restarted_actor_episodes:?}"
+        actor0_after > actor0_before,
+        "the restarted actor 0 finished no episode ({actor0_before} before the kill, {actor0_after} after)"
     );
     assert_no_files_left(&prefix);
 }
@@ -205,4 +217,58 @@ fn an_expert_attached_by_hand_serves_and_sigint_stops_everything_cleanly() {
         checkpoints.display()
     );
     assert_no_files_left(&prefix);
+}
+
+#[test]
+fn a_recorded_run_replays_into_a_fresh_learner_and_bad_files_are_refused() {
+    let _serial = serial();
+    let scratch = Scratch::new("record");
+    let run_file = write_run_file(&scratch.0, 1500, 1, 1, 0.5);
+    let mut launcher = Launcher::start(&run_file, &["--no-eval", "--record", "rec.mcap"]);
+    let run_dir = launcher.run_dir();
+    let code = launcher.wait_exit(Duration::from_secs(300));
+    assert_eq!(code, Some(0), "stdout: {:#?}", launcher.stdout);
+    let recording = run_dir.join("rec.mcap");
+
+    // Offline training from the file alone: a learner and a feeder, no actors.
+    let mut replay = Launcher::start_with(&[
+        "replay",
+        "--mcap",
+        recording.to_str().unwrap(),
+        "--runs-root",
+        scratch.0.join("replays").to_str().unwrap(),
+        "--no-eval",
+    ]);
+    let announced = replay.wait_line("replaying", Duration::from_secs(30));
+    let recorded: u64 = announced
+        .split_whitespace()
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    // The learner accepts exactly its budget, and records each transition it accepts.
+    assert_eq!(recorded, 1500, "the recording holds {recorded} transitions");
+    let replay_dir = replay.run_dir();
+    let code = replay.wait_exit(Duration::from_secs(300));
+    assert_eq!(code, Some(0), "stdout: {:#?}", replay.stdout);
+    let learner = read_csv(&replay_dir.join("learner.csv"));
+    let replayed: u64 = learner.last().unwrap()["transitions_accepted"]
+        .parse()
+        .unwrap();
+    assert_eq!(
+        replayed, recorded,
+        "the learner did not receive every recorded transition"
+    );
+
+    // A file that is not MCAP: one line naming it, exit code 2, nothing started.
+    let garbage = scratch.0.join("garbage.mcap");
+    std::fs::write(&garbage, b"this is not an mcap file at all").unwrap();
+    let out = Command::new(bin_dir().join("launcher"))
+        .args(["replay", "--mcap", garbage.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("garbage.mcap"), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
 }

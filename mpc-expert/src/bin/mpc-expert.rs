@@ -169,7 +169,10 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
-    let cli = Cli::parse();
+    let cli = match shm_types::cli::parse::<Cli>("mpc-expert") {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
     if cli.command.is_some() && (cli.run.is_some() || cli.id.is_some()) {
         eprintln!("error: --run/--id serve requests and do not go with a subcommand");
         return ExitCode::from(2);
