@@ -133,7 +133,7 @@ impl Default for MpcParams {
             prediction_growth: 0.3,
             gps_weight: 1.0,
             mode: SolveMode::Rti,
-            rti_iterations: 2,
+            rti_iterations: 1,
             max_iterations: 50,
             tolerance: 1e-5,
             qp_max_iterations: 100,

@@ -150,8 +150,21 @@ impl Expert {
     /// with the DESIGN §4 heading reference.
     pub fn reference(&mut self, x0: State, goal: [f64; 2], obstacles: &[Obstacle]) -> State {
         let target = if self.params.planner {
+            // A moving disc's current position says little about the path, and keeping it in
+            // the grid would rebuild the field at every step: the constraint handles it.
+            let planned: Vec<Obstacle>;
+            let grid_obstacles = if self.params.plan_around_moving {
+                obstacles
+            } else {
+                planned = obstacles
+                    .iter()
+                    .filter(|o| o.vx == 0.0 && o.vy == 0.0)
+                    .copied()
+                    .collect();
+                &planned
+            };
             self.planner
-                .field(&self.params, goal, obstacles)
+                .field(&self.params, goal, grid_obstacles)
                 .lookahead([x0[0], x0[1]], self.params.lookahead_m)
         } else {
             goal

@@ -189,32 +189,40 @@ fn converged_cost_is_not_beaten_by_feasible_perturbations() {
 
 #[test]
 fn rti_iterations_track_the_converged_solution() {
-    let p = MpcParams::default();
     let obstacles = [Obstacle::fixed(0.0, 0.0, 0.4)];
     let (x0, goal) = ([-2.0, 0.2, 0.0], [2.0, 0.0]);
-    let (mut e, sol) = converged(&p, x0, goal, &obstacles);
-    let mut ws = WarmStart::default();
-    ws.update(&sol, goal);
-    // Advance one step on the exact model, then compare RTI from the shifted plan with a cold
-    // converged solve of the same problem.
-    let x1 = rk4(&x0, &sol.action, p.dt_s());
-    let pb = Problem {
-        x0: x1,
-        goal,
-        obstacles: &obstacles,
-        policy_action: None,
+    // Distance of the first RTI action from a cold converged solve, one step into the run.
+    let gap = |iterations: usize| {
+        let p = MpcParams {
+            rti_iterations: iterations,
+            ..MpcParams::default()
+        };
+        let (mut e, sol) = converged(&p, x0, goal, &obstacles);
+        let mut ws = WarmStart::default();
+        ws.update(&sol, goal);
+        // Advance one step on the exact model, then compare RTI from the shifted plan with a
+        // cold converged solve of the same problem.
+        let x1 = rk4(&x0, &sol.action, p.dt_s());
+        let pb = Problem {
+            x0: x1,
+            goal,
+            obstacles: &obstacles,
+            policy_action: None,
+        };
+        let rti = e.solve_with_mode(&pb, ws.guess(x1, goal, &p), SolveMode::Rti);
+        assert_eq!(rti.iterations, iterations);
+        let (_, conv) = converged(&p, x1, goal, &obstacles);
+        (rti.action[0] - conv.action[0])
+            .abs()
+            .max((rti.action[1] - conv.action[1]).abs())
     };
-    let rti = e.solve_with_mode(&pb, ws.guess(x1, goal, &p), SolveMode::Rti);
-    assert_eq!(rti.iterations, p.rti_iterations);
-    let (_, conv) = converged(&p, x1, goal, &obstacles);
-    let d = (rti.action[0] - conv.action[0])
-        .abs()
-        .max((rti.action[1] - conv.action[1]).abs());
+    let (one, two, three) = (gap(1), gap(2), gap(3));
+    // One iteration (the default, true RTI) is already close; each further iteration closer.
+    assert!(one < 5e-2, "1 RTI iteration is {one} from converged");
+    assert!(two < 2e-2, "2 RTI iterations are {two} from converged");
     assert!(
-        d < 2e-2,
-        "RTI action {:?} vs converged {:?}",
-        rti.action,
-        conv.action
+        three <= two && two < one,
+        "no convergence: {one}, {two}, {three}"
     );
 }
 
