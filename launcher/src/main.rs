@@ -113,13 +113,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    let cli = match shm_types::cli::parse::<Cli>("launcher") {
+    let cli = match shm_types::cli::start::<Cli>("launcher") {
         Ok(cli) => cli,
         Err(code) => return code,
     };

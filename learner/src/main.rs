@@ -54,14 +54,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    let cli = match shm_types::cli::parse::<Cli>("learner") {
+    let cli = match shm_types::cli::start::<Cli>("learner") {
         Ok(cli) => cli,
         Err(code) => return code,
     };

@@ -1,9 +1,24 @@
-//! One-line command-line errors, shared by every binary of the project.
+//! How every binary of the project starts: logging, then its command line, with one-line
+//! errors.
 //!
 //! clap's own error for an unknown flag spans several lines (error, usage, hint); scripts and
 //! supervisors read the first line of stderr, so every binary prints exactly one.
 
 use std::process::ExitCode;
+
+/// Sets up logging (`tracing` to stderr, level from `RUST_LOG`, default `info`; iceoryx2's own
+/// log at `warn` unless `IOX2_LOG_LEVEL` says otherwise), then parses the command line.
+pub fn start<C: clap::Parser>(program: &str) -> Result<C, ExitCode> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    parse(program)
+}
 
 /// Parses the command line; on a usage error prints one line and returns exit code 2
 /// (`--help` and `--version` print as usual and exit 0).

@@ -162,14 +162,7 @@ fn eval(world: &str, seed: u64, mode: &str, verbose: bool, params: MpcParams) ->
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
-    let cli = match shm_types::cli::parse::<Cli>("mpc-expert") {
+    let cli = match shm_types::cli::start::<Cli>("mpc-expert") {
         Ok(cli) => cli,
         Err(code) => return code,
     };
