@@ -106,22 +106,13 @@ pub fn latest_policy(dir: &Path) -> Result<PathBuf, String> {
     if dir.is_file() || dir.join("policy.bin").is_file() {
         return Ok(dir.to_path_buf());
     }
-    for root in [
+    let roots = [
         dir.to_path_buf(),
         dir.join("checkpoints"),
         dir.join("learner").join("checkpoints"),
-    ] {
-        let Ok(entries) = std::fs::read_dir(&root) else {
-            continue;
-        };
-        let newest = entries
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().to_string())
-            .filter(|n| n.starts_with("ckpt-"))
-            .max();
-        if let Some(name) = newest {
-            return Ok(root.join(name).join("policy.bin"));
-        }
+    ];
+    if let Some(newest) = shm_types::policy_file::newest_checkpoint(&roots) {
+        return Ok(newest.join("policy.bin"));
     }
     Err(format!(
         "no policy in {}: pass a checkpoint directory, a run directory or a policy.bin",

@@ -189,18 +189,10 @@ pub fn locate(dir: &Path) -> anyhow::Result<PathBuf> {
     if dir.join(STATE).is_file() {
         return Ok(dir.to_path_buf());
     }
-    for root in [dir.to_path_buf(), dir.join("checkpoints")] {
-        let Ok(entries) = fs::read_dir(&root) else {
-            continue;
-        };
-        let newest = entries
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().to_string())
-            .filter(|n| n.starts_with("ckpt-"))
-            .max();
-        if let Some(name) = newest {
-            return Ok(root.join(name));
-        }
+    if let Some(newest) =
+        shm_types::policy_file::newest_checkpoint(&[dir.to_path_buf(), dir.join("checkpoints")])
+    {
+        return Ok(newest);
     }
     anyhow::bail!(
         "no checkpoint in {}: expected a checkpoint directory (with {STATE}) or a run directory with checkpoints/ckpt-*",

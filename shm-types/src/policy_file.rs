@@ -113,3 +113,18 @@ impl PolicyFile {
         ActorNetwork::from_flat(self.layout_id, &self.params)
     }
 }
+
+/// The newest complete checkpoint directory (`ckpt-*`, names sort by update count) directly
+/// under the first of `roots` that has one. The learner writes them; the learner (resume) and
+/// the launcher (evaluation) look for them.
+pub fn newest_checkpoint(roots: &[std::path::PathBuf]) -> Option<std::path::PathBuf> {
+    roots.iter().find_map(|root| {
+        std::fs::read_dir(root)
+            .ok()?
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .filter(|n| n.starts_with("ckpt-"))
+            .max()
+            .map(|name| root.join(name))
+    })
+}
