@@ -1,4 +1,5 @@
-//! Gives the learner's binaries, tests and benches an rpath to libtorch.
+//! Gives the learner's binaries, tests and benches an rpath to libtorch, and compiles the one
+//! C++ call tch does not bind (`cpp/matmul_precision.cpp`) against libtorch's headers.
 //!
 //! torch-sys links `libtorch_cpu.so` but emits no rpath, so without this every binary would need
 //! `LD_LIBRARY_PATH`. `rustc-link-arg` from a build script applies only to this package's own
@@ -9,6 +10,8 @@ use std::path::PathBuf;
 fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-changed=cpp/matmul_precision.cpp");
+    println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
     let Some(raw) = std::env::var_os("LIBTORCH") else {
         fail("LIBTORCH is not set (the workspace's .cargo/config.toml sets it to .libtorch)");
     };
@@ -30,6 +33,16 @@ fn main() {
         "cargo:rustc-link-arg=-Wl,-rpath,{}",
         canonical.join("lib").display()
     );
+    // The same ABI switch and default as torch-sys (PyPI wheels use the C++11 ABI).
+    let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".to_owned());
+    cc::Build::new()
+        .cpp(true)
+        .file("cpp/matmul_precision.cpp")
+        .include(canonical.join("include"))
+        .flag("-std=c++20")
+        .define("_GLIBCXX_USE_CXX11_ABI", abi.as_str())
+        .warnings(false)
+        .compile("mpcnav_matmul_precision");
 }
 
 fn fail(message: &str) -> ! {

@@ -1,11 +1,12 @@
 //! SAC (and TD3/GPS) gradient updates per second at batch 256 on the CPU, for 1 and 2 torch
 //! intra-op threads. Run: `cargo bench -p learner --bench sac_updates` (release).
 //! `BENCH_UPDATES` sets the timed updates per configuration (default 500); `BENCH_ALGOS`
-//! (e.g. `sac,td3`) and `BENCH_THREADS` (e.g. `1`) narrow the grid.
+//! (e.g. `sac,td3`), `BENCH_THREADS` (e.g. `1`) and `BENCH_PRECISION` (`highest,medium`, the
+//! default) narrow the grid.
 
 use std::time::Instant;
 
-use learner::{Algo, LearnerConfig, Trainer};
+use learner::{Algo, LearnerConfig, MatmulPrecision, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{ActionSource, Transition};
@@ -27,29 +28,42 @@ fn main() -> anyhow::Result<()> {
     );
     let algos = std::env::var("BENCH_ALGOS").unwrap_or_else(|_| "sac,td3,gps".into());
     let threads_list = std::env::var("BENCH_THREADS").unwrap_or_else(|_| "1,2".into());
+    let precisions = std::env::var("BENCH_PRECISION").unwrap_or_else(|_| "highest,medium".into());
     for algo in [Algo::Sac, Algo::Td3, Algo::Gps] {
         if !algos.split(',').any(|a| a.trim() == algo.name()) {
             continue;
         }
-        for threads in threads_list
-            .split(',')
-            .filter_map(|t| t.trim().parse::<usize>().ok())
-        {
-            let rate = measure(algo, threads, timed)?;
-            println!(
-                "{:<4} threads={threads}: {rate:7.1} updates/s ({:.2} ms/update, {timed} updates)",
-                algo.name(),
-                1e3 / rate
-            );
+        for precision in [MatmulPrecision::Highest, MatmulPrecision::Medium] {
+            if !precisions.split(',').any(|p| p.trim() == precision.name()) {
+                continue;
+            }
+            for threads in threads_list
+                .split(',')
+                .filter_map(|t| t.trim().parse::<usize>().ok())
+            {
+                let rate = measure(algo, threads, precision, timed)?;
+                println!(
+                    "{:<4} matmul={:<7} threads={threads}: {rate:7.1} updates/s ({:.2} ms/update, {timed} updates)",
+                    algo.name(),
+                    precision.name(),
+                    1e3 / rate
+                );
+            }
         }
     }
     Ok(())
 }
 
-fn measure(algo: Algo, threads: usize, timed: u64) -> anyhow::Result<f64> {
+fn measure(
+    algo: Algo,
+    threads: usize,
+    matmul_precision: MatmulPrecision,
+    timed: u64,
+) -> anyhow::Result<f64> {
     let cfg = LearnerConfig {
         algo,
         threads,
+        matmul_precision,
         replay_capacity: 100_000,
         learning_starts: 0,
         ..LearnerConfig::default()

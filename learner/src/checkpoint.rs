@@ -233,6 +233,7 @@ pub struct ResumeOverrides {
     pub total_updates: Option<u64>,
     pub max_transitions: Option<u64>,
     pub threads: Option<usize>,
+    pub matmul_precision: Option<crate::config::MatmulPrecision>,
     pub device: Option<crate::config::DeviceChoice>,
     pub checkpoint_every_updates: Option<u64>,
 }
@@ -250,6 +251,9 @@ pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> anyhow::Result<Trainer
     }
     if let Some(v) = overrides.threads {
         cfg.threads = v;
+    }
+    if let Some(v) = overrides.matmul_precision {
+        cfg.matmul_precision = v;
     }
     if let Some(v) = overrides.device {
         cfg.device = v;

@@ -39,6 +39,31 @@ pub enum DeviceChoice {
     Auto,
 }
 
+/// How float32 matrix products may be computed: PyTorch's
+/// `torch.set_float32_matmul_precision`, with the same names and meaning.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum MatmulPrecision {
+    /// IEEE float32 throughout (PyTorch's and Stable-Baselines3's default).
+    Highest,
+    /// TensorFloat-32 on NVIDIA GPUs that have it; float32 on the CPU.
+    High,
+    /// Inputs rounded to bfloat16 (8-bit mantissa), products accumulated in float32: on CPUs
+    /// with AMX (Intel Sapphire Rapids and later) through oneDNN, 4x faster matrix products
+    /// here; TF32 or bfloat16 on GPUs. Parameters, optimiser and everything else stay float32.
+    Medium,
+}
+
+impl MatmulPrecision {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Highest => "highest",
+            Self::High => "high",
+            Self::Medium => "medium",
+        }
+    }
+}
+
 /// The learner's configuration. Defaults follow the paper's table (SAC: Adam, lr 3e-4,
 /// gamma 0.99, buffer 10^6, 2x256 hidden, batch 256) and Fujimoto's TD3.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -77,6 +102,11 @@ pub struct LearnerConfig {
     pub max_actors: u32,
     /// Torch intra-op threads. 1 measured fastest while actors share the CPU (see README).
     pub threads: usize,
+    /// Flush subnormal floats to zero on the CPU: Adam's moments of dead units otherwise turn
+    /// subnormal in long runs and slow every update many times over (see `learner::cpu`).
+    pub flush_denormals: bool,
+    /// Precision of float32 matrix products; `medium` trades mantissa bits for speed.
+    pub matmul_precision: MatmulPrecision,
     pub device: DeviceChoice,
     /// Stop after this many updates (0 = no limit).
     pub total_updates: u64,
@@ -109,6 +139,8 @@ impl Default for LearnerConfig {
             checkpoints_kept: 2,
             max_actors: shm_types::MAX_ACTORS as u32,
             threads: 1,
+            flush_denormals: true,
+            matmul_precision: MatmulPrecision::Highest,
             device: DeviceChoice::Cpu,
             total_updates: 0,
             max_transitions: 0,

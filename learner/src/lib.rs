@@ -19,6 +19,7 @@ pub mod agent;
 pub mod broadcast;
 pub mod checkpoint;
 pub mod config;
+pub mod cpu;
 pub mod gps;
 pub mod ingest;
 pub mod nets;
@@ -26,8 +27,9 @@ pub mod process;
 pub mod rate_limit;
 pub mod replay;
 pub mod sac;
+pub mod sac_grad;
 pub mod td3;
 pub mod trainer;
 
-pub use config::{Algo, DeviceChoice, LearnerConfig};
+pub use config::{Algo, DeviceChoice, LearnerConfig, MatmulPrecision};
 pub use trainer::Trainer;

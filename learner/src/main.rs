@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use learner::checkpoint::{self, ResumeOverrides};
-use learner::{Algo, DeviceChoice, LearnerConfig, Trainer};
+use learner::{Algo, DeviceChoice, LearnerConfig, MatmulPrecision, Trainer};
 use shm_types::RunNamespace;
 
 #[derive(Debug, Parser)]
@@ -34,6 +34,10 @@ struct Cli {
     /// Torch intra-op threads (default 1: fastest while actors share the CPU).
     #[arg(long)]
     threads: Option<usize>,
+    /// Float32 matrix-product precision: highest (IEEE float32, default) or medium (bfloat16
+    /// inputs, float32 sums: ~1.4x faster SAC updates on CPUs with AMX); as in PyTorch.
+    #[arg(long, value_enum)]
+    matmul_precision: Option<MatmulPrecision>,
     #[arg(long, conflicts_with = "resume")]
     seed: Option<u64>,
     /// Stop after this many updates in total (0 = no limit).
@@ -76,6 +80,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 total_updates: cli.total_updates,
                 max_transitions: cli.max_transitions,
                 threads: cli.threads,
+                matmul_precision: cli.matmul_precision,
                 device: cli.device,
                 checkpoint_every_updates: cli.checkpoint_every,
             },
@@ -93,6 +98,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             if let Some(v) = cli.threads {
                 cfg.threads = v;
+            }
+            if let Some(v) = cli.matmul_precision {
+                cfg.matmul_precision = v;
             }
             if let Some(v) = cli.seed {
                 cfg.seed = v;

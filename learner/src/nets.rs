@@ -93,14 +93,8 @@ impl Actor {
     pub fn sample(&self, obs: &Tensor, noise: &Tensor) -> (Tensor, Tensor) {
         let (mean, log_std) = self.gaussian(obs);
         let pre = &mean + log_std.exp() * noise;
-        let action = pre.tanh();
-        // log N(pre; mean, std) with (pre - mean) / std == noise exactly.
-        let gauss = (noise.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln())
-            .sum_dim_intlist(-1, true, Kind::Float);
-        // log(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u)), stable for large |u|.
-        let squash = ((-&pre * 2.0).softplus() + &pre - std::f64::consts::LN_2) * -2.0;
-        let log_prob = gauss - squash.sum_dim_intlist(-1, true, Kind::Float);
-        (action, log_prob)
+        let log_prob = squashed_log_prob(noise, &log_std, &pre);
+        (pre.tanh(), log_prob)
     }
 
     /// The flat parameters in the broadcast layout.
@@ -109,20 +103,30 @@ impl Actor {
     }
 }
 
+/// `log pi(tanh(pre))`, `[B, 1]`, for `pre = mean + exp(log_std) * noise`: the Gaussian density
+/// of `pre` with the tanh change of variables.
+pub fn squashed_log_prob(noise: &Tensor, log_std: &Tensor, pre: &Tensor) -> Tensor {
+    // log N(pre; mean, std) with (pre - mean) / std == noise exactly.
+    let gauss = noise.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
+    // log(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u)), stable for large |u|.
+    let squash = ((pre * -2.0).softplus() + pre - std::f64::consts::LN_2) * -2.0;
+    (gauss - squash).sum_dim_intlist(-1, true, Kind::Float)
+}
+
 /// Critic input width: observation and action concatenated.
 const Q_IN: usize = OBS_DIM + ACT_DIM;
 
 /// Offsets of the twin critics' layers, layer-major: `[2, out, in]` weights then `[2, out]`
 /// biases per layer.
 #[derive(Debug, Clone, Copy)]
-struct TwinSlot {
-    weight: i64,
-    bias: i64,
-    inputs: i64,
-    outputs: i64,
+pub(crate) struct TwinSlot {
+    pub weight: i64,
+    pub bias: i64,
+    pub inputs: i64,
+    pub outputs: i64,
 }
 
-fn twin_slots() -> [TwinSlot; 3] {
+pub(crate) fn twin_slots() -> [TwinSlot; 3] {
     let mut offset = 0i64;
     let mut slot = |inputs: usize, outputs: usize| {
         let (i, o) = (inputs as i64, outputs as i64);

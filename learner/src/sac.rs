@@ -19,6 +19,7 @@ use crate::agent::{self, Agent, TensorBatch, UpdateStats};
 use crate::config::{Algo, LearnerConfig};
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
 use crate::replay::{Batch, ReplayBuffer};
+use crate::sac_grad::{ActorNet, ActorSample, TwinNet};
 
 pub struct Sac {
     gamma: f64,
@@ -35,7 +36,28 @@ pub struct Sac {
     pub actor_opt: Adam,
     pub critic_opt: Adam,
     pub alpha_opt: Adam,
-    last: Option<[Tensor; 2]>,
+    /// Flat gradients, filled by the hand-written backward passes of [`crate::sac_grad`].
+    pub actor_grad: Tensor,
+    pub critic_grad: Tensor,
+    nets: Views,
+    last: Option<Last>,
+}
+
+/// Layer views into the flat parameter and gradient tensors (they share their storage).
+struct Views {
+    actor: ActorNet,
+    actor_grad: ActorNet,
+    critic: TwinNet,
+    critic_grad: TwinNet,
+    critic_target: TwinNet,
+}
+
+/// What the latest update's losses are computed from, when someone asks (`stats`).
+struct Last {
+    critic_errors: [Tensor; 2],
+    log_prob: Tensor,
+    q_min: Tensor,
+    alpha: Tensor,
 }
 
 impl Sac {
@@ -43,6 +65,15 @@ impl Sac {
         let actor = Actor::new(rng, device, false);
         let critic = TwinCritic::new(rng, device);
         let critic_target = target_copy(&critic.theta);
+        let actor_grad = actor.theta.detach().zeros_like();
+        let critic_grad = critic.theta.detach().zeros_like();
+        let nets = Views {
+            actor: ActorNet::over(&actor.theta.detach()),
+            actor_grad: ActorNet::over(&actor_grad),
+            critic: TwinNet::over(&critic.theta.detach()),
+            critic_grad: TwinNet::over(&critic_grad),
+            critic_target: TwinNet::over(&critic_target),
+        };
         let log_alpha = Tensor::from_slice(&[cfg.sac.initial_alpha.ln() as f32]).to_device(device);
         Self {
             gamma: cfg.gamma,
@@ -58,6 +89,9 @@ impl Sac {
             critic,
             critic_target,
             log_alpha,
+            actor_grad,
+            critic_grad,
+            nets,
             last: None,
         }
     }
@@ -65,43 +99,86 @@ impl Sac {
     /// The update on a given batch and given standard-normal noise (`[B, 2]` each), so tests
     /// can drive it deterministically.
     pub fn update_with(&mut self, b: &TensorBatch, noise_next: &Tensor, noise_pi: &Tensor) {
-        let alpha = self.log_alpha.exp();
+        tch::no_grad(|| {
+            let alpha = self.log_alpha.exp();
+            let (next, pi) = self.sample_policy(b, noise_next, noise_pi);
+            // 1. Critic regression onto the soft Bellman target.
+            let critic_errors = self.critic_gradient(b, &next, &alpha);
+            self.critic_opt.step(&self.critic.theta, &self.critic_grad);
+            // 2. Actor, against the critics just updated.
+            let q_min = self.actor_gradient(b, &pi, &alpha);
+            self.actor_opt.step(&self.actor.theta, &self.actor_grad);
+            // 3. Temperature: d/d(log alpha) of -log_alpha * mean(logp + H) is -mean(logp + H).
+            if self.autotune {
+                let g = -(pi.log_prob.mean(Kind::Float) + self.target_entropy);
+                self.alpha_opt.step(&self.log_alpha, &g.reshape([1]));
+            }
+            // 4. Slow-moving targets.
+            polyak_update(&self.critic_target, &self.critic.theta, self.tau);
+            self.last = Some(Last {
+                critic_errors,
+                log_prob: pi.log_prob,
+                q_min,
+                alpha,
+            });
+        })
+    }
 
-        // 1. Critic regression onto the soft Bellman target.
-        let y: Tensor = tch::no_grad(|| {
-            let (a_next, logp_next) = self.actor.sample(&b.next_observation, noise_next);
-            let q_next = self
-                .critic
-                .q_with(&self.critic_target, &b.next_observation, &a_next)
-                .amin(0, false);
-            &b.reward + (1.0 - &b.done) * self.gamma * (q_next - &alpha * logp_next)
-        });
-        let q = self.critic.q(&b.observation, &b.action);
-        // Sum over the two critics of each one's mean squared error.
-        let critic_loss = (q - y.unsqueeze(0))
-            .square()
-            .mean_dim(1, false, Kind::Float)
-            .sum(Kind::Float);
-        let grad = Tensor::run_backward(&[&critic_loss], &[&self.critic.theta], false, false);
-        self.critic_opt.step(&self.critic.theta, &grad[0]);
+    /// `a' ~ pi(s')` for the critics' target and `a~ ~ pi(s)` for the actor's loss. The actor
+    /// does not change between the two, so both come from one forward pass over `[s'; s]`
+    /// (larger products run closer to the CPU's peak).
+    pub fn sample_policy(
+        &self,
+        b: &TensorBatch,
+        noise_next: &Tensor,
+        noise_pi: &Tensor,
+    ) -> (ActorSample, ActorSample) {
+        let rows = b.observation.size()[0];
+        let both = self.nets.actor.sample(
+            &Tensor::cat(&[&b.next_observation, &b.observation], 0),
+            &Tensor::cat(&[noise_next, noise_pi], 0),
+        );
+        (both.rows(0, rows), both.rows(rows, rows))
+    }
 
-        // 2. Actor: only the actor's gradient is requested, so autograd skips the critics'
-        // weight gradients (PyTorch code freezes the critic for the same effect).
-        let (a_pi, logp_pi) = self.actor.sample(&b.observation, noise_pi);
-        let q_pi = self.critic.q(&b.observation, &a_pi).amin(0, false);
-        let actor_loss = (&alpha * &logp_pi - q_pi).mean(Kind::Float);
-        let grad = Tensor::run_backward(&[&actor_loss], &[&self.actor.theta], false, false);
-        self.actor_opt.step(&self.actor.theta, &grad[0]);
+    /// Writes into `critic_grad` the gradient of `sum_i mean (Q_i(s, a) - y)^2` with
+    /// `y = r + gamma (1 - d) (min_i Q'_i(s', a') - alpha log pi(a'|s'))` for the sample
+    /// `next` (`a' ~ pi(s')`). Returns each critic's `Q_i(s, a) - y`.
+    pub fn critic_gradient(
+        &self,
+        b: &TensorBatch,
+        next: &ActorSample,
+        alpha: &Tensor,
+    ) -> [Tensor; 2] {
+        let n = &self.nets;
+        let q_next = n.critic_target.q(&b.next_observation, &next.action).min();
+        let y = &b.reward + (1.0 - &b.done) * self.gamma * (q_next - alpha * &next.log_prob);
+        let q = n.critic.q(&b.observation, &b.action);
+        let errors = [&q.q[0] - &y, &q.q[1] - &y];
+        let scale = 2.0 / b.observation.size()[0] as f64;
+        let d_q = [&errors[0] * scale, &errors[1] * scale];
+        n.critic
+            .backward(&q, [&d_q[0], &d_q[1]], Some(&n.critic_grad), false);
+        errors
+    }
 
-        // 3. Temperature: d/d(log alpha) of -log_alpha * mean(logp + H) is -mean(logp + H).
-        if self.autotune {
-            let g = -(logp_pi.detach().mean(Kind::Float) + self.target_entropy);
-            self.alpha_opt.step(&self.log_alpha, &g.reshape([1]));
-        }
-
-        // 4. Slow-moving targets.
-        polyak_update(&self.critic_target, &self.critic.theta, self.tau);
-        self.last = Some([critic_loss.detach(), actor_loss.detach()]);
+    /// Writes into `actor_grad` the gradient of `mean (alpha log pi(a~|s) - min_i Q_i(s, a~))`
+    /// for the reparameterised sample `pi` (`a~ ~ pi(s)`); the critics are differentiated
+    /// through, not trained. Returns `min_i Q_i(s, a~)`.
+    pub fn actor_gradient(&self, b: &TensorBatch, pi: &ActorSample, alpha: &Tensor) -> Tensor {
+        let n = &self.nets;
+        let q = n.critic.q(&b.observation, &pi.action);
+        // d/dQ_i of -mean(min(Q_1, Q_2)): -1/B on whichever critic is smaller, per sample.
+        let inv_b = 1.0 / b.observation.size()[0] as f64;
+        let first = q.q[0].le_tensor(&q.q[1]).to_kind(Kind::Float) * -inv_b;
+        let second = -(&first) - inv_b;
+        let d_action = n
+            .critic
+            .backward(&q, [&first, &second], None, true)
+            .expect("the action gradient was requested");
+        n.actor
+            .sample_backward(pi, &d_action, &(alpha * inv_b), &n.actor_grad);
+        q.min()
     }
 
     pub fn alpha(&self) -> f64 {
@@ -134,7 +211,12 @@ impl Agent for Sac {
 
     fn stats(&self) -> UpdateStats {
         let (critic_loss, actor_loss) = match &self.last {
-            Some([c, a]) => (agent::scalar(c), agent::scalar(a)),
+            Some(l) => tch::no_grad(|| {
+                let [e1, e2] = &l.critic_errors;
+                let critic = e1.square().mean(Kind::Float) + e2.square().mean(Kind::Float);
+                let actor = (&l.alpha * &l.log_prob - &l.q_min).mean(Kind::Float);
+                (agent::scalar(&critic), agent::scalar(&actor))
+            }),
             None => (0.0, 0.0),
         };
         UpdateStats {
@@ -175,7 +257,7 @@ impl Agent for Sac {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use shm_types::policy::ActorLayout;
     use shm_types::{ACT_DIM, OBS_DIM};
 
@@ -249,5 +331,124 @@ mod tests {
             let want = 0.995 * t0 + 0.005 * o;
             assert!((want - t).abs() < 1e-6);
         }
+    }
+
+    /// A batch with rewards, terminals and actions spread out, so every term of the losses
+    /// contributes to the gradients being compared.
+    fn rich_batch(n: i64, seed: u64) -> TensorBatch {
+        let mut rng = ChaCha12Rng::seed_from_u64(seed);
+        let mut t = |cols: usize, f: &mut dyn FnMut(&mut ChaCha12Rng) -> f32| {
+            let v: Vec<f32> = (0..n as usize * cols).map(|_| f(&mut rng)).collect();
+            Tensor::from_slice(&v).view([n, cols as i64])
+        };
+        TensorBatch {
+            observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
+            action: t(ACT_DIM, &mut |r| r.random_range(-1.0..1.0)),
+            reward: t(1, &mut |r| r.random_range(-10.0..10.0)),
+            next_observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
+            done: t(1, &mut |r| f32::from(r.random_bool(0.3))),
+        }
+    }
+
+    /// A SAC whose critics and target differ and whose log-std head pushes some outputs past the
+    /// clamp at LOG_STD_MAX (so the clamp's gradient mask is exercised).
+    fn sac_for_gradients() -> Sac {
+        let mut rng = ChaCha12Rng::seed_from_u64(11);
+        let sac = Sac::new(&LearnerConfig::default(), &mut rng, Device::Cpu);
+        let slot = ActorLayout::v1().slots()[3];
+        let mut flat = sac.actor.to_flat();
+        for w in &mut flat[slot.weight..slot.bias] {
+            *w *= 40.0;
+        }
+        // Centred on the bound: about half of the outputs clamp.
+        flat[slot.bias..slot.end()].fill(shm_types::policy::LOG_STD_MAX);
+        tch::no_grad(|| {
+            sac.actor
+                .theta
+                .shallow_clone()
+                .copy_(&Tensor::from_slice(&flat));
+            sac.critic_target
+                .shallow_clone()
+                .copy_(&(sac.critic.theta.detach() * 0.9 + 0.01));
+        });
+        sac
+    }
+
+    /// `max |got - want| / max |want|`.
+    fn relative_error(got: &Tensor, want: &Tensor) -> f64 {
+        let scale = want.abs().max().double_value(&[]);
+        assert!(scale > 0.0, "reference gradient is all zero");
+        (got - want).abs().max().double_value(&[]) / scale
+    }
+
+    fn autograd(loss: &Tensor, wrt: &Tensor) -> Tensor {
+        Tensor::run_backward(&[loss], &[wrt], false, false).remove(0)
+    }
+
+    #[test]
+    fn hand_written_critic_gradient_equals_autograd() {
+        let sac = sac_for_gradients();
+        let b = rich_batch(64, 21);
+        let mut rng = ChaCha12Rng::seed_from_u64(12);
+        let (n1, n2) = (
+            agent::normal_noise(&mut rng, 64, Device::Cpu),
+            agent::normal_noise(&mut rng, 64, Device::Cpu),
+        );
+        let alpha = Tensor::from_slice(&[0.3f32]);
+        tch::no_grad(|| {
+            let (next, _) = sac.sample_policy(&b, &n1, &n2);
+            let _errors = sac.critic_gradient(&b, &next, &alpha);
+        });
+        // The same loss through libtorch autograd and the autograd networks of `nets`.
+        let y: Tensor = tch::no_grad(|| {
+            let (a_next, logp_next) = sac.actor.sample(&b.next_observation, &n1);
+            let q_next = sac
+                .critic
+                .q_with(&sac.critic_target, &b.next_observation, &a_next)
+                .amin(0, false);
+            &b.reward + (1.0 - &b.done) * sac.gamma * (q_next - &alpha * logp_next)
+        });
+        let loss = (sac.critic.q(&b.observation, &b.action) - y.unsqueeze(0))
+            .square()
+            .mean_dim(1, false, Kind::Float)
+            .sum(Kind::Float);
+        let want = autograd(&loss, &sac.critic.theta);
+        let err = relative_error(&sac.critic_grad, &want);
+        assert!(err < 1e-5, "critic gradient relative error {err}");
+    }
+
+    #[test]
+    fn hand_written_actor_gradient_equals_autograd() {
+        let sac = sac_for_gradients();
+        let b = rich_batch(64, 22);
+        let mut rng = ChaCha12Rng::seed_from_u64(13);
+        let (n1, n2) = (
+            agent::normal_noise(&mut rng, 64, Device::Cpu),
+            agent::normal_noise(&mut rng, 64, Device::Cpu),
+        );
+        let alpha = Tensor::from_slice(&[0.3f32]);
+        let (pi, q_min) = tch::no_grad(|| {
+            let (_, pi) = sac.sample_policy(&b, &n1, &n2);
+            let q_min = sac.actor_gradient(&b, &pi, &alpha);
+            (pi, q_min)
+        });
+        let (a, logp) = sac.actor.sample(&b.observation, &n2);
+        // The fixture must exercise the clamp: some log stds above the bound, some inside.
+        let (_, log_std) = sac.actor.gaussian(&b.observation);
+        let clamped = log_std
+            .eq(shm_types::policy::LOG_STD_MAX as f64)
+            .to_kind(Kind::Float);
+        let share = clamped.mean(Kind::Float).double_value(&[]);
+        assert!((0.02..0.98).contains(&share), "clamped share {share}");
+        // Same forward values as the autograd networks...
+        assert!(relative_error(&pi.action, &a) < 1e-6);
+        assert!(relative_error(&pi.log_prob, &logp) < 1e-5);
+        let q = sac.critic.q(&b.observation, &a).amin(0, false);
+        assert!(relative_error(&q_min, &q) < 1e-5);
+        // ... and the same gradient.
+        let loss = (&alpha * logp - q).mean(Kind::Float);
+        let want = autograd(&loss, &sac.actor.theta);
+        let err = relative_error(&sac.actor_grad, &want);
+        assert!(err < 1e-5, "actor gradient relative error {err}");
     }
 }

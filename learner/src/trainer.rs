@@ -74,6 +74,7 @@ impl Trainer {
     pub fn new(cfg: LearnerConfig) -> anyhow::Result<Self> {
         cfg.validate()?;
         let device = resolve_device(cfg.device)?;
+        crate::cpu::tune(cfg.flush_denormals, cfg.matmul_precision)?;
         tch::set_num_threads(cfg.threads as i32);
         let limiter = RateLimiter::new(
             cfg.update_to_data_ratio,

@@ -1,6 +1,8 @@
 //! Shared helpers of the learner's integration tests.
 #![allow(dead_code)]
 
+pub mod bandit;
+
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{ACT_DIM, ActionSource, OBS_DIM, Transition};

@@ -1,0 +1,98 @@
+//! Process-wide settings that the learner's update speed depends on, applied once by
+//! [`crate::Trainer::new`] before libtorch starts its worker threads (which inherit them).
+//!
+//! - **Matrix-product precision** (`LearnerConfig::matmul_precision`), libtorch's global
+//!   switch, set through a few lines of C++ (`cpp/matmul_precision.cpp`) because tch does not
+//!   bind it.
+//! - **Denormal floats** are flushed to zero (`LearnerConfig::flush_denormals`). Adam's second
+//!   moment of a weight that stops receiving gradient (a dead ReLU unit) decays by 0.999 per
+//!   update and becomes subnormal after some 10^5 updates; x86 handles subnormals in microcode,
+//!   and `sqrt` on them measured 60x slower here (1.2 ms instead of 19 us for the critics'
+//!   146k parameters). Such values are below 1.2e-38, far under Adam's eps of 1e-8, so flushing
+//!   them does not change any step. The same switch as PyTorch's `torch.set_flush_denormal`.
+//! - **glibc's allocator** keeps freed blocks instead of returning them to the kernel. Every
+//!   tensor op allocates its output, and blocks above glibc's 128 KiB mmap threshold (a batch of
+//!   256 x 512 activations) were mapped and unmapped every time: 57 page faults per SAC update
+//!   instead of 12, ~3 % of its time (with autograd, before `crate::sac_grad`, ~10 %).
+
+use crate::config::MatmulPrecision;
+
+/// Applies the settings to libtorch, the calling thread and the allocator.
+pub fn tune(flush_denormals: bool, precision: MatmulPrecision) -> anyhow::Result<()> {
+    if flush_denormals {
+        flush_denormals_to_zero();
+    }
+    keep_freed_memory();
+    set_matmul_precision(precision)
+}
+
+unsafe extern "C" {
+    fn mpcnav_set_float32_matmul_precision(mode: *const std::ffi::c_char) -> std::ffi::c_int;
+}
+
+fn set_matmul_precision(precision: MatmulPrecision) -> anyhow::Result<()> {
+    let mode = std::ffi::CString::new(precision.name()).expect("no NUL in the names");
+    // SAFETY: a NUL-terminated string that outlives the call; the C++ side catches exceptions.
+    let rc = unsafe { mpcnav_set_float32_matmul_precision(mode.as_ptr()) };
+    anyhow::ensure!(
+        rc == 0,
+        "libtorch refused matmul precision {:?}",
+        precision.name()
+    );
+    Ok(())
+}
+
+#[cfg(target_arch = "x86_64")]
+fn flush_denormals_to_zero() {
+    // MXCSR bit 15: flush-to-zero (results), bit 6: denormals-are-zero (inputs).
+    #[allow(deprecated)] // the intrinsics are the documented way; inline asm is the alternative
+    // SAFETY: only changes how this thread's SSE/AVX unit rounds subnormal floats.
+    unsafe {
+        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+        _mm_setcsr(_mm_getcsr() | (1 << 15) | (1 << 6));
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn flush_denormals_to_zero() {
+    tracing::debug!("flush_denormals is implemented for x86_64 only; left as is");
+}
+
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_memory() {
+    // 32 MiB is glibc's largest mmap threshold: smaller blocks come from the heap and are
+    // reused. The replay buffer (hundreds of MiB) is still mapped on its own.
+    const MMAP_THRESHOLD: libc::c_int = 32 << 20;
+    const TRIM_THRESHOLD: libc::c_int = 1 << 30;
+    // SAFETY: mallopt only changes allocator parameters; any return value is acceptable.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_freed_memory() {}
+
+#[cfg(test)]
+mod tests {
+    /// After flushing, a product that would be subnormal is exactly zero on this thread.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn flushes_subnormal_results_to_zero() {
+        let tiny = 1e-30f32;
+        // A fresh thread, so the setting does not leak into other tests of this binary.
+        std::thread::spawn(move || {
+            let before = std::hint::black_box(tiny) * 1e-10;
+            assert!(
+                before.is_subnormal(),
+                "{before:e} should be subnormal by default"
+            );
+            super::flush_denormals_to_zero();
+            let after = std::hint::black_box(tiny) * 1e-10;
+            assert_eq!(after, 0.0);
+        })
+        .join()
+        .unwrap();
+    }
+}

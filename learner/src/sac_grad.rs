@@ -1,0 +1,289 @@
+//! SAC's forward and backward passes written out by hand: the squashed-Gaussian actor and the
+//! twin critics, each reading its parameters from, and writing its gradient into, one flat
+//! tensor in the layouts of [`crate::nets`].
+//!
+//! Why not autograd, which TD3 and GPS use: at these sizes (batch 256, 256-unit layers) one SAC
+//! update is about 17 matrix products of 256 x 256 x 256 and a hundred small ops, and
+//! libtorch's autograd roughly doubled that time on the CPU. It records a graph node per op and,
+//! because every layer is a view of a flat parameter tensor, its backward zero-fills a
+//! full-size gradient per view and adds them all up. Written out, each weight gradient is one
+//! `mm` straight into its slot of the flat gradient, nothing is computed that no loss needs
+//! (the critics' weight gradients in the actor step, the gradient with respect to the
+//! observations), and both critics' first layers run as one 26 -> 512 product.
+//!
+//! Per layer, `z = x W^T + b` and `h = relu(z)`; backward `dW = dz^T x`, `db = sum_rows dz`,
+//! `dx = dz W`, with `dz = dh` where `h > 0` and 0 elsewhere. The tests check every gradient
+//! against libtorch autograd on the same losses (`crate::nets` keeps the autograd versions).
+
+use shm_types::policy::{ActorLayout, LOG_STD_MAX, LOG_STD_MIN, LinearSlot};
+use shm_types::{ACT_DIM, HIDDEN, OBS_DIM};
+use tch::{Kind, Tensor};
+
+use crate::nets::{TwinSlot, squashed_log_prob, twin_slots};
+
+/// A dense layer's weight `[out, in]` and bias `[out]`, as views into a flat tensor.
+#[derive(Debug)]
+struct Dense {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl Dense {
+    fn view(flat: &Tensor, weight: usize, bias: usize, inputs: usize, outputs: usize) -> Self {
+        let (i, o) = (inputs as i64, outputs as i64);
+        Self {
+            weight: flat.narrow(0, weight as i64, i * o).view([o, i]),
+            bias: flat.narrow(0, bias as i64, o),
+        }
+    }
+
+    fn of_slot(flat: &Tensor, s: &LinearSlot) -> Self {
+        Self::view(flat, s.weight, s.bias, s.inputs, s.outputs)
+    }
+
+    /// `x W^T + b`.
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.bias.addmm(x, &self.weight.tr())
+    }
+
+    /// Writes this layer's gradient for the output gradient `dz` `[B, out]` and input `x`
+    /// `[B, in]` into `grad`; `ones` is `[1, B]` of ones (the bias gradient `ones dz` is then
+    /// one product written in place, like the weight's).
+    fn write_grad(grad: &Dense, dz: &Tensor, x: &Tensor, ones: &Tensor) {
+        let _ = dz.tr().mm_out(&grad.weight, x);
+        let _ = ones.mm_out(&grad.bias.unsqueeze(0), dz);
+    }
+}
+
+/// `[1, rows]` of ones, for [`Dense::write_grad`].
+fn ones_row(rows: i64, like: &Tensor) -> Tensor {
+    Tensor::ones([1, rows], (Kind::Float, like.device()))
+}
+
+fn relu(mut z: Tensor) -> Tensor {
+    let _ = z.relu_();
+    z
+}
+
+/// The actor's layers over a flat tensor in `ActorLayout::v1()` (parameters or gradient).
+#[derive(Debug)]
+pub struct ActorNet {
+    fc1: Dense,
+    fc2: Dense,
+    mean: Dense,
+    log_std: Dense,
+}
+
+/// What the actor's backward pass needs from its forward pass.
+#[derive(Debug)]
+pub struct ActorSample {
+    obs: Tensor,
+    h1: Tensor,
+    h2: Tensor,
+    log_std_unclamped: Tensor,
+    log_std: Tensor,
+    std: Tensor,
+    noise: Tensor,
+    /// `tanh(mean + std * noise)`, `[B, ACT_DIM]`.
+    pub action: Tensor,
+    /// `log pi(action | obs)`, `[B, 1]`.
+    pub log_prob: Tensor,
+}
+
+impl ActorSample {
+    /// Rows `start..start + len` of every batched quantity (a view, no copy).
+    pub fn rows(&self, start: i64, len: i64) -> ActorSample {
+        let r = |t: &Tensor| t.narrow(0, start, len);
+        ActorSample {
+            obs: r(&self.obs),
+            h1: r(&self.h1),
+            h2: r(&self.h2),
+            log_std_unclamped: r(&self.log_std_unclamped),
+            log_std: r(&self.log_std),
+            std: r(&self.std),
+            noise: r(&self.noise),
+            action: r(&self.action),
+            log_prob: r(&self.log_prob),
+        }
+    }
+}
+
+impl ActorNet {
+    /// Views into `flat` (the actor's parameters, or a gradient tensor of the same size).
+    pub fn over(flat: &Tensor) -> Self {
+        let [fc1, fc2, mean, log_std] = ActorLayout::v1().slots().map(|s| Dense::of_slot(flat, &s));
+        Self {
+            fc1,
+            fc2,
+            mean,
+            log_std,
+        }
+    }
+
+    /// A reparameterised sample `tanh(mean + std * noise)` with its log density; the same
+    /// function as `nets::Actor::sample`.
+    pub fn sample(&self, obs: &Tensor, noise: &Tensor) -> ActorSample {
+        let h1 = relu(self.fc1.forward(obs));
+        let h2 = relu(self.fc2.forward(&h1));
+        let mean = self.mean.forward(&h2);
+        let log_std_unclamped = self.log_std.forward(&h2);
+        let log_std = log_std_unclamped.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
+        let std = log_std.exp();
+        let pre = mean.addcmul(&std, noise);
+        let action = pre.tanh();
+        let log_prob = squashed_log_prob(noise, &log_std, &pre);
+        ActorSample {
+            obs: obs.shallow_clone(),
+            h1,
+            h2,
+            log_std_unclamped,
+            log_std,
+            std,
+            noise: noise.shallow_clone(),
+            action,
+            log_prob,
+        }
+    }
+
+    /// Writes into `grad` the gradient of a loss whose gradients with respect to the sample's
+    /// action and log density are `d_action` `[B, ACT_DIM]` and `d_log_prob` (broadcast to
+    /// `[B, 1]`).
+    pub fn sample_backward(
+        &self,
+        s: &ActorSample,
+        d_action: &Tensor,
+        d_log_prob: &Tensor,
+        grad: &ActorNet,
+    ) {
+        // With u = mean + std * noise and a = tanh(u): da/du = 1 - a^2, and the density's
+        // -log(1 - tanh(u)^2) term has d/du = 2 tanh(u) = 2 a.
+        let d_pre = d_action * (1.0 - s.action.square()) + &s.action * (d_log_prob * 2.0);
+        // log std enters through u (du/dlog_std = std * noise) and directly (-1); the clamp
+        // passes the gradient inside [min, max], bounds included, like torch.clamp.
+        let inside = s.log_std.eq_tensor(&s.log_std_unclamped);
+        let d_log_std = ((&d_pre * &s.std * &s.noise) - d_log_prob) * inside;
+        let ones = ones_row(s.obs.size()[0], &s.obs);
+        Dense::write_grad(&grad.mean, &d_pre, &s.h2, &ones);
+        Dense::write_grad(&grad.log_std, &d_log_std, &s.h2, &ones);
+        let mut dh2 = d_pre.mm(&self.mean.weight);
+        let _ = dh2.addmm_(&d_log_std, &self.log_std.weight);
+        let dz2 = s.h2.threshold_backward(&dh2, 0.0);
+        Dense::write_grad(&grad.fc2, &dz2, &s.h1, &ones);
+        let dz1 = s.h1.threshold_backward(&dz2.mm(&self.fc2.weight), 0.0);
+        Dense::write_grad(&grad.fc1, &dz1, &s.obs, &ones);
+    }
+}
+
+/// Both critics' layers over a flat tensor in the twin layout of `crate::nets` (parameters,
+/// target parameters or gradient). The first layers of the two critics are stacked into one
+/// `[2 * HIDDEN, OBS_DIM + ACT_DIM]` layer: the layout stores them adjacently.
+#[derive(Debug)]
+pub struct TwinNet {
+    fc1: Dense,
+    fc2: [Dense; 2],
+    out: [Dense; 2],
+}
+
+/// What the critics' backward pass needs from their forward pass.
+#[derive(Debug)]
+pub struct TwinValues {
+    x: Tensor,
+    /// `[B, 2 * HIDDEN]`: critic 0's first hidden layer, then critic 1's.
+    h1: Tensor,
+    h2: [Tensor; 2],
+    /// Each critic's `Q(s, a)`, `[B, 1]`.
+    pub q: [Tensor; 2],
+}
+
+impl TwinValues {
+    fn h1_of(&self, critic: usize) -> Tensor {
+        self.h1.narrow(1, (critic * HIDDEN) as i64, HIDDEN as i64)
+    }
+
+    /// `min(Q_1, Q_2)`, `[B, 1]`.
+    pub fn min(&self) -> Tensor {
+        self.q[0].minimum(&self.q[1])
+    }
+}
+
+impl TwinNet {
+    /// Views into `flat` (critic parameters, a target copy, or a gradient tensor).
+    pub fn over(flat: &Tensor) -> Self {
+        let [l1, l2, l3] = twin_slots();
+        let per_critic = |s: TwinSlot, c: usize| {
+            let (i, o) = (s.inputs as usize, s.outputs as usize);
+            Dense::view(
+                flat,
+                s.weight as usize + c * i * o,
+                s.bias as usize + c * o,
+                i,
+                o,
+            )
+        };
+        Self {
+            fc1: Dense::view(
+                flat,
+                l1.weight as usize,
+                l1.bias as usize,
+                l1.inputs as usize,
+                2 * l1.outputs as usize,
+            ),
+            fc2: [per_critic(l2, 0), per_critic(l2, 1)],
+            out: [per_critic(l3, 0), per_critic(l3, 1)],
+        }
+    }
+
+    pub fn q(&self, obs: &Tensor, action: &Tensor) -> TwinValues {
+        let x = Tensor::cat(&[obs, action], 1);
+        let h1 = relu(self.fc1.forward(&x));
+        let mut values = TwinValues {
+            x,
+            h1,
+            h2: [Tensor::new(), Tensor::new()],
+            q: [Tensor::new(), Tensor::new()],
+        };
+        for c in 0..2 {
+            let h2 = relu(self.fc2[c].forward(&values.h1_of(c)));
+            values.q[c] = self.out[c].forward(&h2);
+            values.h2[c] = h2;
+        }
+        values
+    }
+
+    /// Backward from `d_q` (each critic's output gradient, `[B, 1]`). Writes the weight
+    /// gradients into `grad` when given; returns the gradient with respect to the action when
+    /// `want_d_action`.
+    pub fn backward(
+        &self,
+        v: &TwinValues,
+        d_q: [&Tensor; 2],
+        grad: Option<&TwinNet>,
+        want_d_action: bool,
+    ) -> Option<Tensor> {
+        let ones = grad.map(|_| ones_row(v.x.size()[0], &v.x));
+        // Both critics' gradients with respect to h1, side by side like h1 itself.
+        let dh1 = v.h1.empty_like();
+        for (c, d_q) in d_q.into_iter().enumerate() {
+            let h1 = v.h1_of(c);
+            if let (Some(g), Some(ones)) = (grad, &ones) {
+                Dense::write_grad(&g.out[c], d_q, &v.h2[c], ones);
+            }
+            let dz2 = v.h2[c].threshold_backward(&d_q.mm(&self.out[c].weight), 0.0);
+            if let (Some(g), Some(ones)) = (grad, &ones) {
+                Dense::write_grad(&g.fc2[c], &dz2, &h1, ones);
+            }
+            let _ = dz2.mm_out(
+                &dh1.narrow(1, (c * HIDDEN) as i64, HIDDEN as i64),
+                &self.fc2[c].weight,
+            );
+        }
+        let dz1 = v.h1.threshold_backward(&dh1, 0.0);
+        if let (Some(g), Some(ones)) = (grad, &ones) {
+            Dense::write_grad(&g.fc1, &dz1, &v.x, ones);
+        }
+        want_d_action.then(|| {
+            let action_columns = self.fc1.weight.narrow(1, OBS_DIM as i64, ACT_DIM as i64);
+            dz1.mm(&action_columns)
+        })
+    }
+}
