@@ -10,19 +10,25 @@
 //!   and `sqrt` on them measured 60x slower here (1.2 ms instead of 19 us for the critics'
 //!   146k parameters). Such values are below 1.2e-38, far under Adam's eps of 1e-8, so flushing
 //!   them does not change any step. The same switch as PyTorch's `torch.set_flush_denormal`.
-//! - **glibc's allocator** keeps freed blocks instead of returning them to the kernel. Every
-//!   tensor op allocates its output, and blocks above glibc's 128 KiB mmap threshold (a batch of
-//!   256 x 512 activations) were mapped and unmapped every time: 57 page faults per SAC update
-//!   instead of 12, ~3 % of its time (with autograd, before `crate::sac_grad`, ~10 %).
+//! - **The allocator** is mimalloc, for libtorch's C++ too (below). Every tensor op allocates
+//!   its output; glibc's malloc mapped and unmapped blocks above its 128 KiB threshold (a batch
+//!   of 256 x 512 activations) every time (57 page faults per SAC update instead of 10) and spent
+//!   ~13 % of a bfloat16 update consolidating free lists.
 
 use crate::config::MatmulPrecision;
 
-/// Applies the settings to libtorch, the calling thread and the allocator.
+/// mimalloc for Rust's allocations; its `override` feature also replaces `malloc`/`free` for
+/// the C++ in libtorch, which allocates every tensor op's output and, in oneDNN's bfloat16
+/// products, scratch buffers: 20 % faster SAC updates than glibc's allocator with
+/// `matmul_precision = "medium"`, none lost in `highest` (benchmark in the README).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// Applies the settings to libtorch and the calling thread.
 pub fn tune(flush_denormals: bool, precision: MatmulPrecision) -> anyhow::Result<()> {
     if flush_denormals {
         flush_denormals_to_zero();
     }
-    keep_freed_memory();
     set_matmul_precision(precision)
 }
 
@@ -57,22 +63,6 @@ fn flush_denormals_to_zero() {
 fn flush_denormals_to_zero() {
     tracing::debug!("flush_denormals is implemented for x86_64 only; left as is");
 }
-
-#[cfg(all(target_os = "linux", target_env = "gnu"))]
-fn keep_freed_memory() {
-    // 32 MiB is glibc's largest mmap threshold: smaller blocks come from the heap and are
-    // reused. The replay buffer (hundreds of MiB) is still mapped on its own.
-    const MMAP_THRESHOLD: libc::c_int = 32 << 20;
-    const TRIM_THRESHOLD: libc::c_int = 1 << 30;
-    // SAFETY: mallopt only changes allocator parameters; any return value is acceptable.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD);
-    }
-}
-
-#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-fn keep_freed_memory() {}
 
 #[cfg(test)]
 mod tests {
