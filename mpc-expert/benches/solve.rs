@@ -2,7 +2,10 @@
 //!
 //! 1. Over a fixed, seeded set of instances (random start, goal and 3-6 discs, some moving),
 //!    a closed loop on the exact unicycle: every step is timed in RTI mode (warm start) and,
-//!    at the same state, in converged mode from a cold start.
+//!    at the same state, in converged mode from a cold start. Each RTI step is also solved
+//!    `RTI_REPEATS` times from the same guess (a deterministic solve: same result) and the
+//!    fastest kept: on a shared VM a single timing includes the neighbours' preemptions (the
+//!    slowest steps differed from run to run), the fastest of three is the solver's own tail.
 //! 2. The planner's field build (Dijkstra), which moving obstacles pay every step.
 //! 3. The client-to-expert round trip over iceoryx2 against the real `mpc-expert` process,
 //!    minus the solve time the expert reports.
@@ -92,12 +95,16 @@ fn report_in(name: &str, mut v: Vec<u64>, unit: &str) {
     );
 }
 
+/// Solves per RTI step for the "fastest of" statistic.
+const RTI_REPEATS: usize = 3;
+
 fn solve_times() {
     let p = MpcParams::default();
     let steps = 40;
     let mut rti = Vec::new();
     let mut rti_cpu = Vec::new();
     let mut rti_static = Vec::new();
+    let mut rti_best = Vec::new();
     let mut conv = Vec::new();
     let mut conv_cpu = Vec::new();
     let mut conv_iters = Vec::new();
@@ -129,9 +136,16 @@ fn solve_times() {
             let guess = ws.guess(x, c.goal, &p);
             let warm = guess.is_some();
             let c0 = cpu_us();
-            let s = e_rti.solve_with_mode(&pb, guess, SolveMode::Rti);
+            let s = e_rti.solve_with_mode(&pb, guess.clone(), SolveMode::Rti);
             let c1 = cpu_us();
             if warm {
+                // The single timing above comes first, so the repeats cannot warm its caches.
+                let mut best = s.solve_us;
+                for _ in 1..RTI_REPEATS {
+                    let again = e_rti.solve_with_mode(&pb, guess.clone(), SolveMode::Rti);
+                    best = best.min(again.solve_us);
+                }
+                rti_best.push(best);
                 rti.push(s.solve_us);
                 rti_cpu.push(c1 - c0);
                 if i % 2 == 0 {
@@ -154,6 +168,7 @@ fn solve_times() {
     report("RTI (warm), all instances", rti);
     report("RTI (warm), CPU time", rti_cpu);
     report("RTI (warm), static instances", rti_static);
+    report(&format!("RTI (warm), fastest of {RTI_REPEATS}"), rti_best);
     report("converged (cold start)", conv);
     report("converged (cold start), CPU time", conv_cpu);
     report_in("converged: SQP iterations", conv_iters, "it");
