@@ -12,7 +12,9 @@
 //! - checkpoints and `curves.csv` in the run directory ([`checkpoint`]).
 //!
 //! Every hyperparameter lives in [`config::LearnerConfig`]. Networks are flat tensors
-//! ([`nets`]) trained by a checkpointable Adam ([`adam`]).
+//! ([`nets`]) trained by a checkpointable Adam ([`adam`]); SAC's gradients are written out by
+//! hand for speed ([`sac_grad`], tested against autograd), and [`cpu`] holds the process-wide
+//! settings the update speed depends on (denormals, matmul precision, the allocator).
 
 pub mod adam;
 pub mod agent;

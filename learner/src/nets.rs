@@ -4,10 +4,12 @@
 //! fc2, mean head, log_std head; weights `[out, in]` row-major, then biases), so a broadcast is
 //! one copy; Adam and Polyak averaging are a handful of tensor ops per network instead of a
 //! handful per layer; and checkpoints hold one tensor per network. Layers are views (`narrow` +
-//! `view`) into the flat tensor, so autograd delivers one flat gradient.
+//! `view`) into the flat tensor, so autograd delivers one flat gradient (TD3 and GPS use that;
+//! SAC's hand-written passes in `crate::sac_grad` read and write the same layouts).
 //!
 //! The twin critics share one flat tensor, stored layer-major (`[critic, out, in]` weights then
-//! `[critic, out]` biases per layer), so Adam and Polyak averaging treat both at once.
+//! `[critic, out]` biases per layer), so Adam and Polyak averaging treat both at once, and the
+//! two first layers are adjacent: one `[2 * HIDDEN, in]` layer.
 
 use rand::Rng;
 use shm_types::policy::{ActorLayout, LOG_STD_MAX, LOG_STD_MIN, LinearSlot};
