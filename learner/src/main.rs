@@ -35,7 +35,7 @@ struct Cli {
     #[arg(long)]
     threads: Option<usize>,
     /// Float32 matrix-product precision: highest (IEEE float32, default) or medium (bfloat16
-    /// inputs, float32 sums: ~1.4x faster SAC updates on CPUs with AMX); as in PyTorch.
+    /// inputs, float32 sums: ~1.5x faster SAC updates on CPUs with AMX); as in PyTorch.
     #[arg(long, value_enum)]
     matmul_precision: Option<MatmulPrecision>,
     #[arg(long, conflicts_with = "resume")]
