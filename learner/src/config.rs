@@ -309,5 +309,10 @@ mod tests {
         assert_eq!(c.batch_size, 256);
         assert!(toml::from_str::<LearnerConfig>("batch_sise = 3").is_err());
         assert_eq!(LearnerConfig::default().target_entropy(), -2.0);
+        // PyTorch's names for the matmul precision; anything else is refused.
+        assert_eq!(c.matmul_precision, MatmulPrecision::Highest);
+        let c: LearnerConfig = toml::from_str("matmul_precision = \"medium\"").unwrap();
+        assert_eq!(c.matmul_precision, MatmulPrecision::Medium);
+        assert!(toml::from_str::<LearnerConfig>("matmul_precision = \"bf16\"").is_err());
     }
 }
