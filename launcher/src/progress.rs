@@ -55,12 +55,17 @@ impl RunStats {
     }
 
     /// Share of recent goal attempts that succeeded: goals reached over goals reached plus
-    /// episodes that ended in a collision, a stall or the step limit.
-    pub fn recent_success_rate(&self) -> f64 {
-        let goals: u64 = self.recent.iter().map(|e| u64::from(e.goals_reached)).sum();
-        let failures = self
-            .recent
-            .iter()
+    /// episodes that ended in a collision, a stall or the step limit. `source` narrows it to the
+    /// episodes one source drove (MPC episodes chain many goals and lift the pooled figure far
+    /// above what the policy alone achieves).
+    pub fn recent_success_rate(&self, source: Option<ActionSource>) -> f64 {
+        let episodes = || {
+            self.recent
+                .iter()
+                .filter(move |e| source.is_none() || e.action_source() == source)
+        };
+        let goals: u64 = episodes().map(|e| u64::from(e.goals_reached)).sum();
+        let failures = episodes()
             .filter(|e| e.episode_end() != Some(EpisodeEnd::Interrupted))
             .count() as u64;
         goals as f64 / (goals + failures).max(1) as f64
@@ -99,11 +104,12 @@ impl RunStats {
             .map(|s| (s.updates, s.updates_per_s))
             .unwrap_or((0, 0.0));
         format!(
-            "episodes {} (mpc {}) | goals/ep {:.2} | success {:.0} % | updates {} ({:.0}/s) | policy lag {:.0} | expert {:.2} ms | fallbacks {}",
+            "episodes {} (mpc {}) | goals/ep {:.2} | success {:.0} % (policy {:.0} %) | updates {} ({:.0}/s) | policy lag {:.0} | expert {:.2} ms | fallbacks {}",
             self.episodes,
             self.mpc_episodes,
             self.goals_per_episode(),
-            100.0 * self.recent_success_rate(),
+            100.0 * self.recent_success_rate(None),
+            100.0 * self.recent_success_rate(Some(ActionSource::Policy)),
             updates,
             ups,
             self.policy_lag(),
@@ -246,5 +252,35 @@ impl ProgressView {
         if let Some(bar) = &self.bar {
             bar.finish();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(source: ActionSource, end: EpisodeEnd, goals: u32) -> EpisodeSummary {
+        EpisodeSummary::new(0, 0, source, end, 100, goals, 0.0, 100, 1)
+    }
+
+    #[test]
+    fn success_pools_all_episodes_or_counts_one_source() {
+        let mut stats = RunStats::default();
+        // Policy: 1 goal then a collision, 0 goals then a timeout -> 1 success in 3 attempts.
+        stats.on_episode(&episode(ActionSource::Policy, EpisodeEnd::Collision, 1));
+        stats.on_episode(&episode(ActionSource::Policy, EpisodeEnd::Truncated, 0));
+        // MPC: 8 goals then the step limit -> 8 in 9. An interrupted episode has no failure.
+        stats.on_episode(&episode(ActionSource::Mpc, EpisodeEnd::Truncated, 8));
+        stats.on_episode(&episode(ActionSource::Mpc, EpisodeEnd::Interrupted, 0));
+        assert!((stats.recent_success_rate(None) - 9.0 / 12.0).abs() < 1e-12);
+        let policy = stats.recent_success_rate(Some(ActionSource::Policy));
+        assert!((policy - 1.0 / 3.0).abs() < 1e-12);
+        let mpc = stats.recent_success_rate(Some(ActionSource::Mpc));
+        assert!((mpc - 8.0 / 9.0).abs() < 1e-12);
+        assert!(
+            stats.line().contains("success 75 % (policy 33 %)"),
+            "{}",
+            stats.line()
+        );
     }
 }
