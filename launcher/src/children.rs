@@ -175,6 +175,14 @@ impl Supervisor {
         events
     }
 
+    /// Replaces the arguments `role` gets at its next restart (an actor continues its MPC-rate
+    /// schedule from the episodes it finished). Arguments of a running child do not change.
+    pub fn set_args(&mut self, role: Role, args: Vec<String>) {
+        if let Some(child) = self.children.iter_mut().find(|c| c.spec.role == role) {
+            child.spec.args = args;
+        }
+    }
+
     /// Pid of a running child.
     pub fn pid(&self, role: Role) -> Option<u32> {
         self.children

@@ -20,6 +20,8 @@ pub struct RunStats {
     steps_per_actor: BTreeMap<u32, u64>,
     steps_before_restarts: u64,
     pub episodes: u64,
+    /// Episodes finished per actor id, across its restarts.
+    episodes_per_actor: BTreeMap<u32, u64>,
     pub mpc_episodes: u64,
     pub expert_fallbacks: u64,
     recent: VecDeque<EpisodeSummary>,
@@ -35,12 +37,18 @@ impl RunStats {
         }
         *entry = e.actor_env_steps;
         self.episodes += 1;
+        *self.episodes_per_actor.entry(e.actor_id).or_default() += 1;
         self.mpc_episodes += u64::from(e.action_source() == Some(ActionSource::Mpc));
         self.expert_fallbacks += u64::from(e.expert_fallbacks);
         self.recent.push_back(*e);
         if self.recent.len() > RECENT_EPISODES {
             self.recent.pop_front();
         }
+    }
+
+    /// Episodes actor `id` has finished, across its restarts.
+    pub fn episodes_of(&self, id: u32) -> u64 {
+        self.episodes_per_actor.get(&id).copied().unwrap_or(0)
     }
 
     /// Environment steps of the whole run, as far as finished episodes tell.

@@ -230,15 +230,18 @@ pub fn run_training(
             },
         )?;
     }
-    for id in 0..l.actors {
-        let args = common(&[
+    let actor_args = |id: u32| {
+        common(&[
             "--id",
             &id.to_string(),
             "--config",
             &files.actor.display().to_string(),
             "--actors",
             &l.actors.to_string(),
-        ]);
+        ])
+    };
+    for id in 0..l.actors {
+        let args = actor_args(id);
         start(
             &mut supervisor,
             ChildSpec {
@@ -295,6 +298,13 @@ pub fn run_training(
         while let Ok(Some(sample)) = episodes.receive() {
             stats.on_episode(&sample);
             let _ = metrics.episode(&sample);
+            // Should this actor die, its replacement continues the run's episode count
+            // (n = N k + i) instead of starting the MPC-rate schedule over at eps_0.
+            let id = sample.actor_id;
+            let mut args = actor_args(id);
+            let done = stats.episodes_of(id) * u64::from(l.actors);
+            args.extend(["--start-run-episode".to_string(), done.to_string()]);
+            supervisor.set_args(Role::Actor(id), args);
         }
         while let Ok(Some(sample)) = status.receive() {
             stats.learner = Some(*sample);

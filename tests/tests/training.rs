@@ -100,6 +100,13 @@ fn killed_actor_and_expert_are_restarted_and_the_run_goes_on() {
     let _serial = serial();
     let scratch = Scratch::new("kill");
     let run_file = write_run_file(&scratch.0, 6000, 2, 1, 0.5);
+    // A decaying MPC rate (eps_n = 0.5 * 0.5^(n / 4)), so a schedule that starts over shows.
+    let text = std::fs::read_to_string(&run_file).unwrap();
+    std::fs::write(
+        &run_file,
+        text.replace("eps_decay = 1.0", "eps_decay = 0.5"),
+    )
+    .unwrap();
     let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
     let prefix = launcher.prefix();
     let run_dir = launcher.run_dir();
@@ -119,6 +126,11 @@ fn killed_actor_and_expert_are_restarted_and_the_run_goes_on() {
             .filter(|e| e["actor_id"] == "0")
             .count()
     };
+    wait_until(
+        Duration::from_secs(120),
+        "actor 0 to finish 2 episodes",
+        || actor0_episodes() >= 2,
+    );
     let actor0_before = actor0_episodes();
     let actor = pids_with_args(&["actor", &prefix, "--id 0"]);
     assert_eq!(actor.len(), 1, "actor 0 not found: {actor:?}");
@@ -144,6 +156,21 @@ fn killed_actor_and_expert_are_restarted_and_the_run_goes_on() {
     assert!(
         actor0_after > actor0_before,
         "the restarted actor 0 finished no episode ({actor0_before} before the kill, {actor0_after} after)"
+    );
+    // The replacement continued the run's MPC-rate schedule: actor 0's rate never rises again
+    // (it would jump back to eps_0 = 0.5 had the schedule started over).
+    let rates: Vec<f64> = read_csv(&run_dir.join("episodes.csv"))
+        .iter()
+        .filter(|e| e["actor_id"] == "0")
+        .map(|e| e["mpc_rate"].parse().unwrap())
+        .collect();
+    assert_eq!(
+        rates[0], 0.5,
+        "actor 0's first episode runs at eps_0: {rates:?}"
+    );
+    assert!(
+        rates.windows(2).all(|w| w[1] <= w[0]),
+        "actor 0's MPC rate rose again after its restart: {rates:?}"
     );
     assert_no_files_left(&prefix);
 }

@@ -141,9 +141,12 @@ pub fn run_actor(
         Duration::from_millis(config.expert_rescan_ms),
     );
 
+    // A replacement actor (start_run_episode > 0) draws new episodes instead of replaying the
+    // ones its predecessor already ran; a fresh run (0) keeps the plain per-actor seed.
     let seed = config
         .seed
-        .wrapping_add(u64::from(actor_id).wrapping_mul(0x9E37_79B9));
+        .wrapping_add(u64::from(actor_id).wrapping_mul(0x9E37_79B9))
+        .wrapping_add(config.start_run_episode.wrapping_mul(0xD1B5_4A32_D192_ED03));
     let mut env = Env::new(&scenario, seed);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xAC70_0000);
     let mut report = ActorReport::default();
