@@ -3,7 +3,7 @@
 //! tensor in the layouts of [`crate::nets`].
 //!
 //! Why not autograd, which TD3 and GPS use: at these sizes (batch 256, 256-unit layers) one SAC
-//! update is about 17 matrix products of 256 x 256 x 256 and a hundred small ops, and
+//! update is 16 matrix products of 256 x 256 x 256, some small ones and ~100 elementwise ops, and
 //! libtorch's autograd roughly doubled that time on the CPU. It records a graph node per op and,
 //! because every layer is a view of a flat parameter tensor, its backward zero-fills a
 //! full-size gradient per view and adds them all up. Written out, each weight gradient is one
@@ -12,8 +12,9 @@
 //! observations), and both critics' first layers run as one 26 -> 512 product.
 //!
 //! Per layer, `z = x W^T + b` and `h = relu(z)`; backward `dW = dz^T x`, `db = sum_rows dz`,
-//! `dx = dz W`, with `dz = dh` where `h > 0` and 0 elsewhere. The tests check every gradient
-//! against libtorch autograd on the same losses (`crate::nets` keeps the autograd versions).
+//! `dx = dz W`, with `dz = dh` where `h > 0` and 0 elsewhere. The tests in `crate::sac` check
+//! both gradients against libtorch autograd on the same losses, using the autograd versions of
+//! the networks that `crate::nets` keeps.
 
 use shm_types::policy::{ActorLayout, LOG_STD_MAX, LOG_STD_MIN, LinearSlot};
 use shm_types::{ACT_DIM, HIDDEN, OBS_DIM};
