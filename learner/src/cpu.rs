@@ -12,15 +12,15 @@
 //!   them does not change any step. The same switch as PyTorch's `torch.set_flush_denormal`.
 //! - **The allocator** is mimalloc, for libtorch's C++ too (below). Every tensor op allocates
 //!   its output; glibc's malloc mapped and unmapped blocks above its 128 KiB threshold (a batch
-//!   of 256 x 512 activations) every time (57 page faults per SAC update instead of 10) and spent
-//!   ~13 % of a bfloat16 update consolidating free lists.
+//!   of 256 x 512 activations) every time (113k page faults in a 2000-update benchmark run
+//!   instead of 20k) and spent ~13 % of a bfloat16 update consolidating free lists (perf).
 
 use crate::config::MatmulPrecision;
 
 /// mimalloc for Rust's allocations; its `override` feature also replaces `malloc`/`free` for
 /// the C++ in libtorch, which allocates every tensor op's output and, in oneDNN's bfloat16
-/// products, scratch buffers: 20 % faster SAC updates than glibc's allocator with
-/// `matmul_precision = "medium"`, none lost in `highest` (benchmark in the README).
+/// products, scratch buffers: ~15 % faster SAC updates than glibc's allocator with
+/// `matmul_precision = "medium"` (212-225 against 238-256 per second), the same in `highest`.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -9,7 +9,7 @@
 //! 3. temperature: minimise `-log(alpha) mean(log pi(a~|s) + target_entropy)`;
 //! 4. targets: `theta' <- (1 - tau) theta' + tau theta`.
 //!
-//! The gradients of 1. and 2. come from the hand-written passes of [`crate::sac_grad`] (twice as
+//! The gradients of 1. and 2. come from the hand-written passes of [`crate::sac_grad`] (1.4x as
 //! fast as autograd here; the tests below check them against autograd on these losses).
 
 use std::collections::HashMap;

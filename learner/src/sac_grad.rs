@@ -4,7 +4,8 @@
 //!
 //! Why not autograd, which TD3 and GPS use: at these sizes (batch 256, 256-unit layers) one SAC
 //! update is 16 matrix products of 256 x 256 x 256, some small ones and ~100 elementwise ops, and
-//! libtorch's autograd roughly doubled that time on the CPU. It records a graph node per op and,
+//! with libtorch's autograd it took 1.4x as long on the CPU (100-106 against 142-148 updates/s,
+//! one thread, before the other fixes of `crate::cpu`). Autograd records a graph node per op and,
 //! because every layer is a view of a flat parameter tensor, its backward zero-fills a
 //! full-size gradient per view and adds them all up. Written out, each weight gradient is one
 //! `mm` straight into its slot of the flat gradient, nothing is computed that no loss needs
@@ -196,9 +197,14 @@ pub struct TwinValues {
     pub q: [Tensor; 2],
 }
 
+/// Critic `c`'s half of the stacked first hidden layer `[B, 2 * HIDDEN]` (a view).
+fn half(h1: &Tensor, critic: usize) -> Tensor {
+    h1.narrow(1, (critic * HIDDEN) as i64, HIDDEN as i64)
+}
+
 impl TwinValues {
     fn h1_of(&self, critic: usize) -> Tensor {
-        self.h1.narrow(1, (critic * HIDDEN) as i64, HIDDEN as i64)
+        half(&self.h1, critic)
     }
 
     /// `min(Q_1, Q_2)`, `[B, 1]`.
@@ -237,18 +243,9 @@ impl TwinNet {
     pub fn q(&self, obs: &Tensor, action: &Tensor) -> TwinValues {
         let x = Tensor::cat(&[obs, action], 1);
         let h1 = relu(self.fc1.forward(&x));
-        let mut values = TwinValues {
-            x,
-            h1,
-            h2: [Tensor::new(), Tensor::new()],
-            q: [Tensor::new(), Tensor::new()],
-        };
-        for c in 0..2 {
-            let h2 = relu(self.fc2[c].forward(&values.h1_of(c)));
-            values.q[c] = self.out[c].forward(&h2);
-            values.h2[c] = h2;
-        }
-        values
+        let h2: [Tensor; 2] = std::array::from_fn(|c| relu(self.fc2[c].forward(&half(&h1, c))));
+        let q = std::array::from_fn(|c| self.out[c].forward(&h2[c]));
+        TwinValues { x, h1, h2, q }
     }
 
     /// Backward from `d_q` (each critic's output gradient, `[B, 1]`). Writes the weight
