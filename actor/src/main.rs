@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use actor::process::{ActorConfig, Algorithm, run_actor};
+use actor::process::{ActorConfig, Algorithm, Worlds, run_actor};
 use clap::Parser;
 use shm_types::RunNamespace;
 
@@ -21,9 +21,10 @@ struct Cli {
     /// TOML file with an [`ActorConfig`]; flags below override it.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// World: a built-in name (static, dynamic, train1..train5, unseen) or a TOML path.
+    /// World: a built-in name (static, dynamic, train1..train5, unseen) or a TOML path;
+    /// several, comma-separated, to draw one per episode.
     #[arg(long)]
-    world: Option<String>,
+    world: Option<Worlds>,
     #[arg(long)]
     seed: Option<u64>,
     /// sac, td3 or gps.

@@ -271,18 +271,38 @@ fn spawn(spec: &ChildSpec, args: &[String]) -> std::io::Result<Child> {
         .create(true)
         .append(true)
         .open(&spec.log)?;
-    Command::new(&spec.program)
+    let mut command = Command::new(&spec.program);
+    command
         .args(args)
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
-        .stderr(log)
-        .spawn()
-        .map_err(|e| {
-            std::io::Error::new(
-                e.kind(),
-                format!("cannot start {}: {e}", spec.program.display()),
-            )
-        })
+        .stderr(log);
+    stop_with_parent(&mut command);
+    command.spawn().map_err(|e| {
+        std::io::Error::new(
+            e.kind(),
+            format!("cannot start {}: {e}", spec.program.display()),
+        )
+    })
+}
+
+/// The child gets SIGTERM (its clean-shutdown signal) if the thread that spawned it dies, so
+/// a launcher killed with `kill -9` leaves no orphans behind.
+pub fn stop_with_parent(command: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: prctl(2) and getppid(2) are async-signal-safe; the closure touches no memory of
+    // the parent.
+    unsafe {
+        let parent = libc::getpid();
+        command.pre_exec(move || {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            // The parent may have died between fork and prctl.
+            if libc::getppid() != parent {
+                libc::raise(libc::SIGTERM);
+            }
+            Ok(())
+        });
+    }
 }
 
 fn describe(status: ExitStatus) -> String {

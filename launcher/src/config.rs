@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
-use actor::process::{ActorConfig, Algorithm};
+use actor::process::{ActorConfig, Algorithm, Worlds};
 use serde::{Deserialize, Serialize};
 
 /// How the run is laid out.
@@ -22,8 +22,13 @@ pub struct LauncherConfig {
     pub env_steps: u64,
     /// Directory under which each run gets its own directory.
     pub runs_root: PathBuf,
-    /// Seed of the final evaluation's 70-goal sequence.
+    /// Seed of the evaluations' 70-goal sequence (during training and at the end).
     pub eval_seed: u64,
+    /// Evaluate the broadcast policy every this many env steps during training (`evals.csv`);
+    /// 0 turns it off.
+    pub eval_every_env_steps: u64,
+    /// Worlds the evaluations run on (None: the training worlds).
+    pub eval_world: Option<Worlds>,
     /// Evaluate the final policy at the end of the run.
     pub evaluate_at_end: bool,
     /// Torch device for the learner: cpu, cuda or auto.
@@ -49,6 +54,8 @@ impl Default for LauncherConfig {
             env_steps: 30_000,
             runs_root: PathBuf::from("runs"),
             eval_seed: 12345,
+            eval_every_env_steps: 10_000,
+            eval_world: None,
             evaluate_at_end: true,
             device: "auto".into(),
             restart_backoff_s: 0.5,
@@ -107,9 +114,38 @@ impl RunConfig {
                 l.device
             ));
         }
+        if self.learner.contains_key("seed") {
+            return Err(
+                "learner.seed: the run has one seed, actor.seed (--seed); it also seeds the learner"
+                    .into(),
+            );
+        }
         self.actor.validate().map_err(|e| format!("actor.{e}"))?;
-        actor::env::Scenario::by_name_or_path(&self.actor.world).map_err(|e| e.to_string())?;
+        self.actor.world.load_for_training()?;
+        self.eval_worlds().load()?;
         Ok(())
+    }
+
+    /// The worlds evaluations run on: `launcher.eval_world`, else the training worlds.
+    pub fn eval_worlds(&self) -> Worlds {
+        self.launcher
+            .eval_world
+            .clone()
+            .unwrap_or_else(|| self.actor.world.clone())
+    }
+
+    /// The policy's name as the paper's tables write it: `SAC`, `MPC_SAC`, `TD3`, `MPC_TD3`,
+    /// `GPS`; `replay SAC` for a policy trained offline from recordings.
+    pub fn policy_label(&self, offline_replay: bool) -> String {
+        let algo = self.algorithm();
+        let name = algo.name().to_uppercase();
+        if offline_replay {
+            format!("replay {name}")
+        } else if algo != Algorithm::Gps && self.actor.eps0 > 0.0 {
+            format!("MPC_{name}")
+        } else {
+            name
+        }
     }
 
     /// The algorithm every process of the run agrees on.

@@ -10,7 +10,7 @@ use shm_types::policy_file::PolicyFile;
 const GOALS_PER_PICTURE: usize = 10;
 
 /// The deterministic (mean) policy, as evaluation prescribes.
-struct MeanPolicy(ActorNetwork);
+pub struct MeanPolicy(pub ActorNetwork);
 
 impl Controller for MeanPolicy {
     fn act(&mut self, obs: &Observation, _view: &EnvView<'_>) -> [f32; 2] {
@@ -27,17 +27,17 @@ pub fn evaluate_policy(
     render_dir: Option<&Path>,
 ) -> Result<(EvalReport, Vec<PathBuf>), String> {
     let file = PolicyFile::read(policy).map_err(|e| e.to_string())?;
-    let network = file
-        .network()
-        .map_err(|e| format!("{}: {e}", policy.display()))?;
     let scenario = Scenario::by_name_or_path(world).map_err(|e| e.to_string())?;
-    let mut controller = MeanPolicy(network);
     let Some(dir) = render_dir else {
         return Ok((
-            actor::env::evaluate_with(&scenario, seed, &mut controller),
+            evaluate_network(&file, policy, &scenario, seed)?,
             Vec::new(),
         ));
     };
+    let network = file
+        .network()
+        .map_err(|e| format!("{}: {e}", policy.display()))?;
+    let mut controller = MeanPolicy(network);
     let (report, trace) = actor::env::evaluate_recorded(&scenario, seed, &mut controller);
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let mut pictures = Vec::new();
@@ -51,6 +51,23 @@ pub fn evaluate_policy(
         pictures.push(path);
     }
     Ok((report, pictures))
+}
+
+/// Evaluates the mean policy of `file` (read from `path`, for errors) on `scenario`.
+pub fn evaluate_network(
+    file: &PolicyFile,
+    path: &Path,
+    scenario: &Scenario,
+    seed: u64,
+) -> Result<EvalReport, String> {
+    let network = file
+        .network()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(actor::env::evaluate_with(
+        scenario,
+        seed,
+        &mut MeanPolicy(network),
+    ))
 }
 
 /// Cuts a long recorded run into pieces of `goals` consecutive goals each.

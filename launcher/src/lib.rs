@@ -12,5 +12,7 @@
 pub mod children;
 pub mod config;
 pub mod evaluation;
+pub mod experiment;
 pub mod progress;
 pub mod run;
+pub mod training_eval;

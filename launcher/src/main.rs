@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use actor::process::Algorithm;
+use actor::process::{Algorithm, Worlds};
 use clap::{Args, Parser, Subcommand};
 use launcher::config::RunConfig;
 use launcher::evaluation;
@@ -32,10 +32,17 @@ struct TrainArgs {
     /// MPC expert processes (default 1; attach more by hand while the run goes on).
     #[arg(long)]
     experts: Option<u32>,
-    /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path.
+    /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path; several,
+    /// comma-separated, to draw one per episode (multi-world training).
     #[arg(long)]
-    world: Option<String>,
-    /// sac, td3 or gps.
+    world: Option<Worlds>,
+    /// World(s) the evaluations run on (default: the training worlds).
+    #[arg(long, value_name = "WORLD,...")]
+    eval_world: Option<Worlds>,
+    /// Evaluate the current policy every this many env steps (0: only at the end).
+    #[arg(long, value_name = "STEPS")]
+    eval_every: Option<u64>,
+    /// sac, td3 or gps (gps: the MPC drives every episode, so eps0 = 1).
     #[arg(long)]
     algo: Option<Algorithm>,
     /// Initial MPC rate (share of episodes driven by the expert).
@@ -95,6 +102,22 @@ enum Command {
         #[arg(long)]
         prefill: bool,
     },
+    /// Run an experiment plan (cells x seeds, resumable) and write its report.
+    Experiment {
+        /// The plan (format: `launcher/src/experiment/plan.rs`, examples in experiments/).
+        #[arg(value_name = "PLAN.toml")]
+        plan: PathBuf,
+        /// Results folder (default: `results/<plan name>` beside the plan file).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Runs at the same time; each run uses every core it can, so 1 unless the machine
+        /// has cores to spare.
+        #[arg(long, default_value_t = 1, value_name = "K")]
+        parallel: usize,
+        /// Only aggregate what has finished into report.md and the pictures.
+        #[arg(long)]
+        report: bool,
+    },
     /// Evaluate a saved policy with the 70-goal protocol.
     Eval {
         /// A checkpoint directory, a run directory, or a policy.bin.
@@ -133,6 +156,12 @@ fn main() -> ExitCode {
             no_eval,
         }) => replay(mcap, config, algo, world, runs_root, no_eval),
         Some(Command::Feed { run, mcap, prefill }) => feed(&run, &mcap, prefill),
+        Some(Command::Experiment {
+            plan,
+            out,
+            parallel,
+            report,
+        }) => experiment(&plan, out, parallel, report),
         None => train(cli.train),
     };
     match result {
@@ -172,11 +201,17 @@ fn train(args: TrainArgs) -> Result<ExitCode, String> {
         l.record = args.record;
     }
     let a = &mut config.actor;
+    if let Some(v) = args.eval_world {
+        l.eval_world = Some(v);
+    }
+    if let Some(v) = args.eval_every {
+        l.eval_every_env_steps = v;
+    }
     if let Some(v) = args.world {
         a.world = v;
     }
     if let Some(v) = args.algo {
-        a.algorithm = v;
+        a.set_algorithm(v);
     }
     if let Some(v) = args.eps0 {
         a.eps0 = v;
@@ -213,13 +248,14 @@ fn finish(config: &RunConfig, feed: Option<&FeedPlan>) -> Result<ExitCode, Strin
         outcome.stats_line
     );
     println!("run directory: {}", outcome.run_dir.display());
-    if let Some(report) = &outcome.evaluation {
-        let label = format!(
-            "{}{}",
-            if config.actor.eps0 > 0.0 { "MPC_" } else { "" },
-            config.actor.algorithm.name().to_uppercase()
-        );
-        print!("{}", evaluation::table(&[(label, report.clone())]));
+    if !outcome.evaluation.is_empty() {
+        let label = config.policy_label(feed.is_some_and(|f| !f.prefill));
+        let rows: Vec<_> = outcome
+            .evaluation
+            .iter()
+            .map(|r| (label.clone(), r.clone()))
+            .collect();
+        print!("{}", evaluation::table(&rows));
     }
     Ok(if outcome.interrupted {
         ExitCode::from(130)
@@ -280,10 +316,10 @@ fn replay(
         l.evaluate_at_end = false;
     }
     if let Some(v) = algo {
-        config.actor.algorithm = v;
+        config.actor.set_algorithm(v);
     }
     if let Some(w) = world.or(recorded_world) {
-        config.actor.world = w;
+        config.actor.world = w.parse()?;
     }
     println!("replaying {total} transitions from {} file(s)", files.len());
     finish(
@@ -334,6 +370,55 @@ fn feed(prefix: &str, files: &[PathBuf], prefill: bool) -> Result<ExitCode, Stri
         ReplayStop::Interrupted => ExitCode::from(130),
         ReplayStop::LearnerTimeout => ExitCode::from(1),
     })
+}
+
+fn experiment(
+    plan_path: &std::path::Path,
+    out: Option<PathBuf>,
+    parallel: usize,
+    report_only: bool,
+) -> Result<ExitCode, String> {
+    use launcher::experiment::{Plan, run_plan, write_report};
+    let plan = Plan::load(plan_path)?;
+    let out = out.unwrap_or_else(|| {
+        plan_path
+            .parent()
+            .unwrap_or(std::path::Path::new("."))
+            .join("results")
+            .join(&plan.name)
+    });
+    if parallel == 0 {
+        return Err("--parallel must be at least 1".into());
+    }
+    let mut code = ExitCode::SUCCESS;
+    if !report_only {
+        let signals =
+            Signals::install().map_err(|e| format!("cannot install signal handler: {e}"))?;
+        let outcome = run_plan(&plan, &out, parallel, &signals)?;
+        println!(
+            "plan {}: {} finished now, {} skipped (done before), {} failed{}",
+            plan.name,
+            outcome.finished,
+            outcome.skipped,
+            outcome.failed.len(),
+            if outcome.interrupted {
+                "; interrupted: run the same command to continue"
+            } else {
+                ""
+            }
+        );
+        for failure in &outcome.failed {
+            eprintln!("launcher: failed: {failure}");
+        }
+        if outcome.interrupted {
+            code = ExitCode::from(130);
+        } else if !outcome.failed.is_empty() {
+            code = ExitCode::from(1);
+        }
+    }
+    let report = write_report(&plan, &out)?;
+    println!("report: {}", report.display());
+    Ok(code)
 }
 
 fn eval(

@@ -26,6 +26,8 @@ pub struct RunStats {
     pub expert_fallbacks: u64,
     recent: VecDeque<EpisodeSummary>,
     pub learner: Option<LearnerStatus>,
+    /// The latest evaluation during training, as the progress line shows it.
+    pub eval: Option<String>,
 }
 
 impl RunStats {
@@ -51,9 +53,16 @@ impl RunStats {
         self.episodes_per_actor.get(&id).copied().unwrap_or(0)
     }
 
-    /// Environment steps of the whole run, as far as finished episodes tell.
+    /// Environment steps of the whole run: what finished episodes tell, or the transitions
+    /// the learner has received if that is more (episodes can run for hundreds of steps, so
+    /// their counts lag; with a prefill the learner's count includes the recordings, as the
+    /// run's budget does).
     pub fn env_steps(&self) -> u64 {
-        self.steps_before_restarts + self.steps_per_actor.values().sum::<u64>()
+        let from_episodes = self.steps_before_restarts + self.steps_per_actor.values().sum::<u64>();
+        let received = self
+            .learner
+            .map_or(0, |s| s.transitions_accepted + s.transitions_rejected);
+        from_episodes.max(received)
     }
 
     /// Goals reached per episode over the recent episodes.
@@ -123,7 +132,11 @@ impl RunStats {
             self.policy_lag(),
             self.expert_latency_ms(),
             self.expert_fallbacks,
-        )
+        ) + &self
+            .eval
+            .as_ref()
+            .map(|e| format!(" | {e}"))
+            .unwrap_or_default()
     }
 }
 

@@ -16,6 +16,7 @@ use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::RunConfig;
 use crate::evaluation;
 use crate::progress::{MetricsWriter, ProgressView, RunStats};
+use crate::training_eval::{EvalRow, TrainingEvaluator};
 
 /// How a run ended.
 #[derive(Debug)]
@@ -26,7 +27,8 @@ pub struct RunOutcome {
     pub interrupted: bool,
     pub stats_line: String,
     pub env_steps: u64,
-    pub evaluation: Option<EvalReport>,
+    /// The final evaluation, one report per evaluation world.
+    pub evaluation: Vec<EvalReport>,
 }
 
 /// SIGINT/SIGTERM counter shared with the signal thread.
@@ -147,9 +149,13 @@ pub fn run_training(
     };
     let max_transitions = l.env_steps.to_string();
     let learner_dir_s = learner_dir.display().to_string();
+    // The run's one seed also fixes the learner's network initialisation and sampling.
+    let seed = config.actor.seed.to_string();
     let mut learner_args = common(&[
         "--run-dir",
         &learner_dir_s,
+        "--seed",
+        &seed,
         "--algo",
         config.algorithm().name(),
         "--device",
@@ -254,6 +260,28 @@ pub fn run_training(
             },
         )?;
     }
+    let eval_scenarios = config.eval_worlds().load()?;
+    let mut evaluator = if l.eval_every_env_steps > 0 {
+        let weights = namespace
+            .weights(&node)
+            .map_err(|e| e.to_string())?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port(format!("{e:?}")))?;
+        Some(
+            TrainingEvaluator::new(
+                weights,
+                eval_scenarios.clone(),
+                l.eval_seed,
+                l.eval_every_env_steps,
+                &run_dir,
+            )
+            .map_err(|e| err("cannot write evals.csv")(e.to_string()))?,
+        )
+    } else {
+        None
+    };
+    let started = Instant::now();
     println!("run {prefix}");
     println!("  directory: {}", run_dir.display());
     println!("  attach another expert: mpc-expert --run {prefix}");
@@ -310,6 +338,15 @@ pub fn run_training(
             stats.learner = Some(*sample);
             let _ = metrics.learner(&sample);
         }
+        if let Some(evaluator) = &mut evaluator {
+            match evaluator.poll(stats.env_steps(), started.elapsed().as_secs_f64()) {
+                Ok(rows) if !rows.is_empty() => {
+                    stats.eval = crate::training_eval::summary(&rows);
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!("cannot append to evals.csv: {e}"),
+            }
+        }
         view.update(&stats);
         let learner_done = stats.learner.is_some_and(|s| s.finished != 0)
             || supervisor.pid(Role::Learner).is_none() && !learner_restarting(&supervisor);
@@ -350,6 +387,14 @@ pub fn run_training(
         tracing::warn!("killing {} after the grace period", names.join(", "));
     }
     supervisor.kill_all();
+    // Evaluations still queued belong to the curve: let them finish.
+    let mut evals_csv = match evaluator.map(TrainingEvaluator::finish) {
+        Some(Ok(_)) | None => crate::training_eval::EvalsCsv::open(&run_dir).ok(),
+        Some(Err(e)) => {
+            tracing::warn!("cannot append to evals.csv: {e}");
+            None
+        }
+    };
     drop((control, episodes, status, node));
     let _ = metrics.flush();
     if let Err(e) = namespace.remove_files() {
@@ -369,21 +414,37 @@ pub fn run_training(
         interrupted,
         stats_line: stats.line(),
         env_steps: stats.env_steps(),
-        evaluation: None,
+        evaluation: Vec::new(),
     };
     if !interrupted && l.evaluate_at_end {
         let policy = evaluation::latest_policy(&learner_dir)?;
+        let file = shm_types::policy_file::PolicyFile::read(&policy).map_err(|e| e.to_string())?;
         println!(
             "evaluating {} on {} (70-goal protocol)",
             policy.display(),
-            config.actor.world
+            config.eval_worlds()
         );
-        let (report, _) =
-            evaluation::evaluate_policy(&policy, &config.actor.world, l.eval_seed, None)?;
-        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        let mut rows = Vec::new();
+        for scenario in &eval_scenarios {
+            let report = evaluation::evaluate_network(&file, &policy, scenario, l.eval_seed)?;
+            rows.push(EvalRow {
+                env_steps: outcome.env_steps,
+                wall_s: started.elapsed().as_secs_f64(),
+                policy_version: file.version,
+                world: scenario.name.clone(),
+                report: report.clone(),
+            });
+            outcome.evaluation.push(report);
+        }
+        let json = serde_json::to_string_pretty(&outcome.evaluation).map_err(|e| e.to_string())?;
         std::fs::write(run_dir.join("eval.json"), json)
             .map_err(|e| err("cannot write eval.json")(e.to_string()))?;
-        outcome.evaluation = Some(report);
+        // The final policy's evaluation closes the learning curve.
+        if let Some(csv) = &mut evals_csv
+            && let Err(e) = csv.append(&rows)
+        {
+            tracing::warn!("cannot append to evals.csv: {e}");
+        }
     }
     Ok(outcome)
 }
@@ -397,10 +458,7 @@ fn create_run_dir(config: &RunConfig) -> Result<PathBuf, String> {
     let stamp = humantime::format_rfc3339_seconds(SystemTime::now())
         .to_string()
         .replace(':', "-");
-    let world = Path::new(&config.actor.world)
-        .file_stem()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_else(|| "world".into());
+    let world = config.actor.world.label();
     let dir = config.launcher.runs_root.join(format!(
         "{stamp}-{world}-{}-{}",
         config.algorithm().name(),

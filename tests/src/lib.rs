@@ -263,6 +263,7 @@ env_steps = {steps}
 runs_root = "{root}"
 progress_interval_s = 1.0
 restart_backoff_s = 0.2
+eval_every_env_steps = 1000
 
 [actor]
 world = "static"

@@ -86,6 +86,38 @@ fn a_short_run_trains_with_both_actors_and_sources_and_ends_with_an_evaluation()
         "learner accepted only {accepted} transitions"
     );
     assert!(run_dir.join("eval.json").is_file());
+    // The learning curve: evaluations at the 1000 and 2000 marks with the broadcast policy,
+    // then the final policy's; steps and policy versions only go forward.
+    let evals = read_csv(&run_dir.join("evals.csv"));
+    assert!(evals.len() >= 3, "evals.csv: {evals:?}");
+    let steps: Vec<u64> = evals
+        .iter()
+        .map(|r| r["env_steps"].parse().unwrap())
+        .collect();
+    assert!(steps[0] >= 1000 && steps[1] >= 2000, "{steps:?}");
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]), "{steps:?}");
+    let versions: Vec<u64> = evals
+        .iter()
+        .map(|r| r["policy_version"].parse().unwrap())
+        .collect();
+    assert!(versions.windows(2).all(|w| w[0] <= w[1]), "{versions:?}");
+    assert!(
+        versions[0] >= 1,
+        "the first evaluation ran before any broadcast: {versions:?}"
+    );
+    for r in &evals {
+        assert_eq!((r["world"].as_str(), r["goals"].as_str()), ("static", "70"));
+        let sum: f64 = ["success", "collision", "timeout"]
+            .iter()
+            .map(|k| r[*k].parse::<f64>().unwrap())
+            .sum();
+        assert!((sum - 1.0).abs() < 1e-3, "rates do not add up: {r:?}");
+    }
+    let log = std::fs::read_to_string(&launcher.stderr_log).unwrap();
+    assert!(
+        log.contains("| eval static "),
+        "no evaluation in the progress line"
+    );
     let mode = std::fs::metadata(&run_dir).unwrap().permissions().mode();
     assert_eq!(
         mode & 0o077,

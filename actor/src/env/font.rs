@@ -47,13 +47,19 @@ fn glyph(c: char) -> [u8; 5] {
         '-' => [0, 0, 0b111, 0, 0],
         '/' => [0b001, 0b001, 0b010, 0b100, 0b100],
         '%' => [0b101, 0b001, 0b010, 0b100, 0b101],
+        '_' => [0, 0, 0, 0, 0b111],
+        '+' => [0, 0b010, 0b111, 0b010, 0],
+        '=' => [0, 0b111, 0, 0b111, 0],
+        ',' => [0, 0, 0, 0b010, 0b100],
+        '(' => [0b010, 0b100, 0b100, 0b100, 0b010],
+        ')' => [0b010, 0b001, 0b001, 0b001, 0b010],
         _ => [0; 5],
     }
 }
 
 /// Draws `text` with its top-left corner at `at`, each font pixel `scale` px wide, on a
 /// translucent white backing so it stays legible over the path.
-pub(crate) fn draw_text<DB: DrawingBackend>(
+pub fn draw_text<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     text: &str,
     at: (i32, i32),

@@ -22,6 +22,7 @@ pub use eval::{
     Controller, EvalReport, GoalOutcome, Outcome, eval_goals, evaluate, evaluate_recorded,
     evaluate_with,
 };
+pub use font::draw_text;
 pub use geometry::{Motion, Obstacle, ObstacleState, Shape, wrap_angle_rad};
 pub use heuristic::GoToGoal;
 pub use render::{RenderError, render_episode};

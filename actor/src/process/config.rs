@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use super::worlds::Worlds;
+
 /// Which learner the run trains; it decides how the actor explores with the policy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -11,8 +13,9 @@ pub enum Algorithm {
     Sac,
     /// TD3: deterministic policy plus clipped Gaussian action noise.
     Td3,
-    /// Guided Policy Search baseline: the expert is told the policy's action and penalises
-    /// deviating from it; policy episodes explore like TD3.
+    /// Guided Policy Search baseline as the paper runs it: the MPC drives every episode, told
+    /// the policy's action and penalised for deviating from it; the policy learns by
+    /// regression on the MPC's actions. The MPC-rate schedule does not apply (eps = 1).
     Gps,
 }
 
@@ -42,8 +45,10 @@ impl Algorithm {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorConfig {
-    /// Built-in world name (`static`, `dynamic`, `train1`..`train5`, `unseen`) or a TOML path.
-    pub world: String,
+    /// Built-in world name (`static`, `dynamic`, `train1`..`train5`, `unseen`) or a TOML path;
+    /// several (an array, or a comma-separated string) for multi-world training, where every
+    /// episode draws its world uniformly from the list.
+    pub world: Worlds,
     /// Base seed of the run; the actor's environment uses `seed + actor_id`.
     pub seed: u64,
     pub algorithm: Algorithm,
@@ -61,6 +66,11 @@ pub struct ActorConfig {
     pub start_run_episode: u64,
     /// Standard deviation of TD3/GPS exploration noise, in normalised action units.
     pub exploration_noise: f32,
+    /// Policy episodes act uniformly at random until the run has taken this many env steps
+    /// (counted as this actor's steps times `run_actors`), as TD3's and SAC's reference
+    /// implementations do before learning starts (rl-baselines3-zoo: 10,000). MPC episodes
+    /// are not affected. 0 turns it off.
+    pub uniform_warmup_env_steps: u64,
     /// How long to wait for an expert's answer before the policy takes over the episode, ms.
     pub expert_timeout_ms: u64,
     /// The same for the first request of an episode or after a new goal, when the expert
@@ -77,7 +87,7 @@ pub struct ActorConfig {
 impl Default for ActorConfig {
     fn default() -> Self {
         Self {
-            world: "static".into(),
+            world: Worlds::default(),
             seed: 0,
             algorithm: Algorithm::Sac,
             eps0: 0.25,
@@ -86,6 +96,7 @@ impl Default for ActorConfig {
             run_actors: 1,
             start_run_episode: 0,
             exploration_noise: 0.1,
+            uniform_warmup_env_steps: 10_000,
             expert_timeout_ms: 200,
             expert_cold_timeout_ms: 1000,
             expert_rescan_ms: 1000,
@@ -96,8 +107,22 @@ impl Default for ActorConfig {
 }
 
 impl ActorConfig {
-    /// The MPC rate for the run's episode `n`.
+    /// Sets the algorithm; GPS also sets the schedule it requires (eps0 = eps_decay = 1: its
+    /// MPC drives every episode).
+    pub fn set_algorithm(&mut self, algorithm: Algorithm) {
+        self.algorithm = algorithm;
+        if algorithm == Algorithm::Gps {
+            self.eps0 = 1.0;
+            self.eps_decay = 1.0;
+        }
+    }
+
+    /// The MPC rate for the run's episode `n` (always 1 for GPS, whose MPC drives every
+    /// episode).
     pub fn mpc_rate(&self, run_episode: u64) -> f64 {
+        if self.algorithm == Algorithm::Gps {
+            return 1.0;
+        }
         let periods = run_episode as f64 / self.eps_decay_period_episodes;
         (self.eps0 * self.eps_decay.powf(periods)).clamp(0.0, 1.0)
     }
@@ -115,6 +140,10 @@ impl ActorConfig {
             "eps_decay_period_episodes must be positive",
         )?;
         check(self.run_actors >= 1, "run_actors must be at least 1")?;
+        check(
+            self.algorithm != Algorithm::Gps || (self.eps0 == 1.0 && self.eps_decay == 1.0),
+            "eps0 and eps_decay must be 1 with algorithm gps: its MPC drives every episode",
+        )?;
         check(
             self.exploration_noise >= 0.0 && self.exploration_noise.is_finite(),
             "exploration_noise must be finite and >= 0",
@@ -157,6 +186,18 @@ mod tests {
         };
         assert!(c.validate().unwrap_err().contains("eps0"));
         assert!(ActorConfig::default().validate().is_ok());
+        let gps = ActorConfig {
+            algorithm: Algorithm::Gps,
+            ..ActorConfig::default()
+        };
+        assert!(gps.validate().unwrap_err().contains("gps"));
+        let gps = ActorConfig {
+            eps0: 1.0,
+            eps_decay: 1.0,
+            ..gps
+        };
+        assert!(gps.validate().is_ok());
+        assert_eq!(gps.mpc_rate(100_000), 1.0);
         assert_eq!("TD3".parse::<Algorithm>(), Ok(Algorithm::Td3));
         assert!("ppo".parse::<Algorithm>().is_err());
     }

@@ -11,6 +11,7 @@ pub mod config;
 pub mod expert_client;
 pub mod policy;
 pub mod throttle;
+pub mod worlds;
 
 use std::time::{Duration, Instant};
 
@@ -26,7 +27,7 @@ use shm_types::{
 };
 
 use crate::env::{Env, Scenario, ScenarioError, StepOutcome};
-pub use config::{ActorConfig, Algorithm};
+pub use config::{ActorConfig, Algorithm, Worlds};
 use expert_client::ExpertPool;
 use policy::PolicyRunner;
 use throttle::{StopReason, Throttle};
@@ -88,7 +89,10 @@ pub fn run_actor(
     config: &ActorConfig,
 ) -> Result<ActorReport, ActorError> {
     config.validate().map_err(ActorError::Config)?;
-    let scenario = Scenario::by_name_or_path(&config.world)?;
+    let scenarios = config
+        .world
+        .load_for_training()
+        .map_err(ActorError::Config)?;
     let node = namespace.node(&format!("actor-{actor_id}"))?;
 
     let ports = Ports {
@@ -147,11 +151,19 @@ pub fn run_actor(
         .seed
         .wrapping_add(u64::from(actor_id).wrapping_mul(0x9E37_79B9))
         .wrapping_add(config.start_run_episode.wrapping_mul(0xD1B5_4A32_D192_ED03));
-    let mut env = Env::new(&scenario, seed);
+    // One environment per world; world k's streams are offset by k so that a single-world
+    // run is exactly what it was before several worlds existed.
+    let mut envs: Vec<Env> = scenarios
+        .iter()
+        .enumerate()
+        .map(|(k, s)| Env::new(s, seed.wrapping_add(k as u64)))
+        .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xAC70_0000);
+    // The world draw has its own stream: adding worlds changes nothing else an actor draws.
+    let mut world_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x3071_D500);
     let mut report = ActorReport::default();
     let mut request_id = 0u64;
-    tracing::info!(actor_id, world = %scenario.name, algorithm = config.algorithm.name(), "actor started");
+    tracing::info!(actor_id, world = %config.world, algorithm = config.algorithm.name(), "actor started");
 
     'run: loop {
         let run_episode = config.start_run_episode
@@ -169,6 +181,17 @@ pub fn run_actor(
             }
         }
         let episode_source = source;
+        let world = if envs.len() > 1 {
+            world_rng.random_range(0..envs.len())
+        } else {
+            0
+        };
+        let env = &mut envs[world];
+        let scenario = &scenarios[world];
+        // Before the warm-up is over, policy episodes act uniformly at random (the run's
+        // steps estimated from this actor's, as the MPC-rate schedule does with episodes).
+        let warming_up =
+            report.env_steps * u64::from(config.run_actors) < config.uniform_warmup_env_steps;
         let mut obs = env.reset();
         let mut reset_warm_start = true;
         let mut latencies_us: Vec<f32> = Vec::new();
@@ -206,7 +229,7 @@ pub fn run_actor(
             let action = if source == ActionSource::Mpc {
                 request_id += 1;
                 let request = expert_request(
-                    &env,
+                    env,
                     &mut policy,
                     config,
                     request_id,
@@ -219,7 +242,7 @@ pub fn run_actor(
                     Ok(response) => {
                         latencies_us.push(started.elapsed().as_secs_f32() * 1e6);
                         reset_warm_start = false;
-                        normalise_action(&scenario, response.action)
+                        normalise_action(scenario, response.action)
                     }
                     Err(e) => {
                         tracing::info!(
@@ -232,6 +255,8 @@ pub fn run_actor(
                         policy.act_exploring(&obs.0, &mut rng)
                     }
                 }
+            } else if warming_up {
+                std::array::from_fn(|_| rng.random_range(-1.0f32..=1.0))
             } else {
                 policy.act_exploring(&obs.0, &mut rng)
             };

@@ -1,0 +1,185 @@
+//! The world (or worlds) a run trains in, and the rule that several worlds must agree on
+//! everything the expert and the action scaling take from a world.
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use crate::env::Scenario;
+
+/// One world or several, each a built-in name (`static`, `train1`, ...) or a scenario TOML
+/// path. In a run file: a string (`"static"`, or `"train1,train2"`) or an array of strings;
+/// on the command line: a comma-separated list.
+///
+/// With several worlds every actor draws the world of each episode uniformly from the list
+/// (its own seeded stream), so every actor sees every world and the mix does not depend on
+/// how many actors there are.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Worlds(Vec<String>);
+
+impl Worlds {
+    /// A list of worlds; errors on an empty list or an empty name.
+    pub fn new(names: Vec<String>) -> Result<Self, String> {
+        if names.is_empty() {
+            return Err("world: name at least one world".into());
+        }
+        if let Some(bad) = names.iter().find(|n| n.trim().is_empty()) {
+            return Err(format!("world: empty world name in {bad:?}"));
+        }
+        Ok(Self(
+            names.into_iter().map(|n| n.trim().to_string()).collect(),
+        ))
+    }
+
+    pub fn names(&self) -> &[String] {
+        &self.0
+    }
+
+    /// The first world: the one a single-world run trains in.
+    pub fn first(&self) -> &str {
+        &self.0[0]
+    }
+
+    /// A short label for directory names: the world's file stem, or `first+N` for several.
+    pub fn label(&self) -> String {
+        let stem = |w: &str| {
+            std::path::Path::new(w)
+                .file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_else(|| "world".into())
+        };
+        match self.0.len() {
+            1 => stem(&self.0[0]),
+            n => format!("{}+{}", stem(&self.0[0]), n - 1),
+        }
+    }
+
+    /// Loads every scenario.
+    pub fn load(&self) -> Result<Vec<Scenario>, String> {
+        self.0
+            .iter()
+            .map(|w| Scenario::by_name_or_path(w).map_err(|e| e.to_string()))
+            .collect()
+    }
+
+    /// Loads every scenario and checks that they can share one training run (see
+    /// [`check_compatible`]).
+    pub fn load_for_training(&self) -> Result<Vec<Scenario>, String> {
+        let scenarios = self.load()?;
+        check_compatible(&scenarios)?;
+        Ok(scenarios)
+    }
+}
+
+impl Default for Worlds {
+    fn default() -> Self {
+        Self(vec!["static".into()])
+    }
+}
+
+impl std::fmt::Display for Worlds {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0.join(","))
+    }
+}
+
+impl std::str::FromStr for Worlds {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::new(s.split(',').map(str::to_string).collect())
+    }
+}
+
+impl From<&str> for Worlds {
+    /// One world by name; panics on an empty name (for literals in code and tests).
+    fn from(name: &str) -> Self {
+        name.parse().expect("a non-empty world name")
+    }
+}
+
+impl Serialize for Worlds {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self.0.as_slice() {
+            [one] => s.serialize_str(one),
+            many => many.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Worlds {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum OneOrMany {
+            One(String),
+            Many(Vec<String>),
+        }
+        let names = match OneOrMany::deserialize(d)? {
+            OneOrMany::One(s) => s.split(',').map(str::to_string).collect(),
+            OneOrMany::Many(v) => v,
+        };
+        Worlds::new(names).map_err(serde::de::Error::custom)
+    }
+}
+
+/// Several worlds share one run only if they agree on what the MPC expert is configured with
+/// and what the actor scales actions by: the arena, the robot's radius, velocity limits and
+/// control period. (The expert takes these from its own parameters, once per run.)
+pub fn check_compatible(scenarios: &[Scenario]) -> Result<(), String> {
+    let Some(first) = scenarios.first() else {
+        return Ok(());
+    };
+    let key = |s: &Scenario| {
+        (
+            s.arena.half_size_m,
+            s.robot.radius_m,
+            s.robot.max_linear_mps,
+            s.robot.max_angular_radps,
+            s.robot.dt_s,
+        )
+    };
+    for other in &scenarios[1..] {
+        if key(other) != key(first) {
+            return Err(format!(
+                "worlds {} and {} differ in arena size, robot radius, velocity limits or \
+                 control period; one run's worlds must agree on these (train them in separate runs)",
+                first.name, other.name
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_a_string_a_list_or_an_array() {
+        #[derive(Deserialize, Serialize)]
+        struct T {
+            world: Worlds,
+        }
+        let one: T = toml::from_str("world = \"static\"").unwrap();
+        assert_eq!(one.world.names(), ["static"]);
+        let listed: T = toml::from_str("world = \"train1, train2\"").unwrap();
+        assert_eq!(listed.world.names(), ["train1", "train2"]);
+        let array: T = toml::from_str("world = [\"train1\", \"unseen\"]").unwrap();
+        assert_eq!(array.world.names(), ["train1", "unseen"]);
+        assert!(toml::from_str::<T>("world = []").is_err());
+        assert!(toml::from_str::<T>("world = \"a,,b\"").is_err());
+        // One world round-trips as a plain string, several as an array.
+        assert_eq!(toml::to_string(&one).unwrap().trim(), "world = \"static\"");
+        let back: T = toml::from_str(&toml::to_string(&array).unwrap()).unwrap();
+        assert_eq!(back.world, array.world);
+        assert_eq!(array.world.label(), "train1+1");
+    }
+
+    #[test]
+    fn the_built_in_training_worlds_share_a_run_and_a_bigger_arena_does_not() {
+        let five: Worlds = "train1,train2,train3,train4,train5".parse().unwrap();
+        assert_eq!(five.load_for_training().unwrap().len(), 5);
+        let mut big = Scenario::builtin("static").unwrap();
+        big.arena.half_size_m = 4.0;
+        let err = check_compatible(&[Scenario::builtin("static").unwrap(), big]).unwrap_err();
+        assert!(err.contains("arena size"), "{err}");
+    }
+}

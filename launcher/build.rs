@@ -1,0 +1,42 @@
+//! Records the commit the launcher is built from, so an experiment's results name the code
+//! that produced them (not whatever the working directory holds when it runs).
+
+use std::process::Command;
+
+fn git(args: &[&str]) -> Option<String> {
+    let out = Command::new("git")
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())?;
+    Some(String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+fn main() {
+    let commit = match git(&["rev-parse", "HEAD"]) {
+        Some(head) => {
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
+            if dirty { format!("{head}-dirty") } else { head }
+        }
+        None => "unknown (built outside a git checkout)".into(),
+    };
+    println!("cargo:rustc-env=MPCNAV_BUILD_COMMIT={commit}");
+    // A new commit, a staged change, or an edit to any crate the run executes.
+    if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
+        println!("cargo:rerun-if-changed={dir}/HEAD");
+        println!("cargo:rerun-if-changed={dir}/index");
+    }
+    for path in [
+        "src",
+        "../actor/src",
+        "../learner/src",
+        "../mpc-expert/src",
+        "../shm-types/src",
+        "../transition-log/src",
+        "../worlds",
+    ] {
+        println!("cargo:rerun-if-changed={path}");
+    }
+}

@@ -1,0 +1,363 @@
+//! An experiment plan: a matrix of trainings (cells x seeds) described in one TOML file.
+//!
+//! ```toml
+//! [plan]
+//! name = "quick"
+//! description = "Table II on one 2-core machine"
+//!
+//! [defaults]                      # applies to every cell
+//! seeds = [1, 2, 3]
+//! env_steps = 100000
+//! eval_every_env_steps = 10000
+//! [defaults.learner]              # any run-file table: launcher, actor, learner, expert
+//! broadcast_every_updates = 1000
+//!
+//! [[cell]]
+//! name = "static-mpc_sac"         # directory name of the cell's results
+//! group = ["table2-static", "eps0"] # cells of a group share a table and pictures
+//! algo = "sac"
+//! eps0 = 0.25
+//! world = "static"                # or ["train1", "train2"] / "train1,train2"
+//! eval_world = "static"           # optional (default: the training worlds)
+//! paper = { success = 97.2, collision = 0.0, timeout = 2.8 }   # optional, percent
+//! [cell.learner]                  # optional overrides, any run-file table
+//! broadcast_every_updates = 100
+//! ```
+//!
+//! A cell's effective run file is: the run-file defaults, then `[defaults]`'s tables, then
+//! the cell's tables, then the cell's `algo`, `eps0`, `world`, `eval_world`, budget and the
+//! seed. It is validated exactly as `launcher --config` validates a run file.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use actor::process::{Algorithm, Worlds};
+use serde::Deserialize;
+
+use crate::config::RunConfig;
+
+/// The paper's figures for a cell (Table II), in percent.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperRow {
+    pub success: f64,
+    pub collision: f64,
+    pub timeout: f64,
+}
+
+/// Run-file tables a plan may set, in `[defaults]` or a cell.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RunTables {
+    #[serde(default)]
+    launcher: Option<toml::Table>,
+    #[serde(default)]
+    actor: Option<toml::Table>,
+    #[serde(default)]
+    learner: Option<toml::Table>,
+    #[serde(default)]
+    expert: Option<toml::Table>,
+}
+
+impl RunTables {
+    fn merge_into(&self, into: &mut toml::Table) {
+        for (name, table) in [
+            ("launcher", &self.launcher),
+            ("actor", &self.actor),
+            ("learner", &self.learner),
+            ("expert", &self.expert),
+        ] {
+            if let Some(table) = table {
+                let slot = into
+                    .entry(name)
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                if let toml::Value::Table(slot) = slot {
+                    deep_merge(slot, table);
+                }
+            }
+        }
+    }
+}
+
+fn deep_merge(into: &mut toml::Table, from: &toml::Table) {
+    for (key, value) in from {
+        match (into.get_mut(key), value) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => deep_merge(a, b),
+            _ => {
+                into.insert(key.clone(), value.clone());
+            }
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DefaultsFile {
+    seeds: Vec<u64>,
+    env_steps: u64,
+    #[serde(default)]
+    eval_every_env_steps: Option<u64>,
+    #[serde(flatten)]
+    tables: RunTables,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CellFile {
+    name: String,
+    #[serde(default)]
+    group: Option<OneOrMany>,
+    algo: Algorithm,
+    eps0: f64,
+    world: Worlds,
+    #[serde(default)]
+    eval_world: Option<Worlds>,
+    #[serde(default)]
+    paper: Option<PaperRow>,
+    #[serde(default)]
+    seeds: Option<Vec<u64>>,
+    #[serde(default)]
+    env_steps: Option<u64>,
+    #[serde(flatten)]
+    tables: RunTables,
+}
+
+/// A string or an array of strings.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+enum OneOrMany {
+    One(String),
+    Many(Vec<String>),
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlanMeta {
+    #[serde(default)]
+    name: Option<String>,
+    #[serde(default)]
+    description: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlanFile {
+    #[serde(default)]
+    plan: PlanMeta,
+    defaults: DefaultsFile,
+    cell: Vec<CellFile>,
+}
+
+/// One cell of a plan, ready to run.
+#[derive(Debug, Clone)]
+pub struct Cell {
+    pub name: String,
+    /// The groups the cell belongs to (its own name when the plan gives none).
+    pub groups: Vec<String>,
+    pub label: String,
+    pub algo: Algorithm,
+    pub eps0: f64,
+    pub world: Worlds,
+    pub eval_world: Worlds,
+    pub env_steps: u64,
+    pub eval_every_env_steps: u64,
+    pub paper: Option<PaperRow>,
+    pub seeds: Vec<u64>,
+    /// The cell's run file before the seed is set.
+    base: RunConfig,
+}
+
+impl Cell {
+    /// The effective run file of this cell with `seed`.
+    pub fn config(&self, seed: u64) -> RunConfig {
+        let mut config = self.base.clone();
+        config.actor.seed = seed;
+        config
+    }
+}
+
+/// A parsed, validated plan.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub path: PathBuf,
+    pub name: String,
+    pub description: String,
+    pub cells: Vec<Cell>,
+}
+
+impl Plan {
+    /// Reads and validates a plan: every cell's effective run file is checked as `launcher
+    /// --config` would, and errors name the plan and the cell.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read plan {}: {e}", path.display()))?;
+        Self::from_toml_str(&text, path)
+    }
+
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, String> {
+        let file: PlanFile = toml::from_str(text)
+            .map_err(|e| format!("{}: {}", path.display(), e.message().trim()))?;
+        let where_ = |cell: &str| format!("{}: cell {cell:?}", path.display());
+        if file.cell.is_empty() {
+            return Err(format!("{}: the plan has no [[cell]]", path.display()));
+        }
+        let mut names = BTreeSet::new();
+        let mut cells = Vec::new();
+        for c in &file.cell {
+            if c.name.is_empty()
+                || !c
+                    .name
+                    .chars()
+                    .all(|ch| ch.is_ascii_alphanumeric() || "-_.".contains(ch))
+            {
+                return Err(format!(
+                    "{}: use letters, digits, '-', '_' and '.' in cell names (it names a directory)",
+                    where_(&c.name)
+                ));
+            }
+            if !names.insert(c.name.clone()) {
+                return Err(format!("{}: two cells have this name", where_(&c.name)));
+            }
+            let seeds = c
+                .seeds
+                .clone()
+                .unwrap_or_else(|| file.defaults.seeds.clone());
+            if seeds.is_empty() {
+                return Err(format!("{}: no seeds", where_(&c.name)));
+            }
+            let env_steps = c.env_steps.unwrap_or(file.defaults.env_steps);
+            let mut table = toml::Table::new();
+            file.defaults.tables.merge_into(&mut table);
+            c.tables.merge_into(&mut table);
+            let mut base: RunConfig =
+                toml::Value::Table(table)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| {
+                        format!("{}: {}", where_(&c.name), e.message().trim())
+                    })?;
+            base.launcher.env_steps = env_steps;
+            if let Some(every) = file.defaults.eval_every_env_steps {
+                base.launcher.eval_every_env_steps = every;
+            }
+            base.actor.set_algorithm(c.algo);
+            base.actor.eps0 = c.eps0;
+            base.actor.world = c.world.clone();
+            base.launcher.eval_world = c.eval_world.clone();
+            base.validate()
+                .map_err(|e| format!("{}: {e}", where_(&c.name)))?;
+            cells.push(Cell {
+                name: c.name.clone(),
+                groups: match &c.group {
+                    None => vec![c.name.clone()],
+                    Some(OneOrMany::One(g)) => vec![g.clone()],
+                    Some(OneOrMany::Many(g)) => g.clone(),
+                },
+                label: base.policy_label(false),
+                algo: c.algo,
+                eps0: c.eps0,
+                world: c.world.clone(),
+                eval_world: base.eval_worlds(),
+                env_steps,
+                eval_every_env_steps: base.launcher.eval_every_env_steps,
+                paper: c.paper,
+                seeds,
+                base,
+            });
+        }
+        Ok(Plan {
+            path: path.to_path_buf(),
+            name: file.plan.name.unwrap_or_else(|| {
+                path.file_stem()
+                    .map(|s| s.to_string_lossy().to_string())
+                    .unwrap_or_else(|| "plan".into())
+            }),
+            description: file.plan.description.unwrap_or_default(),
+            cells,
+        })
+    }
+
+    /// Groups in the order of their first cell.
+    pub fn groups(&self) -> Vec<String> {
+        let mut seen = Vec::new();
+        for g in self.cells.iter().flat_map(|c| c.groups.iter()) {
+            if !seen.contains(g) {
+                seen.push(g.clone());
+            }
+        }
+        seen
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PLAN: &str = r#"
+        [plan]
+        name = "t"
+        [defaults]
+        seeds = [1, 2]
+        env_steps = 5000
+        eval_every_env_steps = 1000
+        [defaults.learner]
+        broadcast_every_updates = 500
+        [[cell]]
+        name = "a"
+        group = "g"
+        algo = "sac"
+        eps0 = 0.0
+        world = "static"
+        [[cell]]
+        name = "b"
+        group = ["g", "h"]
+        algo = "gps"
+        eps0 = 1.0
+        world = "train1,train2"
+        eval_world = "unseen"
+        seeds = [7]
+        paper = { success = 88.5, collision = 0.0, timeout = 11.5 }
+        [cell.learner]
+        broadcast_every_updates = 100
+    "#;
+
+    #[test]
+    fn cells_merge_defaults_overrides_and_the_seed() {
+        let plan = Plan::from_toml_str(PLAN, Path::new("t.toml")).unwrap();
+        assert_eq!(plan.cells.len(), 2);
+        let a = plan.cells[0].config(2);
+        assert_eq!(a.actor.seed, 2);
+        assert_eq!(a.launcher.env_steps, 5000);
+        assert_eq!(a.launcher.eval_every_env_steps, 1000);
+        assert_eq!(a.learner["broadcast_every_updates"].as_integer(), Some(500));
+        assert_eq!(plan.cells[0].label, "SAC");
+        let b = &plan.cells[1];
+        assert_eq!(b.seeds, [7]);
+        assert_eq!(b.label, "GPS");
+        assert_eq!(b.config(7).actor.eps_decay, 1.0);
+        assert_eq!(
+            b.config(7).learner["broadcast_every_updates"].as_integer(),
+            Some(100)
+        );
+        assert_eq!(b.eval_world.names(), ["unseen"]);
+        assert_eq!(plan.groups(), ["g", "h"]);
+    }
+
+    #[test]
+    fn bad_plans_name_the_cell_and_the_problem() {
+        let dup = PLAN.replace("name = \"b\"", "name = \"a\"");
+        let e = Plan::from_toml_str(&dup, Path::new("t.toml")).unwrap_err();
+        assert!(e.contains("cell \"a\"") && e.contains("two cells"), "{e}");
+        let bad_key = PLAN.replace(
+            "broadcast_every_updates = 500",
+            "broadcast_every_updates = 500\n[defaults.actor]\nepsilon = 3",
+        );
+        let e = Plan::from_toml_str(&bad_key, Path::new("t.toml")).unwrap_err();
+        assert!(e.contains("epsilon"), "{e}");
+        let bad_world = PLAN.replace("world = \"static\"", "world = \"nowhere\"");
+        let e = Plan::from_toml_str(&bad_world, Path::new("t.toml")).unwrap_err();
+        assert!(e.contains("cell \"a\"") && e.contains("nowhere"), "{e}");
+        let gps_eps = PLAN.replace("eps0 = 1.0", "eps0 = 0.5");
+        let e = Plan::from_toml_str(&gps_eps, Path::new("t.toml")).unwrap_err();
+        assert!(e.contains("gps"), "{e}");
+    }
+}

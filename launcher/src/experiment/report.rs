@@ -1,0 +1,359 @@
+//! The plan's report: `report.md` with a table per group (final rates, mean +- standard error
+//! over seeds, beside the paper's), learning-curve and training-return pictures per group,
+//! what is still missing, and where, from what code and at what cost it was measured.
+
+use std::collections::BTreeSet;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::plan::{Cell, Plan};
+use super::plot::{Chart, Series, line_chart};
+use super::runner::{Job, RunResult, jobs, read_result};
+use super::stats::{self, MeanSe, mean_se};
+
+/// Bins of the training-return curve per plan budget.
+const RETURN_BINS: u64 = 20;
+
+/// One cell's finished runs and their files.
+struct CellRuns<'a> {
+    cell: &'a Cell,
+    results: Vec<RunResult>,
+    evals: Vec<Vec<stats::EvalPoint>>,
+    episodes: Vec<Vec<stats::EpisodePoint>>,
+}
+
+fn collect<'a>(cell: &'a Cell, jobs: &[Job<'a>]) -> CellRuns<'a> {
+    let mut runs = CellRuns {
+        cell,
+        results: Vec::new(),
+        evals: Vec::new(),
+        episodes: Vec::new(),
+    };
+    for job in jobs
+        .iter()
+        .filter(|j| std::ptr::eq(j.cell, cell) && j.is_done())
+    {
+        let Some(result) = read_result(&job.dir) else {
+            continue;
+        };
+        runs.evals
+            .push(stats::read_evals(&job.dir.join("evals.csv")).unwrap_or_default());
+        runs.episodes
+            .push(stats::read_episodes(&job.dir.join("episodes.csv")).unwrap_or_default());
+        runs.results.push(result);
+    }
+    runs
+}
+
+fn pct(m: Option<MeanSe>) -> String {
+    match m {
+        None => "-".into(),
+        Some(MeanSe {
+            mean, se: Some(se), ..
+        }) => format!("{:.1} ± {:.1}", 100.0 * mean, 100.0 * se),
+        Some(MeanSe { mean, se: None, .. }) => format!("{:.1}", 100.0 * mean),
+    }
+}
+
+/// File-name-safe form of a group name.
+fn slug(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// Writes `report.md` and the pictures into `out`; returns the report's path.
+pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf, String> {
+    let all = jobs(plan, out)?;
+    let cells: Vec<CellRuns<'_>> = plan.cells.iter().map(|c| collect(c, &all)).collect();
+    let done = all.iter().filter(|j| j.is_done()).count();
+    let mut md = String::new();
+    let _ = writeln!(md, "# Experiment report: {}\n", plan.name);
+    if !plan.description.is_empty() {
+        let _ = writeln!(md, "{}\n", plan.description);
+    }
+    let results: Vec<&RunResult> = cells.iter().flat_map(|c| c.results.iter()).collect();
+    let commits: BTreeSet<&str> = results.iter().map(|r| r.commit.as_str()).collect();
+    let machines: BTreeSet<&str> = results.iter().map(|r| r.machine.as_str()).collect();
+    let compute_s: f64 = results.iter().map(|r| r.wall_s).sum();
+    let _ = writeln!(
+        md,
+        "- command: `launcher experiment {} --out {}` (the same command continues an interrupted plan; `--report` only rewrites this file)",
+        plan.path.display(),
+        out.display()
+    );
+    let _ = writeln!(md, "- runs finished: {done} of {}", all.len());
+    let _ = writeln!(
+        md,
+        "- compute: {:.1} h of wall time over the finished runs (each run uses the whole machine)",
+        compute_s / 3600.0
+    );
+    let _ = writeln!(md, "- machine: {}", join_or(&machines, "none yet"));
+    let _ = writeln!(md, "- commit: {}", join_or(&commits, "none yet"));
+    let _ = writeln!(
+        md,
+        "- rates: the 70-goal evaluation protocol with the final policy, in percent, mean ± standard error over seeds (n = seeds finished); the paper's Table II figures beside them where the paper has the cell\n"
+    );
+    if Path::new(out).join("findings.md").is_file() {
+        let _ = writeln!(
+            md,
+            "What these numbers say, cell by cell: [findings.md](findings.md).\n"
+        );
+    }
+
+    for group in plan.groups() {
+        let members: Vec<&CellRuns<'_>> = cells
+            .iter()
+            .filter(|c| c.cell.groups.contains(&group))
+            .collect();
+        let _ = writeln!(md, "## {group}\n");
+        let _ = writeln!(
+            md,
+            "| cell | policy | trained on | evaluated on | n | success % | collision % | timeout % | paper (s / c / t) | wall min / run |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+        for c in &members {
+            for world in c.cell.eval_world.names() {
+                let name = scenario_name(world);
+                let rates: Vec<&super::runner::FinalRates> = c
+                    .results
+                    .iter()
+                    .flat_map(|r| r.final_eval.iter().filter(|f| f.world == name))
+                    .collect();
+                let of = |f: fn(&super::runner::FinalRates) -> f64| {
+                    mean_se(&rates.iter().map(|r| f(r)).collect::<Vec<_>>())
+                };
+                let paper = c.cell.paper.map_or("-".into(), |p| {
+                    format!("{:.1} / {:.1} / {:.1}", p.success, p.collision, p.timeout)
+                });
+                let wall = mean_se(
+                    &c.results
+                        .iter()
+                        .map(|r| r.wall_s / 60.0)
+                        .collect::<Vec<_>>(),
+                )
+                .map_or("-".into(), |m| format!("{:.1}", m.mean));
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {} | {} | {} of {} | {} | {} | {} | {} | {} |",
+                    c.cell.name,
+                    c.cell.label,
+                    c.cell.world,
+                    name,
+                    rates.len(),
+                    c.cell.seeds.len(),
+                    pct(of(|r| r.success)),
+                    pct(of(|r| r.collision)),
+                    pct(of(|r| r.timeout)),
+                    paper,
+                    wall
+                );
+            }
+        }
+        md.push('\n');
+        let curve_series: Vec<Series> = members
+            .iter()
+            .flat_map(|c| {
+                let several = c.cell.eval_world.names().len() > 1;
+                c.cell.eval_world.names().iter().map(move |w| {
+                    let world = scenario_name(w);
+                    Series {
+                        label: if several {
+                            format!("{} on {world}", c.cell.name)
+                        } else {
+                            c.cell.name.clone()
+                        },
+                        points: stats::success_curve(
+                            &c.evals,
+                            &world,
+                            c.cell.eval_every_env_steps.max(1),
+                        ),
+                    }
+                })
+            })
+            .filter(|s| !s.points.is_empty())
+            .collect();
+        if !curve_series.is_empty() {
+            let file = format!("curve-{}.png", slug(&group));
+            line_chart(
+                &out.join(&file),
+                &Chart {
+                    title: &format!("{group}: evaluation success"),
+                    x_label: "env steps",
+                    y_label: "success %",
+                    y_range: Some((0.0, 100.0)),
+                    y_scale: 100.0,
+                },
+                &curve_series,
+            )?;
+            let _ = writeln!(
+                md,
+                "![{group}: evaluation success vs env steps]({file})\n\nEvaluation success (70 goals, mean policy) against env steps; line: mean over seeds, band: ± one standard error.\n"
+            );
+        }
+        let return_series: Vec<Series> = members
+            .iter()
+            .map(|c| Series {
+                label: c.cell.name.clone(),
+                points: stats::return_curve(&c.episodes, (c.cell.env_steps / RETURN_BINS).max(1)),
+            })
+            .filter(|s| !s.points.is_empty())
+            .collect();
+        if !return_series.is_empty() {
+            let file = format!("returns-{}.png", slug(&group));
+            line_chart(
+                &out.join(&file),
+                &Chart {
+                    title: &format!("{group}: training return"),
+                    x_label: "env steps",
+                    y_label: "mean episode return",
+                    y_range: None,
+                    y_scale: 1.0,
+                },
+                &return_series,
+            )?;
+            let _ = writeln!(
+                md,
+                "![{group}: training return vs env steps]({file})\n\nMean return of the episodes that ended in each bin of {} env steps (MPC and policy episodes together, as they enter the buffer), mean ± standard error over seeds.\n",
+                members
+                    .first()
+                    .map_or(0, |c| c.cell.env_steps / RETURN_BINS)
+            );
+        }
+    }
+
+    let missing: Vec<String> = all
+        .iter()
+        .filter(|j| !j.is_done())
+        .map(|j| format!("{} seed {}", j.cell.name, j.seed))
+        .collect();
+    let _ = writeln!(md, "## Not finished yet\n");
+    if missing.is_empty() {
+        let _ = writeln!(md, "Every cell x seed of the plan has finished.");
+    } else {
+        let _ = writeln!(md, "{} runs: {}.", missing.len(), missing.join(", "));
+    }
+    let path = out.join("report.md");
+    std::fs::write(&path, md).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    Ok(path)
+}
+
+/// The scenario name a world's evaluation reports (a path's scenario has its own name).
+fn scenario_name(world: &str) -> String {
+    actor::env::Scenario::by_name_or_path(world)
+        .map(|s| s.name)
+        .unwrap_or_else(|_| world.to_string())
+}
+
+fn join_or(set: &BTreeSet<&str>, none: &str) -> String {
+    if set.is_empty() {
+        none.to_string()
+    } else {
+        set.iter().copied().collect::<Vec<_>>().join("; ")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::runner::FinalRates;
+
+    const PLAN: &str = r#"
+        [defaults]
+        seeds = [1, 2, 3]
+        env_steps = 2000
+        eval_every_env_steps = 1000
+        [[cell]]
+        name = "mpc"
+        group = "g"
+        algo = "sac"
+        eps0 = 0.25
+        world = "static"
+        paper = { success = 97.2, collision = 0.0, timeout = 2.8 }
+        [[cell]]
+        name = "rl"
+        group = "g"
+        algo = "sac"
+        eps0 = 0.0
+        world = "static"
+    "#;
+
+    /// Writes a finished run as the runner would, with final success `s` (collision 0).
+    fn fake_run(job: &Job<'_>, s: f64) {
+        std::fs::create_dir_all(&job.dir).unwrap();
+        std::fs::write(job.dir.join("config.toml"), &job.config_text).unwrap();
+        let result = RunResult {
+            cell: job.cell.name.clone(),
+            seed: job.seed,
+            label: job.cell.label.clone(),
+            commit: "abc".into(),
+            machine: "test machine".into(),
+            command: "test".into(),
+            finished_utc: "now".into(),
+            wall_s: 600.0,
+            env_steps: 2000,
+            final_eval: vec![FinalRates {
+                world: "static".into(),
+                goals: 70,
+                success: s,
+                collision: 0.0,
+                timeout: 1.0 - s,
+            }],
+        };
+        std::fs::write(
+            job.dir.join("result.json"),
+            serde_json::to_string(&result).unwrap(),
+        )
+        .unwrap();
+        std::fs::write(
+            job.dir.join("evals.csv"),
+            format!("env_steps,wall_s,policy_version,world,goals,success,collision,timeout\n1003,1,1,static,70,{},0,0\n2000,2,2,static,70,{s},0,{}\n", s / 2.0, 1.0 - s),
+        )
+        .unwrap();
+        std::fs::write(
+            job.dir.join("episodes.csv"),
+            "actor_id,return,actor_env_steps\n0,100,500\n1,-100,1500\n",
+        )
+        .unwrap();
+    }
+
+    #[test]
+    fn the_report_gives_mean_and_standard_error_and_lists_what_is_missing() {
+        let out = std::env::temp_dir().join(format!("mpcnav-report-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let plan = Plan::from_toml_str(PLAN, Path::new("t.toml")).unwrap();
+        let all = jobs(&plan, &out).unwrap();
+        // mpc: seeds 1..3 at 0.5, 0.7, 0.9 -> 70.0 +- 11.5; rl: seed 1 only at 0.1 -> 10.0.
+        for (job, s) in all.iter().zip([0.5, 0.7, 0.9, 0.1]) {
+            fake_run(job, s);
+        }
+        // A run whose configuration no longer matches the plan does not count.
+        std::fs::create_dir_all(&all[4].dir).unwrap();
+        std::fs::write(all[4].dir.join("config.toml"), "stale").unwrap();
+        std::fs::write(all[4].dir.join("result.json"), "{}").unwrap();
+        let path = write_report(&plan, &out).unwrap();
+        let md = std::fs::read_to_string(path).unwrap();
+        assert!(
+            md.contains("| mpc | MPC_SAC | static | static | 3 of 3 | 70.0 ± 11.5 | 0.0 ± 0.0 | 30.0 ± 11.5 | 97.2 / 0.0 / 2.8 | 10.0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| rl | SAC | static | static | 1 of 3 | 10.0 | 0.0 | 90.0 | - | 10.0 |"),
+            "{md}"
+        );
+        assert!(md.contains("runs finished: 4 of 6"), "{md}");
+        assert!(md.contains("rl seed 2, rl seed 3"), "{md}");
+        assert!(md.contains("compute: 0.7 h"), "{md}");
+        for png in ["curve-g.png", "returns-g.png"] {
+            let bytes = std::fs::read(out.join(png)).unwrap();
+            assert_eq!(&bytes[1..4], b"PNG", "{png}");
+        }
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+}

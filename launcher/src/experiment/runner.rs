@@ -1,0 +1,397 @@
+//! Runs a plan's cells x seeds, each as its own `launcher` process, skipping the ones that
+//! already finished with the same effective configuration.
+//!
+//! Layout of `OUT` (the results folder, meant to be committed):
+//!
+//! | path | content |
+//! |---|---|
+//! | `<cell>/seed-<s>/config.toml` | the effective run file (written when the run finished) |
+//! | `<cell>/seed-<s>/result.json` | provenance and final rates: the "finished" marker |
+//! | `<cell>/seed-<s>/{evals,episodes,learner}.csv`, `eval.json`, `launcher.log` | the run's own files |
+//! | `runs/` | scratch run directories with checkpoints and logs (ignored by git, never needed by the report) |
+//! | `report.md`, `*.png` | the report |
+//!
+//! A cell x seed is done when its `result.json` exists and its `config.toml` equals the
+//! effective run file the plan gives now; anything else (never run, interrupted, killed,
+//! changed in the plan) runs again from the start, so the same command continues a plan.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant, SystemTime};
+
+use serde::{Deserialize, Serialize};
+
+use super::plan::{Cell, Plan};
+use crate::config::RunConfig;
+use crate::run::Signals;
+
+/// Final rates of one world, as fractions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FinalRates {
+    pub world: String,
+    pub goals: usize,
+    pub success: f64,
+    pub collision: f64,
+    pub timeout: f64,
+}
+
+/// `result.json`: what finished, where, from which code, and how long it took.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    pub cell: String,
+    pub seed: u64,
+    pub label: String,
+    pub commit: String,
+    pub machine: String,
+    pub command: String,
+    pub finished_utc: String,
+    pub wall_s: f64,
+    pub env_steps: u64,
+    pub final_eval: Vec<FinalRates>,
+}
+
+/// One cell x seed of a plan.
+#[derive(Debug, Clone)]
+pub struct Job<'a> {
+    pub cell: &'a Cell,
+    pub seed: u64,
+    pub dir: PathBuf,
+    pub config_text: String,
+}
+
+impl<'a> Job<'a> {
+    fn new(cell: &'a Cell, seed: u64, out: &Path) -> Result<Self, String> {
+        let config_text = effective_text(&cell.config(seed))?;
+        Ok(Self {
+            cell,
+            seed,
+            dir: out.join(&cell.name).join(format!("seed-{seed}")),
+            config_text,
+        })
+    }
+
+    /// Finished with exactly this configuration.
+    pub fn is_done(&self) -> bool {
+        self.dir.join("result.json").is_file()
+            && std::fs::read_to_string(self.dir.join("config.toml"))
+                .is_ok_and(|t| t == self.config_text)
+    }
+
+    fn name(&self) -> String {
+        format!("{} seed {}", self.cell.name, self.seed)
+    }
+}
+
+/// The run file a cell x seed runs with, as text. `runs_root` is left at its default: where
+/// a plan's scratch runs go is not part of what it measures.
+fn effective_text(config: &RunConfig) -> Result<String, String> {
+    toml::to_string_pretty(config).map_err(|e| e.to_string())
+}
+
+/// Every cell x seed of the plan, in plan order (cell by cell).
+pub fn jobs<'a>(plan: &'a Plan, out: &Path) -> Result<Vec<Job<'a>>, String> {
+    let mut jobs = Vec::new();
+    for cell in &plan.cells {
+        for &seed in &cell.seeds {
+            jobs.push(Job::new(cell, seed, out)?);
+        }
+    }
+    Ok(jobs)
+}
+
+/// How a plan's execution ended.
+#[derive(Debug, Default)]
+pub struct PlanOutcome {
+    pub skipped: usize,
+    pub finished: usize,
+    pub failed: Vec<String>,
+    pub interrupted: bool,
+}
+
+/// Runs every unfinished cell x seed, `parallel` at a time.
+pub fn run_plan(
+    plan: &Plan,
+    out: &Path,
+    parallel: usize,
+    signals: &Signals,
+) -> Result<PlanOutcome, String> {
+    std::fs::create_dir_all(out.join("runs"))
+        .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    std::fs::write(
+        out.join(".gitignore"),
+        "# scratch run directories: checkpoints, buffers, logs\nruns/\n",
+    )
+    .map_err(|e| format!("cannot write {}: {e}", out.join(".gitignore").display()))?;
+    let all = jobs(plan, out)?;
+    let mut outcome = PlanOutcome::default();
+    let mut pending = VecDeque::new();
+    for job in all.iter() {
+        if job.is_done() {
+            outcome.skipped += 1;
+        } else {
+            pending.push_back(job.clone());
+        }
+    }
+    println!(
+        "plan {}: {} runs, {} done, {} to run ({} at a time)",
+        plan.name,
+        all.len(),
+        outcome.skipped,
+        pending.len(),
+        parallel
+    );
+    let provenance = Provenance::here(plan, out);
+    let total = pending.len();
+    let queue = Mutex::new((pending, 0usize));
+    let results = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..parallel.max(1) {
+            scope.spawn(|| {
+                loop {
+                    if signals.count() > 0 {
+                        return;
+                    }
+                    let (job, index) = {
+                        let mut q = queue.lock().expect("no thread panics holding it");
+                        let Some(job) = q.0.pop_front() else { return };
+                        q.1 += 1;
+                        (job, q.1)
+                    };
+                    println!("[{index}/{total}] {}: started", job.name());
+                    let result = run_job(&job, out, &provenance, signals);
+                    match &result {
+                        Ok(Some(r)) => println!(
+                            "[{index}/{total}] {}: finished in {:.0} s: {}",
+                            job.name(),
+                            r.wall_s,
+                            r.final_eval
+                                .iter()
+                                .map(|f| format!("{} success {:.1} %", f.world, 100.0 * f.success))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                        Ok(None) => println!("[{index}/{total}] {}: interrupted", job.name()),
+                        Err(e) => eprintln!("[{index}/{total}] {}: failed: {e}", job.name()),
+                    }
+                    results
+                        .lock()
+                        .expect("no thread panics holding it")
+                        .push((job.name(), result));
+                }
+            });
+        }
+    });
+    for (name, result) in results.into_inner().expect("threads joined") {
+        match result {
+            Ok(Some(_)) => outcome.finished += 1,
+            Ok(None) => outcome.interrupted = true,
+            Err(e) => outcome.failed.push(format!("{name}: {e}")),
+        }
+    }
+    outcome.interrupted |= signals.count() > 0;
+    Ok(outcome)
+}
+
+/// Where and from what code a plan runs.
+#[derive(Debug, Clone)]
+struct Provenance {
+    commit: String,
+    machine: String,
+    command: String,
+}
+
+impl Provenance {
+    fn here(plan: &Plan, out: &Path) -> Self {
+        Self {
+            commit: commit_id(),
+            machine: machine_description(),
+            command: format!(
+                "launcher experiment {} --out {}",
+                plan.path.display(),
+                out.display()
+            ),
+        }
+    }
+}
+
+/// The commit the launcher was built from (`-dirty`: with changes to tracked files).
+pub fn commit_id() -> String {
+    env!("MPCNAV_BUILD_COMMIT").to_string()
+}
+
+/// CPU model, cores and memory, from /proc.
+pub fn machine_description() -> String {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = cpuinfo
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("model name")
+                .and_then(|r| r.split(':').nth(1))
+        })
+        .map(str::trim)
+        .unwrap_or("unknown CPU");
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let mem_gib = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            m.lines()
+                .find_map(|l| l.strip_prefix("MemTotal:"))
+                .and_then(|r| r.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        })
+        .map_or(0.0, |kib| kib / (1024.0 * 1024.0));
+    format!("{model}, {cores} cores, {mem_gib:.0} GiB")
+}
+
+/// Runs one cell x seed; Ok(None) when a signal interrupted it.
+fn run_job(
+    job: &Job<'_>,
+    out: &Path,
+    provenance: &Provenance,
+    signals: &Signals,
+) -> Result<Option<RunResult>, String> {
+    let scratch = out
+        .join("runs")
+        .join(format!("{}-seed-{}", job.cell.name, job.seed));
+    if scratch.exists() {
+        std::fs::remove_dir_all(&scratch)
+            .map_err(|e| format!("cannot clear {}: {e}", scratch.display()))?;
+    }
+    std::fs::create_dir_all(&scratch)
+        .map_err(|e| format!("cannot create {}: {e}", scratch.display()))?;
+    let run_file = scratch.join("plan-run.toml");
+    std::fs::write(&run_file, &job.config_text)
+        .map_err(|e| format!("cannot write {}: {e}", run_file.display()))?;
+    let log_path = scratch.join("launcher.log");
+    let log = std::fs::File::create(&log_path)
+        .map_err(|e| format!("cannot create {}: {e}", log_path.display()))?;
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let mut command = Command::new(exe);
+    command
+        .arg("--config")
+        .arg(&run_file)
+        .arg("--runs-root")
+        .arg(&scratch)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().map_err(|e| e.to_string())?)
+        .stderr(log);
+    // Killed with the runner (kill -9 included): an orphaned run would hold the cores.
+    crate::children::stop_with_parent(&mut command);
+    let started = Instant::now();
+    let mut child = command
+        .spawn()
+        .map_err(|e| format!("cannot start a launcher: {e}"))?;
+    let status = wait(&mut child, signals)?;
+    let wall_s = started.elapsed().as_secs_f64();
+    if signals.count() > 0 || status.code() == Some(130) {
+        return Ok(None);
+    }
+    if !status.success() {
+        let tail = last_lines(&log_path, 3);
+        return Err(format!("{status}; log {}: {tail}", log_path.display()));
+    }
+    let run_dir = only_run_dir(&scratch)?;
+    std::fs::create_dir_all(&job.dir)
+        .map_err(|e| format!("cannot create {}: {e}", job.dir.display()))?;
+    for name in ["evals.csv", "episodes.csv", "learner.csv", "eval.json"] {
+        let from = run_dir.join(name);
+        if from.is_file() {
+            std::fs::copy(&from, job.dir.join(name))
+                .map_err(|e| format!("cannot copy {}: {e}", from.display()))?;
+        }
+    }
+    std::fs::copy(&log_path, job.dir.join("launcher.log"))
+        .map_err(|e| format!("cannot copy {}: {e}", log_path.display()))?;
+    let final_eval = read_final_eval(&run_dir.join("eval.json"))?;
+    let env_steps = super::stats::read_episodes(&run_dir.join("episodes.csv"))?
+        .last()
+        .map_or(0, |e| e.run_env_steps);
+    let result = RunResult {
+        cell: job.cell.name.clone(),
+        seed: job.seed,
+        label: job.cell.label.clone(),
+        commit: provenance.commit.clone(),
+        machine: provenance.machine.clone(),
+        command: provenance.command.clone(),
+        finished_utc: humantime::format_rfc3339_seconds(SystemTime::now()).to_string(),
+        wall_s,
+        env_steps,
+        final_eval,
+    };
+    // config.toml first, result.json last: result.json marks the run as finished.
+    write_atomically(&job.dir.join("config.toml"), &job.config_text)?;
+    let json = serde_json::to_string_pretty(&result).map_err(|e| e.to_string())?;
+    write_atomically(&job.dir.join("result.json"), &json)?;
+    Ok(Some(result))
+}
+
+fn wait(child: &mut Child, signals: &Signals) -> Result<std::process::ExitStatus, String> {
+    let mut forwarded = false;
+    loop {
+        if let Some(status) = child.try_wait().map_err(|e| e.to_string())? {
+            return Ok(status);
+        }
+        if signals.count() > 0 && !forwarded {
+            // A terminal's Ctrl-C reached the child already; a SIGTERM to the runner did not.
+            // SAFETY: kill(2) on our own child, not yet reaped.
+            unsafe {
+                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+            }
+            forwarded = true;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn only_run_dir(scratch: &Path) -> Result<PathBuf, String> {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(scratch)
+        .map_err(|e| format!("cannot list {}: {e}", scratch.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    match dirs.as_slice() {
+        [one] => Ok(one.clone()),
+        _ => Err(format!(
+            "expected one run directory in {}, found {}",
+            scratch.display(),
+            dirs.len()
+        )),
+    }
+}
+
+fn read_final_eval(path: &Path) -> Result<Vec<FinalRates>, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let reports: Vec<actor::env::EvalReport> =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(reports
+        .into_iter()
+        .map(|r| FinalRates {
+            world: r.scenario_name,
+            goals: r.goals.len(),
+            success: r.success_rate,
+            collision: r.collision_rate,
+            timeout: r.timeout_rate,
+        })
+        .collect())
+}
+
+fn write_atomically(path: &Path, text: &str) -> Result<(), String> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+fn last_lines(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join(" / ")
+}
+
+/// Reads a finished run's `result.json`.
+pub fn read_result(dir: &Path) -> Option<RunResult> {
+    let text = std::fs::read_to_string(dir.join("result.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}

@@ -1,0 +1,270 @@
+//! The numbers of a report: means and standard errors over seeds, learning curves from each
+//! run's `evals.csv` and training-return curves from its `episodes.csv`.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Mean and standard error of the mean (sample standard deviation / sqrt(n)); the standard
+/// error is None for fewer than two values.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeanSe {
+    pub mean: f64,
+    pub se: Option<f64>,
+    pub n: usize,
+}
+
+pub fn mean_se(values: &[f64]) -> Option<MeanSe> {
+    let n = values.len();
+    if n == 0 {
+        return None;
+    }
+    let mean = values.iter().sum::<f64>() / n as f64;
+    let se = (n >= 2).then(|| {
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        (var / n as f64).sqrt()
+    });
+    Some(MeanSe { mean, se, n })
+}
+
+/// A CSV file with a header, read by column name (the files the launcher writes).
+struct Csv {
+    columns: Vec<String>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    fn read(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+        let columns = lines
+            .next()
+            .ok_or_else(|| format!("{} is empty", path.display()))?
+            .split(',')
+            .map(|c| c.trim().to_string())
+            .collect();
+        // A run killed mid-write can leave a last line cut short: keep only whole rows.
+        let rows = lines
+            .map(|l| {
+                l.split(',')
+                    .map(|c| c.trim().to_string())
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        Ok(Self { columns, rows })
+    }
+
+    fn column(&self, name: &str, path: &Path) -> Result<usize, String> {
+        self.columns
+            .iter()
+            .position(|c| c == name)
+            .ok_or_else(|| format!("{} has no column {name:?}", path.display()))
+    }
+
+    fn whole_rows(&self) -> impl Iterator<Item = &Vec<String>> {
+        let n = self.columns.len();
+        self.rows.iter().filter(move |r| r.len() == n)
+    }
+}
+
+/// One row of `evals.csv`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalPoint {
+    pub env_steps: u64,
+    pub world: String,
+    pub success: f64,
+    pub collision: f64,
+    pub timeout: f64,
+}
+
+pub fn read_evals(path: &Path) -> Result<Vec<EvalPoint>, String> {
+    let csv = Csv::read(path)?;
+    let [steps, world, success, collision, timeout] =
+        ["env_steps", "world", "success", "collision", "timeout"].map(|c| csv.column(c, path));
+    let (steps, world, success, collision, timeout) =
+        (steps?, world?, success?, collision?, timeout?);
+    let num = |s: &str| s.parse::<f64>().ok();
+    Ok(csv
+        .whole_rows()
+        .filter_map(|r| {
+            Some(EvalPoint {
+                env_steps: r[steps].parse().ok()?,
+                world: r[world].clone(),
+                success: num(&r[success])?,
+                collision: num(&r[collision])?,
+                timeout: num(&r[timeout])?,
+            })
+        })
+        .collect())
+}
+
+/// A point of a curve aggregated over seeds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CurvePoint {
+    pub env_steps: u64,
+    pub value: MeanSe,
+}
+
+/// Success over env steps on `world`, mean and standard error over seeds. Each seed
+/// contributes its last evaluation at each mark (the final evaluation replaces a periodic one
+/// at the same mark).
+pub fn success_curve(runs: &[Vec<EvalPoint>], world: &str, every: u64) -> Vec<CurvePoint> {
+    let mut by_mark: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for run in runs {
+        let mut last: BTreeMap<u64, f64> = BTreeMap::new();
+        for p in run.iter().filter(|p| p.world == world) {
+            last.insert(nearest_mark(p.env_steps, every), p.success);
+        }
+        for (m, v) in last {
+            by_mark.entry(m).or_default().push(v);
+        }
+    }
+    by_mark
+        .into_iter()
+        .filter_map(|(env_steps, v)| {
+            Some(CurvePoint {
+                env_steps,
+                value: mean_se(&v)?,
+            })
+        })
+        .collect()
+}
+
+/// The multiple of `every` nearest to `env_steps`.
+pub fn nearest_mark(env_steps: u64, every: u64) -> u64 {
+    let every = every.max(1);
+    (env_steps + every / 2) / every * every
+}
+
+/// One finished episode of `episodes.csv`, placed on the run's env-step axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodePoint {
+    pub run_env_steps: u64,
+    pub episode_return: f64,
+}
+
+/// Episodes with the run's env steps when each ended: the sum over actors of their latest
+/// step counts (an actor whose count drops was restarted and counts on from its last value).
+pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>, String> {
+    let csv = Csv::read(path)?;
+    let actor = csv.column("actor_id", path)?;
+    let steps = csv.column("actor_env_steps", path)?;
+    let ret = csv.column("return", path)?;
+    let mut latest: BTreeMap<String, (u64, u64)> = BTreeMap::new();
+    let mut out = Vec::new();
+    for r in csv.whole_rows() {
+        let (Ok(s), Ok(g)) = (r[steps].parse::<u64>(), r[ret].parse::<f64>()) else {
+            continue;
+        };
+        let entry = latest.entry(r[actor].clone()).or_insert((0, 0));
+        if s < entry.1 {
+            entry.0 += entry.1;
+        }
+        entry.1 = s;
+        out.push(EpisodePoint {
+            run_env_steps: latest.values().map(|(before, now)| before + now).sum(),
+            episode_return: g,
+        });
+    }
+    Ok(out)
+}
+
+/// Mean episode return per bin of `bin` env steps (bin k covers (k*bin, (k+1)*bin], plotted at
+/// its end), per seed, then mean and standard error over seeds.
+pub fn return_curve(runs: &[Vec<EpisodePoint>], bin: u64) -> Vec<CurvePoint> {
+    let bin = bin.max(1);
+    let mut by_bin: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for run in runs {
+        let mut sums: BTreeMap<u64, (f64, usize)> = BTreeMap::new();
+        for e in run {
+            let k = e.run_env_steps.saturating_sub(1) / bin;
+            let s = sums.entry(k).or_insert((0.0, 0));
+            s.0 += e.episode_return;
+            s.1 += 1;
+        }
+        for (k, (sum, n)) in sums {
+            by_bin
+                .entry((k + 1) * bin)
+                .or_default()
+                .push(sum / n as f64);
+        }
+    }
+    by_bin
+        .into_iter()
+        .filter_map(|(env_steps, v)| {
+            Some(CurvePoint {
+                env_steps,
+                value: mean_se(&v)?,
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_and_standard_error_match_hand_computed_values() {
+        // 0.5, 0.7, 0.9: mean 0.7, sample sd 0.2, s.e. 0.2 / sqrt(3) = 0.11547.
+        let m = mean_se(&[0.5, 0.7, 0.9]).unwrap();
+        assert!((m.mean - 0.7).abs() < 1e-12);
+        assert!((m.se.unwrap() - 0.115_470_053_8).abs() < 1e-9);
+        assert_eq!(m.n, 3);
+        let one = mean_se(&[0.4]).unwrap();
+        assert_eq!((one.mean, one.se), (0.4, None));
+        assert!(mean_se(&[]).is_none());
+    }
+
+    fn point(env_steps: u64, world: &str, success: f64) -> EvalPoint {
+        EvalPoint {
+            env_steps,
+            world: world.into(),
+            success,
+            collision: 0.0,
+            timeout: 1.0 - success,
+        }
+    }
+
+    #[test]
+    fn curves_align_late_evaluations_to_their_mark_and_the_final_one_wins() {
+        let seed1 = vec![
+            point(1004, "static", 0.1),
+            point(2010, "static", 0.3),
+            point(2000, "static", 0.5), // the final evaluation at the same mark
+            point(2000, "unseen", 0.9),
+        ];
+        let seed2 = vec![point(998, "static", 0.3), point(2001, "static", 0.7)];
+        let c = success_curve(&[seed1, seed2], "static", 1000);
+        assert_eq!(c.len(), 2);
+        assert_eq!(c[0].env_steps, 1000);
+        assert!((c[0].value.mean - 0.2).abs() < 1e-12);
+        // (0.5, 0.7): mean 0.6, sd 0.1414, s.e. 0.1.
+        assert_eq!(c[1].env_steps, 2000);
+        assert!((c[1].value.mean - 0.6).abs() < 1e-12);
+        assert!((c[1].value.se.unwrap() - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn returns_bin_by_run_steps_across_actors_and_restarts() {
+        let dir = std::env::temp_dir().join(format!("mpcnav-stats-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("episodes.csv");
+        std::fs::write(
+            &path,
+            "actor_id,return,actor_env_steps\n0,10,400\n1,-100,500\n0,100,900\n1,0,300\n0,5",
+        )
+        .unwrap();
+        let e = read_episodes(&path).unwrap();
+        // Run steps: 400, 900, 1400, then actor 1 restarted (500 + 300) -> 1700; the last
+        // row is cut short (no third column) and dropped.
+        let steps: Vec<u64> = e.iter().map(|p| p.run_env_steps).collect();
+        assert_eq!(steps, [400, 900, 1400, 1700]);
+        let c = return_curve(&[e], 1000);
+        // Bin (0, 1000]: (10 - 100) / 2 = -45; bin (1000, 2000]: (100 + 0) / 2 = 50.
+        assert_eq!(c.len(), 2);
+        assert_eq!((c[0].env_steps, c[0].value.mean), (1000, -45.0));
+        assert_eq!((c[1].env_steps, c[1].value.mean), (2000, 50.0));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,247 @@
+//! Evaluation during training: at every `eval_every_env_steps` the 70-goal protocol runs with
+//! the policy the learner last broadcast, on each evaluation world, and the rates land in
+//! `evals.csv` and the progress line.
+//!
+//! The launcher already subscribes to nothing heavy, so it takes the broadcast weights itself
+//! (libtorch-free, the same [`ActorNetwork`] the actors run) and evaluates them on a worker
+//! thread at a lower scheduling priority: the actors and the learner never wait for it. If an
+//! evaluation is still running when the next one is due, the next one queues.
+
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::Path;
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::thread::JoinHandle;
+
+use actor::env::{EvalReport, Scenario};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shm_types::WeightsHeader;
+use shm_types::policy::ActorNetwork;
+
+use crate::evaluation::MeanPolicy;
+
+/// The header of `evals.csv`.
+pub const EVALS_CSV_HEADER: &str =
+    "env_steps,wall_s,policy_version,world,goals,success,collision,timeout";
+
+/// Nice value of the evaluation thread: it yields to the run's processes.
+const EVAL_THREAD_NICE: i32 = 10;
+
+/// One evaluation of one policy on one world.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalRow {
+    pub env_steps: u64,
+    pub wall_s: f64,
+    pub policy_version: u64,
+    pub world: String,
+    pub report: EvalReport,
+}
+
+impl EvalRow {
+    /// The row as `evals.csv` has it (rates as fractions in [0, 1]).
+    pub fn csv(&self) -> String {
+        format!(
+            "{},{:.1},{},{},{},{:.4},{:.4},{:.4}",
+            self.env_steps,
+            self.wall_s,
+            self.policy_version,
+            self.world,
+            self.report.goals.len(),
+            self.report.success_rate,
+            self.report.collision_rate,
+            self.report.timeout_rate
+        )
+    }
+}
+
+/// Appends rows to `evals.csv`, writing the header when the file is new.
+pub struct EvalsCsv(BufWriter<File>);
+
+impl EvalsCsv {
+    pub fn open(run_dir: &Path) -> std::io::Result<Self> {
+        let path = run_dir.join("evals.csv");
+        let new = !path.exists();
+        let mut file = BufWriter::new(OpenOptions::new().create(true).append(true).open(path)?);
+        if new {
+            writeln!(file, "{EVALS_CSV_HEADER}")?;
+        }
+        Ok(Self(file))
+    }
+
+    pub fn append(&mut self, rows: &[EvalRow]) -> std::io::Result<()> {
+        for row in rows {
+            writeln!(self.0, "{}", row.csv())?;
+        }
+        self.0.flush()
+    }
+}
+
+struct Job {
+    env_steps: u64,
+    wall_s: f64,
+    version: u64,
+    network: ActorNetwork,
+}
+
+/// Takes the broadcast weights and evaluates them every `every_env_steps` on a worker thread.
+pub struct TrainingEvaluator {
+    weights: Subscriber<ipc::Service, [f32], WeightsHeader>,
+    newest: (u64, ActorNetwork),
+    every_env_steps: u64,
+    next_at: u64,
+    jobs: Option<Sender<Job>>,
+    results: Receiver<Vec<EvalRow>>,
+    worker: Option<JoinHandle<()>>,
+    csv: EvalsCsv,
+    /// The most recent evaluation, for the progress line.
+    pub latest: Vec<EvalRow>,
+}
+
+impl TrainingEvaluator {
+    /// Evaluates on `scenarios` with goal sequence `seed`, every `every_env_steps` (> 0).
+    pub fn new(
+        weights: Subscriber<ipc::Service, [f32], WeightsHeader>,
+        scenarios: Vec<Scenario>,
+        seed: u64,
+        every_env_steps: u64,
+        run_dir: &Path,
+    ) -> std::io::Result<Self> {
+        assert!(
+            every_env_steps > 0,
+            "callers skip evaluation when it is off"
+        );
+        let csv = EvalsCsv::open(run_dir)?;
+        let (jobs, job_rx) = channel::<Job>();
+        let (result_tx, results) = channel();
+        let worker = std::thread::Builder::new()
+            .name("training-eval".into())
+            .spawn(move || {
+                lower_this_threads_priority();
+                for job in job_rx {
+                    let rows = evaluate_job(job, &scenarios, seed);
+                    if result_tx.send(rows).is_err() {
+                        break;
+                    }
+                }
+            })?;
+        Ok(Self {
+            weights,
+            // Before the first broadcast the actors run zero weights; so does the evaluation.
+            newest: (0, ActorNetwork::zeros()),
+            every_env_steps,
+            next_at: every_env_steps,
+            jobs: Some(jobs),
+            results,
+            worker: Some(worker),
+            csv,
+            latest: Vec::new(),
+        })
+    }
+
+    /// Takes new weights, starts an evaluation when `env_steps` passed the next mark, and
+    /// records finished evaluations. Returns the rows that finished now.
+    pub fn poll(&mut self, env_steps: u64, wall_s: f64) -> std::io::Result<Vec<EvalRow>> {
+        while let Ok(Some(sample)) = self.weights.receive() {
+            let header = *sample.user_header();
+            if header.version > self.newest.0 {
+                match ActorNetwork::from_flat(header.layout_id, sample.payload()) {
+                    Ok(network) => self.newest = (header.version, network),
+                    Err(e) => {
+                        tracing::warn!(version = header.version, "evaluation ignores weights: {e}")
+                    }
+                }
+            }
+        }
+        if env_steps >= self.next_at {
+            while self.next_at <= env_steps {
+                self.next_at += self.every_env_steps;
+            }
+            let job = Job {
+                env_steps,
+                wall_s,
+                version: self.newest.0,
+                network: self.newest.1.clone(),
+            };
+            if let Some(jobs) = &self.jobs {
+                let _ = jobs.send(job);
+            }
+        }
+        self.collect(false)
+    }
+
+    /// Waits for queued evaluations and records them (end of the run).
+    pub fn finish(mut self) -> std::io::Result<Vec<EvalRow>> {
+        self.jobs = None;
+        if let Some(worker) = self.worker.take() {
+            let _ = worker.join();
+        }
+        self.collect(true)
+    }
+
+    /// Appends finished rows (e.g. the final evaluation) to `evals.csv`.
+    pub fn record(&mut self, rows: &[EvalRow]) -> std::io::Result<()> {
+        self.csv.append(rows)?;
+        if !rows.is_empty() {
+            self.latest = rows.to_vec();
+        }
+        Ok(())
+    }
+
+    fn collect(&mut self, all: bool) -> std::io::Result<Vec<EvalRow>> {
+        let mut done = Vec::new();
+        loop {
+            let next = if all {
+                self.results.recv().ok()
+            } else {
+                self.results.try_recv().ok()
+            };
+            let Some(rows) = next else { break };
+            self.record(&rows)?;
+            done.extend(rows);
+        }
+        Ok(done)
+    }
+}
+
+fn evaluate_job(job: Job, scenarios: &[Scenario], seed: u64) -> Vec<EvalRow> {
+    scenarios
+        .iter()
+        .map(|scenario| {
+            let mut policy = MeanPolicy(job.network.clone());
+            EvalRow {
+                env_steps: job.env_steps,
+                wall_s: job.wall_s,
+                policy_version: job.version,
+                world: scenario.name.clone(),
+                report: actor::env::evaluate_with(scenario, seed, &mut policy),
+            }
+        })
+        .collect()
+}
+
+/// Linux keeps a nice value per thread: raising this one's leaves the rest of the launcher
+/// (and every child) as it was.
+fn lower_this_threads_priority() {
+    // SAFETY: setpriority(2) on the calling thread's own id changes only its nice value.
+    let rc = unsafe {
+        libc::setpriority(
+            libc::PRIO_PROCESS,
+            libc::gettid() as libc::id_t,
+            EVAL_THREAD_NICE,
+        )
+    };
+    if rc != 0 {
+        tracing::debug!("could not lower the evaluation thread's priority");
+    }
+}
+
+/// Short text of an evaluation for the progress line, e.g. `eval static 57 % @ 20000`.
+pub fn summary(rows: &[EvalRow]) -> Option<String> {
+    let first = rows.first()?;
+    let worlds: Vec<String> = rows
+        .iter()
+        .map(|r| format!("{} {:.0} %", r.world, 100.0 * r.report.success_rate))
+        .collect();
+    Some(format!("eval {} @ {}", worlds.join(", "), first.env_steps))
+}
