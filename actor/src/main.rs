@@ -22,7 +22,7 @@ struct Cli {
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// World: a built-in name (static, dynamic, train1..train5, unseen) or a TOML path;
-    /// several, comma-separated, to draw one per episode.
+    /// several, comma-separated, taken in shuffled rounds of one episode each.
     #[arg(long)]
     world: Option<Worlds>,
     #[arg(long)]

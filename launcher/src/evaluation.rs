@@ -117,6 +117,25 @@ pub fn table(reports: &[(String, EvalReport)]) -> String {
     out
 }
 
+/// A short name for a policy file in tables: its checkpoint's directory name (`ckpt-...`),
+/// with the run directory's name before it when there is one.
+pub fn policy_label(policy: &Path) -> String {
+    let dir = if policy.is_file() {
+        policy.parent().unwrap_or(policy)
+    } else {
+        policy
+    };
+    let name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().to_string());
+    let ckpt = name(dir).unwrap_or_else(|| policy.display().to_string());
+    // <run>/learner/checkpoints/ckpt-N
+    match dir.ancestors().nth(3).and_then(name) {
+        Some(run) if dir.parent().and_then(name).as_deref() == Some("checkpoints") => {
+            format!("{run}/{ckpt}")
+        }
+        _ => ckpt,
+    }
+}
+
 /// The newest policy under `dir`: `dir/policy.bin`, or that of the newest `ckpt-*` checkpoint
 /// in `dir`, `dir/checkpoints` or `dir/learner/checkpoints` (a run directory).
 pub fn latest_policy(dir: &Path) -> Result<PathBuf, String> {

@@ -33,7 +33,7 @@ struct TrainArgs {
     #[arg(long)]
     experts: Option<u32>,
     /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path; several,
-    /// comma-separated, to draw one per episode (multi-world training).
+    /// comma-separated, taken in shuffled rounds of one episode each (multi-world training).
     #[arg(long)]
     world: Option<Worlds>,
     /// World(s) the evaluations run on (default: the training worlds).
@@ -437,7 +437,7 @@ fn eval(
         for p in pictures {
             println!("picture: {}", p.display());
         }
-        rows.push((policy.display().to_string(), report));
+        rows.push((evaluation::policy_label(&policy), report));
     }
     print!("{}", evaluation::table(&rows));
     Ok(ExitCode::SUCCESS)

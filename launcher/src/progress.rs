@@ -143,17 +143,19 @@ impl RunStats {
 /// Writes `episodes.csv` and `learner.csv` in the run directory.
 pub struct MetricsWriter {
     started: Instant,
+    /// The run's world names, indexed by an episode summary's `world`.
+    worlds: Vec<String>,
     episodes: BufWriter<File>,
     learner: BufWriter<File>,
     last_learner_row: Option<Instant>,
 }
 
 impl MetricsWriter {
-    pub fn create(run_dir: &Path) -> std::io::Result<Self> {
+    pub fn create(run_dir: &Path, worlds: Vec<String>) -> std::io::Result<Self> {
         let mut episodes = BufWriter::new(File::create(run_dir.join("episodes.csv"))?);
         writeln!(
             episodes,
-            "wall_s,actor_id,episode,source,end,steps,goals,return,mpc_rate,policy_version,expert_fallbacks,expert_latency_p50_us,actor_env_steps"
+            "wall_s,actor_id,episode,source,end,steps,goals,return,mpc_rate,policy_version,expert_fallbacks,expert_latency_p50_us,actor_env_steps,world"
         )?;
         let mut learner = BufWriter::new(File::create(run_dir.join("learner.csv"))?);
         writeln!(
@@ -162,6 +164,7 @@ impl MetricsWriter {
         )?;
         Ok(Self {
             started: Instant::now(),
+            worlds,
             episodes,
             learner,
             last_learner_row: None,
@@ -171,7 +174,7 @@ impl MetricsWriter {
     pub fn episode(&mut self, e: &EpisodeSummary) -> std::io::Result<()> {
         writeln!(
             self.episodes,
-            "{:.3},{},{},{},{},{},{},{},{:.5},{},{},{:.1},{}",
+            "{:.3},{},{},{},{},{},{},{},{:.5},{},{},{:.1},{},{}",
             self.started.elapsed().as_secs_f64(),
             e.actor_id,
             e.episode,
@@ -184,7 +187,10 @@ impl MetricsWriter {
             e.policy_version,
             e.expert_fallbacks,
             e.expert_latency_p50_us,
-            e.actor_env_steps
+            e.actor_env_steps,
+            self.worlds
+                .get(usize::from(e.world))
+                .map_or("unknown", String::as_str)
         )?;
         // Rows are few (one per episode) and read live by users and tests: flush each.
         self.episodes.flush()

@@ -284,9 +284,19 @@ pub fn run_training(
     let started = Instant::now();
     println!("run {prefix}");
     println!("  directory: {}", run_dir.display());
-    println!("  attach another expert: mpc-expert --run {prefix}");
+    if l.actors > 0 {
+        println!("  attach another expert: mpc-expert --run {prefix}");
+    }
 
-    let mut metrics = MetricsWriter::create(&run_dir).map_err(|e| err("metrics")(e.to_string()))?;
+    let world_names = config
+        .actor
+        .world
+        .load_for_training()?
+        .into_iter()
+        .map(|s| s.name)
+        .collect();
+    let mut metrics =
+        MetricsWriter::create(&run_dir, world_names).map_err(|e| err("metrics")(e.to_string()))?;
     let mut stats = RunStats::default();
     let mut view = ProgressView::new(l.env_steps, Duration::from_secs_f64(l.progress_interval_s));
     let mut interrupted = false;

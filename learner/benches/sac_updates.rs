@@ -100,5 +100,32 @@ fn measure(
     }
     // Reading the losses forces any queued work to finish before the clock stops.
     let _ = trainer.agent.stats();
-    Ok(timed as f64 / start.elapsed().as_secs_f64())
+    let rate = timed as f64 / start.elapsed().as_secs_f64();
+    if algo == Algo::Sac && threads == 1 && matmul_precision == MatmulPrecision::Highest {
+        broadcast_cost(&mut trainer, rate);
+    }
+    Ok(rate)
+}
+
+/// What a weight broadcast costs the learner: taking the policy's flat weights (what
+/// `broadcast_every_updates` pays every N updates; publishing copies them once more into
+/// shared memory), against the update time, for the intervals the experiments compare.
+fn broadcast_cost(trainer: &mut Trainer, updates_per_s: f64) {
+    const TAKES: u32 = 2000;
+    let start = Instant::now();
+    let mut floats = 0usize;
+    for _ in 0..TAKES {
+        floats += trainer.next_weights().1.len();
+    }
+    let us = start.elapsed().as_secs_f64() * 1e6 / f64::from(TAKES);
+    let update_us = 1e6 / updates_per_s;
+    println!(
+        "weight broadcast: {us:.1} us to take {} floats ({:.2} % of an update); learner time spent broadcasting every 1000 / 100 / 10 / 1 updates: {:.3} / {:.2} / {:.1} / {:.0} %",
+        floats / TAKES as usize,
+        100.0 * us / update_us,
+        100.0 * us / (us + 1000.0 * update_us),
+        100.0 * us / (us + 100.0 * update_us),
+        100.0 * us / (us + 10.0 * update_us),
+        100.0 * us / (us + update_us),
+    );
 }

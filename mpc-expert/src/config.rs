@@ -1,4 +1,5 @@
-//! The one parameter struct of the expert, with the DESIGN §4 defaults.
+//! The one parameter struct of the expert, with the defaults of docs/architecture.md (The
+//! NMPC expert).
 //!
 //! Every number of the optimal control problem, the planner and the solver lives here so that a
 //! JSON `"params"` object (or a TOML/JSON file) can override any of it; unknown keys are
@@ -46,7 +47,8 @@ pub struct MpcParams {
     /// Soft obstacle weight D in D * exp(-2 (d / sigma)^2).
     pub obstacle_weight: f64,
     /// Width sigma of the soft obstacle bump, metres. Narrow (0.1) because the hard clearance
-    /// constraint, not the bump, keeps the robot off obstacles (DESIGN §4 calibration).
+    /// constraint, not the bump, keeps the robot off obstacles (docs/architecture.md,
+    /// Calibration).
     pub obstacle_sigma_m: f64,
     /// Speed limit |v| <= v_max.
     pub v_max_mps: f64,
@@ -87,7 +89,11 @@ pub struct MpcParams {
     /// Only obstacles whose surface is within this distance of a stage's nominal position get
     /// a clearance row.
     pub clearance_radius_m: f64,
-    /// GPS term weight on |u_0 - u_policy|^2, used when a policy action is supplied.
+    /// GPS term weight on |u_0 - u_policy|^2 (u in m/s and rad/s), used when a policy action
+    /// is supplied. 0.1: pulled towards an untrained policy's stop action, the MPC still
+    /// reaches every goal of the `static` protocol, in 1.5x its unpenalised steps (`cargo run
+    /// --release -p mpc-expert --example gps_weight`); at 1.0 a GPS training's MPC reached 8
+    /// goals per 1,000 steps against 26 unpenalised.
     pub gps_weight: f64,
     /// Real-time iteration or converged SQP.
     pub mode: SolveMode,
@@ -131,7 +137,7 @@ impl Default for MpcParams {
             clearance_max_obstacles: 3,
             clearance_radius_m: 1.0,
             prediction_growth: 0.3,
-            gps_weight: 1.0,
+            gps_weight: 0.1,
             mode: SolveMode::Rti,
             rti_iterations: 1,
             max_iterations: 50,
@@ -144,8 +150,9 @@ impl Default for MpcParams {
 }
 
 impl MpcParams {
-    /// The paper's plain OCP (DESIGN §4 first calibration row): bare goal as the target, wide
-    /// soft bump, no hard clearance. For ablations only: it deadlocks behind obstacles.
+    /// The paper's plain OCP (first row of the calibration table in docs/architecture.md): bare
+    /// goal as the target, wide soft bump, no hard clearance. For ablations only: it deadlocks
+    /// behind obstacles.
     pub fn paper_plain() -> Self {
         Self {
             planner: false,

@@ -1,5 +1,6 @@
-//! The MPC alone as the controller of the simulator (`actor::env`), over the DESIGN §3
-//! 70-goal evaluation protocol: how good a teacher the expert is.
+//! The MPC alone as the controller of the simulator (`actor::env`), over the 70-goal
+//! evaluation protocol (docs/architecture.md, Evaluation protocol): how good a teacher the
+//! expert is.
 
 use actor::env::{Controller, EnvView, EvalReport, Observation, Scenario, evaluate_with};
 
@@ -17,6 +18,9 @@ pub struct MpcDriver {
     pub solve_us: Vec<u64>,
     /// Steps whose solve failed (a safe fallback drove).
     pub failures: u64,
+    /// A fixed "policy action" (m/s, rad/s) the GPS term pulls towards, as a GPS run's
+    /// requests carry the policy's; None: no GPS term.
+    pub policy_hint: Option<[f64; 2]>,
 }
 
 /// The parameters with the scenario's arena, robot radius and actuator limits, so the OCP
@@ -39,6 +43,7 @@ impl MpcDriver {
             obstacles: Vec::new(),
             solve_us: Vec::new(),
             failures: 0,
+            policy_hint: None,
         })
     }
 }
@@ -73,7 +78,7 @@ impl Controller for MpcDriver {
             x0,
             goal,
             obstacles: &self.obstacles,
-            policy_action: None,
+            policy_action: self.policy_hint,
         };
         let sol = self.expert.solve(&pb, guess);
         self.warm.update(&sol, goal);

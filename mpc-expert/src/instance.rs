@@ -25,7 +25,8 @@ pub struct Instance {
 #[derive(Clone, Debug, Serialize)]
 pub struct SolveOutput {
     pub status: SolveStatus,
-    /// DESIGN §4 objective at the returned states and controls (plus the GPS term).
+    /// OCP objective (docs/architecture.md, The NMPC expert) at the returned states and
+    /// controls (plus the GPS term).
     pub cost: f64,
     pub controls: Vec<[f64; 2]>,
     pub states: Vec<[f64; 3]>,

@@ -1,5 +1,6 @@
 //! The NMPC expert ("teacher") of MPC-guided SAC: given a robot pose, a goal and the known
-//! obstacles, it solves the DESIGN §4 optimal control problem and returns the first control.
+//! obstacles, it solves the optimal control problem of docs/architecture.md (The NMPC expert)
+//! and returns the first control.
 //!
 //! Data enters as a [`sqp::Problem`] (pose, goal, obstacle discs with constant-velocity
 //! predictions, optionally the policy's action for the GPS deviation term) plus an initial

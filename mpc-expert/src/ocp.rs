@@ -1,5 +1,5 @@
-//! The optimal control problem of DESIGN §4: its data, its objective and its constraints,
-//! evaluated on a trajectory.
+//! The optimal control problem (docs/architecture.md, The NMPC expert): its data, its
+//! objective and its constraints, evaluated on a trajectory.
 //!
 //! The SQP (`sqp.rs`) needs three things from here: the objective value (for the merit
 //! function and the reported cost), its Gauss-Newton model (gradient and Hessian blocks per
@@ -91,8 +91,9 @@ pub struct Ocp<'a> {
     pub policy_action: Option<Control>,
 }
 
-/// DESIGN §4 heading reference: the heading that points from x_0 at the target, unwrapped
-/// to the branch nearest the current heading so the tracking term never asks for a full turn.
+/// The heading reference (docs/architecture.md, The NMPC expert): the heading that points
+/// from x_0 at the target, unwrapped to the branch nearest the current heading so the tracking
+/// term never asks for a full turn.
 pub fn heading_reference(x0: &State, target: [f64; 2]) -> f64 {
     let (dx, dy) = (target[0] - x0[0], target[1] - x0[1]);
     if dx.hypot(dy) < 1e-9 {
@@ -149,7 +150,8 @@ impl Ocp<'_> {
             .sum()
     }
 
-    /// The DESIGN §4 objective (plus the GPS term when a policy action is given).
+    /// The OCP objective (docs/architecture.md, The NMPC expert), plus the GPS term when a
+    /// policy action is given.
     pub fn cost(&self, traj: &Trajectory) -> f64 {
         let p = self.params;
         let n = p.horizon_steps;

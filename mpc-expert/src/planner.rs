@@ -2,12 +2,13 @@
 //! look-ahead point on the resulting shortest path.
 //!
 //! Tracking the bare goal deadlocks behind obstacles (tracking and obstacle terms balance and
-//! the robot stops, DESIGN §4 calibration), so the expert tracks a point `lookahead_m` ahead
-//! on a grid path instead. The grid is a cost map, not a hard mask: cells closer than the robot
-//! radius to an obstacle or wall are very expensive (so a robot or goal that sits inside the
-//! inflated region still gets a path out), and a band of `planner_margin_m` beyond costs a
-//! little extra so paths keep some distance. Dijkstra runs from the goal, so one field serves
-//! every start position; fields are cached per (goal, obstacles).
+//! the robot stops; docs/architecture.md, Calibration), so the expert tracks a point
+//! `lookahead_m` ahead on a grid path instead. The grid is a cost map, not a hard mask: cells
+//! closer than the robot radius to an obstacle or wall are very expensive (so a robot or goal
+//! that sits inside the inflated region still gets a path out), and a band of
+//! `planner_margin_m` beyond costs a little extra so paths keep some distance. Dijkstra runs
+//! from the goal, so one field serves every start position; fields are cached per (goal,
+//! obstacles).
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;

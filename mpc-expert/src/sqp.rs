@@ -50,7 +50,8 @@ pub struct Solution {
     pub action: Control,
     /// The optimised trajectory (the guess for failed solves).
     pub trajectory: Trajectory,
-    /// The DESIGN §4 objective (plus the GPS term) at `trajectory`.
+    /// The OCP objective (docs/architecture.md, The NMPC expert), plus the GPS term, at
+    /// `trajectory`.
     pub cost: f64,
     /// SQP iterations performed (QPs solved).
     pub iterations: usize,
@@ -147,7 +148,7 @@ impl Expert {
     }
 
     /// The reference the OCP tracks: the look-ahead point on the planned path (or the goal),
-    /// with the DESIGN §4 heading reference.
+    /// with the heading reference of docs/architecture.md (The NMPC expert).
     pub fn reference(&mut self, x0: State, goal: [f64; 2], obstacles: &[Obstacle]) -> State {
         let target = if self.params.planner {
             // A moving disc's current position says little about the path, and keeping it in

@@ -6,18 +6,29 @@
 
 use std::process::ExitCode;
 
-/// Sets up logging (`tracing` to stderr, level from `RUST_LOG`, default `info`; iceoryx2's own
-/// log at `warn` unless `IOX2_LOG_LEVEL` says otherwise), then parses the command line.
+/// Sets up logging (`tracing` to stderr, level from `RUST_LOG`, default `info`; colours only
+/// on a terminal and without `NO_COLOR`; iceoryx2's own log at `warn` unless `IOX2_LOG_LEVEL`
+/// says otherwise), then parses the command line.
 pub fn start<C: clap::Parser>(program: &str) -> Result<C, ExitCode> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
+        .with_ansi(colour_wanted(
+            std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            std::env::var_os("NO_COLOR").as_deref(),
+        ))
         .with_writer(std::io::stderr)
         .init();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
     parse(program)
+}
+
+/// Log colours: for a terminal only (a log file or a pipe gets plain text), and never when
+/// `NO_COLOR` is set to anything non-empty (no-color.org).
+fn colour_wanted(stderr_is_terminal: bool, no_color: Option<&std::ffi::OsStr>) -> bool {
+    stderr_is_terminal && no_color.is_none_or(|v| v.is_empty())
 }
 
 /// Parses the command line; on a usage error prints one line and returns exit code 2
@@ -46,6 +57,15 @@ pub fn one_line_error(program: &str, rendered: &str) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn colours_only_on_a_terminal_without_no_color() {
+        use std::ffi::OsStr;
+        assert!(super::colour_wanted(true, None));
+        assert!(!super::colour_wanted(false, None));
+        assert!(!super::colour_wanted(true, Some(OsStr::new("1"))));
+        assert!(super::colour_wanted(true, Some(OsStr::new(""))));
+    }
+
     #[test]
     fn keeps_the_reason_and_adds_the_remedy() {
         let rendered = "error: unexpected argument '--bogus' found\n\nUsage: launcher [OPTIONS]\n\nFor more information, try '--help'.\n";

@@ -30,7 +30,7 @@ pub use services::*;
 /// Lidar beams per scan, evenly spaced over 360° starting at the robot's heading.
 pub const LIDAR_RAYS: usize = 20;
 /// Observation length: 20 normalised ranges, goal distance and bearing, nearest-return distance
-/// and bearing (DESIGN §3).
+/// and bearing (docs/architecture.md, Environment).
 pub const OBS_DIM: usize = LIDAR_RAYS + 4;
 /// Action length: forward speed and turn rate, normalised to [-1, 1].
 pub const ACT_DIM: usize = 2;

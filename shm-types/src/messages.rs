@@ -439,7 +439,10 @@ pub struct EpisodeSummary {
     pub source: u8,
     /// [`EpisodeEnd`] code.
     pub end: u8,
-    _reserved: [u8; 6],
+    /// Index of the episode's world in the run's world list (0 in a single-world run; the
+    /// byte was reserved and zero before multi-world runs, so the layout is unchanged).
+    pub world: u8,
+    _reserved: [u8; 5],
 }
 
 impl EpisodeSummary {
@@ -468,7 +471,8 @@ impl EpisodeSummary {
             mpc_rate: 0.0,
             source: source as u8,
             end: end as u8,
-            _reserved: [0; 6],
+            world: 0,
+            _reserved: [0; 5],
         }
     }
 

@@ -335,3 +335,68 @@ fn a_recorded_run_replays_into_a_fresh_learner_and_bad_files_are_refused() {
     assert!(stderr.contains("garbage.mcap"), "{stderr}");
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
 }
+
+#[test]
+fn gps_on_two_worlds_is_driven_by_the_mpc_in_both_and_evaluated_on_an_unseen_one() {
+    let _serial = serial();
+    let scratch = Scratch::new("worlds");
+    let run_file = write_run_file(&scratch.0, 3000, 2, 1, 0.25);
+    let mut launcher = Launcher::start(
+        &run_file,
+        &[
+            "--algo",
+            "gps",
+            "--world",
+            "train1,train2",
+            "--eval-world",
+            "unseen",
+        ],
+    );
+    let prefix = launcher.prefix();
+    let run_dir = launcher.run_dir();
+    let code = launcher.wait_exit(Duration::from_secs(400));
+    assert_eq!(code, Some(0), "stdout: {:#?}", launcher.stdout);
+    assert!(
+        launcher
+            .stdout
+            .iter()
+            .any(|l| l.contains("| GPS | unseen | 70 |")),
+        "no GPS row for the unseen world in {:#?}",
+        launcher.stdout
+    );
+    let episodes = read_csv(&run_dir.join("episodes.csv"));
+    assert!(episodes.len() >= 4, "{episodes:?}");
+    // GPS: the MPC drives every episode (eps = 1), whatever the run file's eps0 said.
+    assert!(
+        episodes
+            .iter()
+            .all(|e| e["source"] == "mpc" && e["mpc_rate"] == "1.00000"),
+        "{episodes:?}"
+    );
+    // Every episode drew one of the training worlds, and both were drawn; the expert served
+    // both (MPC episodes that reach goals in each world).
+    for world in ["train1", "train2"] {
+        assert!(
+            episodes
+                .iter()
+                .any(|e| e["world"] == world && e["goals"].parse::<u32>().unwrap() > 0),
+            "no MPC episode reached a goal in {world}: {episodes:?}"
+        );
+    }
+    assert!(
+        episodes
+            .iter()
+            .all(|e| e["world"] == "train1" || e["world"] == "train2")
+    );
+    let evals = read_csv(&run_dir.join("evals.csv"));
+    assert!(
+        !evals.is_empty() && evals.iter().all(|r| r["world"] == "unseen"),
+        "{evals:?}"
+    );
+    let run_toml = std::fs::read_to_string(run_dir.join("run.toml")).unwrap();
+    assert!(
+        run_toml.contains("\"train1\"") && run_toml.contains("\"train2\""),
+        "{run_toml}"
+    );
+    assert_no_files_left(&prefix);
+}

@@ -1,7 +1,7 @@
-//! The evaluation protocol (DESIGN.md §3): a fixed, seeded sequence of goals; the
-//! controller drives; each goal ends as a success (reached within the step budget), a
-//! collision (the robot is then put back at the start pose) or a timeout (the robot stays
-//! where it is). The next goal follows either way.
+//! The evaluation protocol (docs/architecture.md, Evaluation protocol): a fixed, seeded
+//! sequence of goals; the controller drives; each goal ends as a success (reached within the
+//! step budget), a collision (the robot is then put back at the start pose) or a timeout (the
+//! robot stays where it is). The next goal follows either way.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

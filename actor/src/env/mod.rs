@@ -1,6 +1,6 @@
-//! The 2D navigation simulator (DESIGN.md §3): a disk robot with unicycle kinematics in a
-//! walled arena with static and moving obstacles, a 20-beam lidar, a 24-value observation
-//! and the paper's sparse reward.
+//! The 2D navigation simulator (docs/architecture.md, Environment): a disk robot with
+//! unicycle kinematics in a walled arena with static and moving obstacles, a 20-beam lidar, a
+//! 24-value observation and the paper's sparse reward.
 //!
 //! Data in: a [`Scenario`] (built in or a TOML file, see the crate README) and normalised
 //! actions in [-1, 1]^2. Data out: [`Observation`]s and [`StepOutcome`]s from [`Env::step`],

@@ -1,8 +1,8 @@
 //! Scenario (world + task) configuration: the serde model of the TOML format, the built-in
 //! worlds, and loading by name or path. Validation lives in `validate.rs`.
 //!
-//! Every default here is a number from DESIGN.md §3 (the paper's setup); a TOML file only
-//! has to name what differs.
+//! Every default here is a number of the paper's setup (docs/architecture.md, Environment); a
+//! TOML file only has to name what differs.
 
 use std::path::Path;
 

@@ -46,8 +46,8 @@ impl Algorithm {
 #[serde(deny_unknown_fields, default)]
 pub struct ActorConfig {
     /// Built-in world name (`static`, `dynamic`, `train1`..`train5`, `unseen`) or a TOML path;
-    /// several (an array, or a comma-separated string) for multi-world training, where every
-    /// episode draws its world uniformly from the list.
+    /// several (an array, or a comma-separated string) for multi-world training, where each
+    /// actor takes the worlds in shuffled rounds, one per episode.
     pub world: Worlds,
     /// Base seed of the run; the actor's environment uses `seed + actor_id`.
     pub seed: u64,

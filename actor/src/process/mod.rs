@@ -19,6 +19,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{
@@ -161,6 +162,9 @@ pub fn run_actor(
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xAC70_0000);
     // The world draw has its own stream: adding worlds changes nothing else an actor draws.
     let mut world_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x3071_D500);
+    // Worlds in rounds: each round visits every world once in a fresh random order, so every
+    // actor's data is balanced over the worlds at any time, not just on average.
+    let mut world_order: Vec<usize> = Vec::with_capacity(envs.len());
     let mut report = ActorReport::default();
     let mut request_id = 0u64;
     tracing::info!(actor_id, world = %config.world, algorithm = config.algorithm.name(), "actor started");
@@ -181,11 +185,11 @@ pub fn run_actor(
             }
         }
         let episode_source = source;
-        let world = if envs.len() > 1 {
-            world_rng.random_range(0..envs.len())
-        } else {
-            0
-        };
+        if world_order.is_empty() {
+            world_order.extend(0..envs.len());
+            world_order.shuffle(&mut world_rng);
+        }
+        let world = world_order.pop().expect("refilled above");
         let env = &mut envs[world];
         let scenario = &scenarios[world];
         // Before the warm-up is over, policy episodes act uniformly at random (the run's
@@ -308,6 +312,7 @@ pub fn run_actor(
             summary.expert_fallbacks = fallbacks;
             summary.expert_latency_p50_us = median(&mut latencies_us);
             summary.mpc_rate = mpc_rate as f32;
+            summary.world = world as u8;
             let _ = ports.episodes.send_copy(summary);
             report.episodes += 1;
             report.goals_reached += u64::from(episode.goals);

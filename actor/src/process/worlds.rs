@@ -9,17 +9,24 @@ use crate::env::Scenario;
 /// path. In a run file: a string (`"static"`, or `"train1,train2"`) or an array of strings;
 /// on the command line: a comma-separated list.
 ///
-/// With several worlds every actor draws the world of each episode uniformly from the list
-/// (its own seeded stream), so every actor sees every world and the mix does not depend on
-/// how many actors there are.
+/// With several worlds every actor takes them in rounds: each round visits every world once,
+/// in an order shuffled by the actor's own seeded stream. Every actor sees every world, its
+/// data is balanced over them at any time, and the mix does not depend on the number of
+/// actors.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Worlds(Vec<String>);
+
+/// Worlds one run may draw from (an episode summary carries the index in one byte).
+pub const MAX_WORLDS: usize = 64;
 
 impl Worlds {
     /// A list of worlds; errors on an empty list or an empty name.
     pub fn new(names: Vec<String>) -> Result<Self, String> {
         if names.is_empty() {
             return Err("world: name at least one world".into());
+        }
+        if names.len() > MAX_WORLDS {
+            return Err(format!("world: at most {MAX_WORLDS} worlds per run"));
         }
         if let Some(bad) = names.iter().find(|n| n.trim().is_empty()) {
             return Err(format!("world: empty world name in {bad:?}"));
