@@ -78,8 +78,6 @@ pub struct RunConfig {
     pub learner: toml::Table,
     /// Passed to `mpc-expert --params` as is.
     pub expert: toml::Table,
-    /// Recording and replay options.
-    pub transition_log: transition_log::TransitionLogConfig,
 }
 
 impl RunConfig {

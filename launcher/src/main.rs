@@ -117,6 +117,13 @@ enum Command {
         /// Only aggregate what has finished into report.md and the pictures.
         #[arg(long)]
         report: bool,
+        /// Run only these cells now (comma-separated names); the report covers the whole plan.
+        #[arg(long, value_delimiter = ',', value_name = "CELL,...")]
+        cells: Vec<String>,
+        /// `cell`: each cell's seeds before the next cell; `seed`: every cell's first seed
+        /// before any second one.
+        #[arg(long, value_enum, default_value = "cell")]
+        order: launcher::experiment::runner::Order,
     },
     /// Evaluate a saved policy with the 70-goal protocol.
     Eval {
@@ -161,7 +168,18 @@ fn main() -> ExitCode {
             out,
             parallel,
             report,
-        }) => experiment(&plan, out, parallel, report),
+            cells,
+            order,
+        }) => experiment(
+            &plan,
+            out,
+            launcher::experiment::runner::Selection {
+                cells,
+                order,
+                parallel,
+            },
+            report,
+        ),
         None => train(cli.train),
     };
     match result {
@@ -375,7 +393,7 @@ fn feed(prefix: &str, files: &[PathBuf], prefill: bool) -> Result<ExitCode, Stri
 fn experiment(
     plan_path: &std::path::Path,
     out: Option<PathBuf>,
-    parallel: usize,
+    selection: launcher::experiment::runner::Selection,
     report_only: bool,
 ) -> Result<ExitCode, String> {
     use launcher::experiment::{Plan, run_plan, write_report};
@@ -387,14 +405,14 @@ fn experiment(
             .join("results")
             .join(&plan.name)
     });
-    if parallel == 0 {
+    if selection.parallel == 0 {
         return Err("--parallel must be at least 1".into());
     }
     let mut code = ExitCode::SUCCESS;
     if !report_only {
         let signals =
             Signals::install().map_err(|e| format!("cannot install signal handler: {e}"))?;
-        let outcome = run_plan(&plan, &out, parallel, &signals)?;
+        let outcome = run_plan(&plan, &out, &selection, &signals)?;
         println!(
             "plan {}: {} finished now, {} skipped (done before), {} failed{}",
             plan.name,

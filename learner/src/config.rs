@@ -187,10 +187,6 @@ pub struct Td3Config {
     pub target_noise: f64,
     /// Clip of the target-policy smoothing noise.
     pub target_noise_clip: f64,
-    /// Std of the Gaussian exploration noise the *actors* add to `tanh(mean)` when they run a
-    /// TD3 policy (normalised action units). The learner broadcasts only weights: actors must be
-    /// started with this value (the launcher passes it on).
-    pub exploration_noise: f64,
 }
 
 impl Default for Td3Config {
@@ -199,7 +195,6 @@ impl Default for Td3Config {
             policy_delay: 2,
             target_noise: 0.2,
             target_noise_clip: 0.5,
-            exploration_noise: 0.1,
         }
     }
 }

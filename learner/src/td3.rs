@@ -1,7 +1,8 @@
 //! TD3 (Fujimoto et al. 2018) with the authors' defaults: twin critics, target-policy smoothing
 //! (noise 0.2 clipped at 0.5), policy and target updates every 2 critic updates, Adam 3e-4,
 //! batch 256, tau 0.005. The actor is deterministic (`tanh(mean)`; its log_std head stays zero).
-//! Exploration noise (0.1) is added by the actors, not here: see `Td3Config::exploration_noise`.
+//! Exploration noise (0.1) is added by the actors, not here: see the actor's
+//! `ActorConfig::exploration_noise` (`[actor] exploration_noise` in a run file).
 //!
 //! One update, top to bottom:
 //! 1. `a' = clip(pi'(s') + clip(N(0, 0.2), -0.5, 0.5), -1, 1)`,

@@ -90,10 +90,15 @@ fn parse_obstacle(v: &Value, field: &str) -> Result<Obstacle, String> {
 
 /// Parses parameter overrides key by key, so a type error names its key.
 pub fn parse_params(v: &Value, field: &str) -> Result<MpcParams, String> {
+    parse_params_over(&MpcParams::default(), v, field)
+}
+
+/// Applies the overrides in `v` on top of `base`, key by key.
+pub fn parse_params_over(base: &MpcParams, v: &Value, field: &str) -> Result<MpcParams, String> {
     let obj = v
         .as_object()
         .ok_or_else(|| format!("{field} must be an object"))?;
-    let mut merged = serde_json::to_value(MpcParams::default()).map_err(|e| e.to_string())?;
+    let mut merged = serde_json::to_value(base).map_err(|e| e.to_string())?;
     let base = merged
         .as_object_mut()
         .expect("params serialise to an object");
@@ -113,8 +118,14 @@ pub fn parse_params(v: &Value, field: &str) -> Result<MpcParams, String> {
 }
 
 impl Instance {
-    /// Parses and validates an instance from JSON text.
+    /// Parses and validates an instance from JSON text, its `params` over the defaults.
     pub fn from_json(text: &str) -> Result<Self, String> {
+        Self::from_json_over(text, &MpcParams::default())
+    }
+
+    /// Parses and validates an instance, its `params` applied on top of `base` (what the
+    /// command line's `--params` and `--plain` made of the defaults).
+    pub fn from_json_over(text: &str, base: &MpcParams) -> Result<Self, String> {
         let v: Value =
             serde_json::from_str(text).map_err(|e| format!("instance is not valid JSON: {e}"))?;
         let obj = v.as_object().ok_or("instance must be a JSON object")?;
@@ -141,8 +152,8 @@ impl Instance {
             .map(|a| numbers::<2>(a, "policy_action"))
             .transpose()?;
         let params = match obj.get("params") {
-            None => MpcParams::default(),
-            Some(p) => parse_params(p, "params")?,
+            None => base.clone(),
+            Some(p) => parse_params_over(base, p, "params")?,
         };
         let inside = |v: f64, r: [f64; 2]| v >= r[0] && v <= r[1];
         if !inside(goal[0], params.arena_x_m) || !inside(goal[1], params.arena_y_m) {

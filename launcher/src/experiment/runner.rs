@@ -110,13 +110,67 @@ pub struct PlanOutcome {
     pub interrupted: bool,
 }
 
-/// Runs every unfinished cell x seed, `parallel` at a time.
+/// In which order a plan's runs go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Order {
+    /// Cell by cell, in plan order: each cell gets all its seeds before the next starts.
+    #[default]
+    Cell,
+    /// Seed by seed: every (selected) cell gets its first seed before any gets its second, so
+    /// a comparison has one run per cell early and its spread later.
+    Seed,
+}
+
+/// Which runs of a plan to run now, and in which order.
+#[derive(Debug, Clone, Default)]
+pub struct Selection {
+    /// Only these cells (all when empty); the report still covers the whole plan.
+    pub cells: Vec<String>,
+    pub order: Order,
+    /// Runs at the same time.
+    pub parallel: usize,
+}
+
+/// The unfinished runs of `all` that `selection` picks, in its order.
+fn schedule<'a>(
+    plan: &Plan,
+    all: &[Job<'a>],
+    selection: &Selection,
+) -> Result<Vec<Job<'a>>, String> {
+    if let Some(unknown) = selection
+        .cells
+        .iter()
+        .find(|c| !plan.cells.iter().any(|p| &p.name == *c))
+    {
+        return Err(format!(
+            "--cells {unknown:?}: no such cell in {}",
+            plan.path.display()
+        ));
+    }
+    let mut picked: Vec<&Job<'a>> = all
+        .iter()
+        .filter(|j| selection.cells.is_empty() || selection.cells.contains(&j.cell.name))
+        .collect();
+    if selection.order == Order::Seed {
+        // A stable sort by the seed's position in its cell keeps plan order within a round.
+        let rank = |j: &Job<'_>| j.cell.seeds.iter().position(|s| *s == j.seed).unwrap_or(0);
+        picked.sort_by_key(|j| rank(j));
+    }
+    Ok(picked
+        .into_iter()
+        .filter(|j| !j.is_done())
+        .cloned()
+        .collect())
+}
+
+/// Runs the unfinished cell x seeds that `selection` picks, `selection.parallel` at a time.
 pub fn run_plan(
     plan: &Plan,
     out: &Path,
-    parallel: usize,
+    selection: &Selection,
     signals: &Signals,
 ) -> Result<PlanOutcome, String> {
+    let parallel = selection.parallel.max(1);
     std::fs::create_dir_all(out.join("runs"))
         .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     std::fs::write(
@@ -125,15 +179,11 @@ pub fn run_plan(
     )
     .map_err(|e| format!("cannot write {}: {e}", out.join(".gitignore").display()))?;
     let all = jobs(plan, out)?;
-    let mut outcome = PlanOutcome::default();
-    let mut pending = VecDeque::new();
-    for job in all.iter() {
-        if job.is_done() {
-            outcome.skipped += 1;
-        } else {
-            pending.push_back(job.clone());
-        }
-    }
+    let mut outcome = PlanOutcome {
+        skipped: all.iter().filter(|j| j.is_done()).count(),
+        ..PlanOutcome::default()
+    };
+    let pending: VecDeque<Job<'_>> = schedule(plan, &all, selection)?.into();
     println!(
         "plan {}: {} runs, {} done, {} to run ({} at a time)",
         plan.name,
@@ -241,7 +291,18 @@ pub fn machine_description() -> String {
                 .and_then(|r| r.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
         })
         .map_or(0.0, |kib| kib / (1024.0 * 1024.0));
-    format!("{model}, {cores} cores, {mem_gib:.0} GiB")
+    // The learner's speed depends on these more than on the model name.
+    let flags = cpuinfo
+        .lines()
+        .find_map(|l| l.strip_prefix("flags"))
+        .unwrap_or_default();
+    let has = |f: &str| flags.split_whitespace().any(|x| x == f);
+    let isa = match (has("avx512f"), has("amx_bf16")) {
+        (_, true) => "AVX-512 + AMX-BF16",
+        (true, false) => "AVX-512, no AMX",
+        (false, false) => "no AVX-512",
+    };
+    format!("{model} ({isa}), {cores} cores, {mem_gib:.0} GiB")
 }
 
 /// Runs one cell x seed; Ok(None) when a signal interrupted it.
@@ -394,4 +455,73 @@ fn last_lines(path: &Path, n: usize) -> String {
 pub fn read_result(dir: &Path) -> Option<RunResult> {
     let text = std::fs::read_to_string(dir.join("result.json")).ok()?;
     serde_json::from_str(&text).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PLAN: &str = r#"
+        [defaults]
+        seeds = [1, 2, 3]
+        env_steps = 2000
+        [[cell]]
+        name = "a"
+        algo = "sac"
+        eps0 = 0.25
+        world = "static"
+        [[cell]]
+        name = "b"
+        algo = "sac"
+        eps0 = 0.0
+        world = "static"
+    "#;
+
+    #[test]
+    fn schedules_select_cells_order_by_seed_and_leave_out_finished_runs() {
+        let out = std::env::temp_dir().join(format!("mpcnav-schedule-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let plan = Plan::from_toml_str(PLAN, Path::new("t.toml")).unwrap();
+        let all = jobs(&plan, &out).unwrap();
+        // a seed 1 has finished.
+        std::fs::create_dir_all(&all[0].dir).unwrap();
+        std::fs::write(all[0].dir.join("config.toml"), &all[0].config_text).unwrap();
+        std::fs::write(all[0].dir.join("result.json"), "{}").unwrap();
+        let names = |jobs: Vec<Job<'_>>| -> Vec<String> {
+            jobs.iter()
+                .map(|j| format!("{}{}", j.cell.name, j.seed))
+                .collect()
+        };
+        let by_cell = Selection::default();
+        assert_eq!(
+            names(schedule(&plan, &all, &by_cell).unwrap()),
+            ["a2", "a3", "b1", "b2", "b3"]
+        );
+        let by_seed = Selection {
+            order: Order::Seed,
+            ..Selection::default()
+        };
+        assert_eq!(
+            names(schedule(&plan, &all, &by_seed).unwrap()),
+            ["b1", "a2", "b2", "a3", "b3"]
+        );
+        let only_b = Selection {
+            cells: vec!["b".into()],
+            ..by_seed
+        };
+        assert_eq!(
+            names(schedule(&plan, &all, &only_b).unwrap()),
+            ["b1", "b2", "b3"]
+        );
+        let unknown = Selection {
+            cells: vec!["c".into()],
+            ..Selection::default()
+        };
+        assert!(
+            schedule(&plan, &all, &unknown)
+                .unwrap_err()
+                .contains("\"c\"")
+        );
+        std::fs::remove_dir_all(&out).unwrap();
+    }
 }

@@ -19,7 +19,9 @@ struct Cli {
     /// Expert id; default: the lowest free one in the run.
     #[arg(long)]
     id: Option<u32>,
-    /// JSON file with parameter overrides (same keys as an instance's "params").
+    /// JSON file with parameter overrides (same keys as an instance's "params"); for every
+    /// subcommand. Order: defaults, then this file, then --plain, then an instance's own
+    /// "params".
     #[arg(long, global = true)]
     params: Option<String>,
     /// The paper's plain OCP (no planner, no hard clearance, sigma 0.3), for ablations.
@@ -80,7 +82,7 @@ fn load_params(path: Option<&str>, plain: bool) -> Result<MpcParams, String> {
     Ok(p)
 }
 
-fn solve(path: &str) -> ExitCode {
+fn solve(path: &str, base: &MpcParams) -> ExitCode {
     let text = if path == "-" {
         let mut s = String::new();
         if let Err(e) = std::io::stdin().read_to_string(&mut s) {
@@ -97,7 +99,7 @@ fn solve(path: &str) -> ExitCode {
             }
         }
     };
-    let out = match Instance::from_json(&text).and_then(|i| i.solve()) {
+    let out = match Instance::from_json_over(&text, base).and_then(|i| i.solve()) {
         Ok(o) => o,
         Err(e) => {
             eprintln!("error: bad instance: {e}");
@@ -135,6 +137,13 @@ fn eval(world: &str, seed: u64, mode: &str, verbose: bool, params: MpcParams) ->
             return ExitCode::from(2);
         }
     };
+    let effective = mpc_expert::eval::params_for(&scenario, params.clone());
+    // The parameters the MPC drives with (the world's arena, radius and limits filled in), so
+    // a reader can check that --params and --plain took effect.
+    println!(
+        "params {}",
+        serde_json::to_string(&effective).unwrap_or_default()
+    );
     let (report, driver) = match mpc_expert::eval::evaluate_mpc(&scenario, seed, params) {
         Ok(r) => r,
         Err(e) => {
@@ -171,7 +180,13 @@ fn main() -> ExitCode {
         return ExitCode::from(2);
     }
     match cli.command {
-        Some(Cmd::Solve { instance }) => solve(&instance),
+        Some(Cmd::Solve { instance }) => match load_params(cli.params.as_deref(), cli.plain) {
+            Ok(p) => solve(&instance, &p),
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        },
         Some(Cmd::Eval {
             world,
             seed,
