@@ -1,5 +1,6 @@
-//! The crate's one configuration struct, as it appears in a run's config file
-//! (`[transition_log]`, with `[transition_log.record]` and `[transition_log.replay]`).
+//! The crate's one configuration struct, for programs that embed this crate (in TOML:
+//! `[transition_log.record]` and `[transition_log.replay]`). The launcher's run file has no
+//! such table: its recordings and replays use the defaults.
 
 use serde::{Deserialize, Serialize};
 
