@@ -70,6 +70,7 @@ fn slug(s: &str) -> String {
 
 /// Writes `report.md` and the pictures into `out`; returns the report's path.
 pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf, String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let all = jobs(plan, out)?;
     let cells: Vec<CellRuns<'_>> = plan.cells.iter().map(|c| collect(c, &all)).collect();
     let done = all.iter().filter(|j| j.is_done()).count();

@@ -11,8 +11,8 @@
 //! | `runs/` | scratch run directories with checkpoints and logs (ignored by git, never needed by the report) |
 //! | `report.md`, `*.png` | the report |
 //!
-//! A cell x seed is done when its `result.json` exists and its `config.toml` equals the
-//! effective run file the plan gives now; anything else (never run, interrupted, killed,
+//! A cell x seed is done when its `result.json` exists and its `config.toml` holds the same
+//! settings (as TOML values) as the effective run file the plan gives now; anything else (never run, interrupted, killed,
 //! changed in the plan) runs again from the start, so the same command continues a plan.
 
 use std::collections::VecDeque;
@@ -72,11 +72,12 @@ impl<'a> Job<'a> {
         })
     }
 
-    /// Finished with exactly this configuration.
+    /// Finished with this configuration: the stored run file and the plan's now hold the same
+    /// keys and values (compared as TOML, so formatting and key order do not matter).
     pub fn is_done(&self) -> bool {
         self.dir.join("result.json").is_file()
             && std::fs::read_to_string(self.dir.join("config.toml"))
-                .is_ok_and(|t| t == self.config_text)
+                .is_ok_and(|t| same_config(&t, &self.config_text))
     }
 
     fn name(&self) -> String {
@@ -88,6 +89,13 @@ impl<'a> Job<'a> {
 /// a plan's scratch runs go is not part of what it measures.
 fn effective_text(config: &RunConfig) -> Result<String, String> {
     toml::to_string_pretty(config).map_err(|e| e.to_string())
+}
+
+fn same_config(a: &str, b: &str) -> bool {
+    match (a.parse::<toml::Table>(), b.parse::<toml::Table>()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
 }
 
 /// Every cell x seed of the plan, in plan order (cell by cell).
@@ -513,6 +521,20 @@ mod tests {
             names(schedule(&plan, &all, &only_b).unwrap()),
             ["b1", "b2", "b3"]
         );
+        // The same values in another layout still count as done; another value does not.
+        let reordered: toml::Table = all[0].config_text.parse().unwrap();
+        std::fs::write(
+            all[0].dir.join("config.toml"),
+            toml::to_string(&reordered).unwrap(),
+        )
+        .unwrap();
+        assert!(all[0].is_done());
+        std::fs::write(
+            all[0].dir.join("config.toml"),
+            all[0].config_text.replace("eps0 = 0.25", "eps0 = 0.5"),
+        )
+        .unwrap();
+        assert!(!all[0].is_done());
         let unknown = Selection {
             cells: vec!["c".into()],
             ..Selection::default()
