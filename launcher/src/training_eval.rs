@@ -245,3 +245,64 @@ pub fn summary(rows: &[EvalRow]) -> Option<String> {
         .collect();
     Some(format!("eval {} @ {}", worlds.join(", "), first.env_steps))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use actor::env::{GoalOutcome, Outcome};
+
+    fn row(world: &str, success: f64) -> EvalRow {
+        let goal = |outcome| GoalOutcome {
+            goal: (0.0, 0.0),
+            outcome,
+            steps: 10,
+        };
+        EvalRow {
+            env_steps: 20_004,
+            wall_s: 61.25,
+            policy_version: 19,
+            world: world.into(),
+            report: EvalReport {
+                scenario_name: world.into(),
+                seed: 12345,
+                success_rate: success,
+                collision_rate: 0.25,
+                timeout_rate: 0.75 - success,
+                goals: vec![goal(Outcome::Success), goal(Outcome::Collision)],
+            },
+        }
+    }
+
+    #[test]
+    fn rows_follow_the_csv_header_and_the_progress_line_names_each_world() {
+        let r = row("static", 0.5);
+        assert_eq!(
+            EVALS_CSV_HEADER.split(',').count(),
+            r.csv().split(',').count()
+        );
+        assert_eq!(r.csv(), "20004,61.2,19,static,2,0.5000,0.2500,0.2500");
+        let line = summary(&[row("static", 0.5), row("unseen", 0.125)]).unwrap();
+        assert_eq!(line, "eval static 50 %, unseen 12 % @ 20004");
+        assert!(summary(&[]).is_none());
+    }
+
+    #[test]
+    fn the_csv_gets_its_header_once_and_rows_append() {
+        let dir = std::env::temp_dir().join(format!("mpcnav-evals-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        EvalsCsv::open(&dir)
+            .unwrap()
+            .append(&[row("static", 0.5)])
+            .unwrap();
+        EvalsCsv::open(&dir)
+            .unwrap()
+            .append(&[row("static", 0.25)])
+            .unwrap();
+        let text = std::fs::read_to_string(dir.join("evals.csv")).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 3, "{text}");
+        assert_eq!(lines[0], EVALS_CSV_HEADER);
+        assert!(lines[2].contains(",0.2500,"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -76,6 +76,8 @@ fn tick_step(span: f64, n: f64) -> f64 {
 }
 
 fn tick_text(v: f64, step: f64) -> String {
+    // Ticks are accumulated in steps: snap the rounding error (and -0) away.
+    let v = (v / step).round() * step + 0.0;
     if v.abs() >= 1000.0 && step >= 1000.0 {
         format!("{}K", (v / 1000.0).round())
     } else if step >= 1.0 {
@@ -215,6 +217,7 @@ mod tests {
         assert_eq!(tick_step(100_000.0, 6.0), 20_000.0);
         assert_eq!(tick_step(0.9, 5.0), 0.2);
         assert_eq!(tick_text(40_000.0, 20_000.0), "40K");
+        assert_eq!(tick_text(-1e-13, 500.0), "0");
     }
 
     #[test]

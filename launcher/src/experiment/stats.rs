@@ -145,11 +145,14 @@ pub struct EpisodePoint {
 
 /// Episodes with the run's env steps when each ended: the sum over actors of their latest
 /// step counts (an actor whose count drops was restarted and counts on from its last value).
+/// Episodes the end of the run cut short (`end = interrupted`) place the steps but are not
+/// returned: their returns are of a fraction of an episode.
 pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>, String> {
     let csv = Csv::read(path)?;
     let actor = csv.column("actor_id", path)?;
     let steps = csv.column("actor_env_steps", path)?;
     let ret = csv.column("return", path)?;
+    let end = csv.column("end", path).ok();
     let mut latest: BTreeMap<String, (u64, u64)> = BTreeMap::new();
     let mut out = Vec::new();
     for r in csv.whole_rows() {
@@ -161,6 +164,9 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>, String> {
             entry.0 += entry.1;
         }
         entry.1 = s;
+        if end.is_some_and(|c| r[c] == "interrupted") {
+            continue;
+        }
         out.push(EpisodePoint {
             run_env_steps: latest.values().map(|(before, now)| before + now).sum(),
             episode_return: g,
@@ -252,19 +258,19 @@ mod tests {
         let path = dir.join("episodes.csv");
         std::fs::write(
             &path,
-            "actor_id,return,actor_env_steps\n0,10,400\n1,-100,500\n0,100,900\n1,0,300\n0,5",
+            "actor_id,return,actor_env_steps,end\n0,10,400,collision\n1,-100,500,stuck\n0,100,900,truncated\n1,7,1000,interrupted\n1,0,300,truncated\n0,5",
         )
         .unwrap();
         let e = read_episodes(&path).unwrap();
-        // Run steps: 400, 900, 1400, then actor 1 restarted (500 + 300) -> 1700; the last
-        // row is cut short (no third column) and dropped.
+        // Run steps: 400, 900, 1400, (actor 1 interrupted at 1000: counted, not returned:
+        // 1900), then actor 1 restarted (1000 + 300) -> 2200; the last row is cut short and
+        // dropped.
         let steps: Vec<u64> = e.iter().map(|p| p.run_env_steps).collect();
-        assert_eq!(steps, [400, 900, 1400, 1700]);
+        assert_eq!(steps, [400, 900, 1400, 2200]);
         let c = return_curve(&[e], 1000);
-        // Bin (0, 1000]: (10 - 100) / 2 = -45; bin (1000, 2000]: (100 + 0) / 2 = 50.
-        assert_eq!(c.len(), 2);
-        assert_eq!((c[0].env_steps, c[0].value.mean), (1000, -45.0));
-        assert_eq!((c[1].env_steps, c[1].value.mean), (2000, 50.0));
+        // Bin (0, 1000]: (10 - 100) / 2 = -45; (1000, 2000]: 100; (2000, 3000]: 0.
+        let bins: Vec<(u64, f64)> = c.iter().map(|p| (p.env_steps, p.value.mean)).collect();
+        assert_eq!(bins, [(1000, -45.0), (2000, 100.0), (3000, 0.0)]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
