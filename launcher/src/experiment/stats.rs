@@ -119,15 +119,7 @@ pub fn success_curve(runs: &[Vec<EvalPoint>], world: &str, every: u64) -> Vec<Cu
             by_mark.entry(m).or_default().push(v);
         }
     }
-    by_mark
-        .into_iter()
-        .filter_map(|(env_steps, v)| {
-            Some(CurvePoint {
-                env_steps,
-                value: mean_se(&v)?,
-            })
-        })
-        .collect()
+    over_seeds(by_mark)
 }
 
 /// The multiple of `every` nearest to `env_steps`.
@@ -195,7 +187,12 @@ pub fn return_curve(runs: &[Vec<EpisodePoint>], bin: u64) -> Vec<CurvePoint> {
                 .push(sum / n as f64);
         }
     }
-    by_bin
+    over_seeds(by_bin)
+}
+
+/// One curve point per env-step position: the mean and standard error of the seeds' values.
+fn over_seeds(values: BTreeMap<u64, Vec<f64>>) -> Vec<CurvePoint> {
+    values
         .into_iter()
         .filter_map(|(env_steps, v)| {
             Some(CurvePoint {
