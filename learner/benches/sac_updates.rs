@@ -120,7 +120,7 @@ fn broadcast_cost(trainer: &mut Trainer, updates_per_s: f64) {
     let us = start.elapsed().as_secs_f64() * 1e6 / f64::from(TAKES);
     let update_us = 1e6 / updates_per_s;
     println!(
-        "weight broadcast: {us:.1} us to take {} floats ({:.2} % of an update); learner time spent broadcasting every 1000 / 100 / 10 / 1 updates: {:.3} / {:.2} / {:.1} / {:.0} %",
+        "weight broadcast: {us:.1} us to take {} floats ({:.2} % of an update); learner time spent broadcasting every 1000 / 100 / 10 / 1 updates: {:.5} / {:.4} / {:.3} / {:.2} %",
         floats / TAKES as usize,
         100.0 * us / update_us,
         100.0 * us / (us + 1000.0 * update_us),
