@@ -91,9 +91,9 @@ pub struct MpcParams {
     pub clearance_radius_m: f64,
     /// GPS term weight on |u_0 - u_policy|^2 (u in m/s and rad/s), used when a policy action
     /// is supplied. 0.1: pulled towards an untrained policy's stop action, the MPC still
-    /// reaches every goal of the `static` protocol, in 1.5x its unpenalised steps (`cargo run
-    /// --release -p mpc-expert --example gps_weight`); at 1.0 a GPS training's MPC reached 8
-    /// goals per 1,000 steps against 26 unpenalised.
+    /// reaches every goal of the `static` protocol, in 1.5x its unpenalised steps; at 1.0 it
+    /// takes 10x and times out on 10 % (`cargo run --release -p mpc-expert --example
+    /// gps_weight`; table in the expert's README).
     pub gps_weight: f64,
     /// Real-time iteration or converged SQP.
     pub mode: SolveMode,
