@@ -398,13 +398,13 @@ pub fn run_training(
     }
     supervisor.kill_all();
     // Evaluations still queued belong to the curve: let them finish.
-    let mut evals_csv = match evaluator.map(TrainingEvaluator::finish) {
-        Some(Ok(_)) | None => crate::training_eval::EvalsCsv::open(&run_dir).ok(),
-        Some(Err(e)) => {
-            tracing::warn!("cannot append to evals.csv: {e}");
-            None
-        }
+    let finished = match evaluator.map(TrainingEvaluator::finish) {
+        Some(done) => done,
+        None => crate::training_eval::EvalsCsv::open(&run_dir),
     };
+    let mut evals_csv = finished
+        .inspect_err(|e| tracing::warn!("cannot append to evals.csv: {e}"))
+        .ok();
     drop((control, episodes, status, node));
     let _ = metrics.flush();
     if let Err(e) = namespace.remove_files() {

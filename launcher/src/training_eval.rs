@@ -94,8 +94,6 @@ pub struct TrainingEvaluator {
     results: Receiver<Vec<EvalRow>>,
     worker: Option<JoinHandle<()>>,
     csv: EvalsCsv,
-    /// The most recent evaluation, for the progress line.
-    pub latest: Vec<EvalRow>,
 }
 
 impl TrainingEvaluator {
@@ -135,7 +133,6 @@ impl TrainingEvaluator {
             results,
             worker: Some(worker),
             csv,
-            latest: Vec::new(),
         })
     }
 
@@ -170,22 +167,15 @@ impl TrainingEvaluator {
         self.collect(false)
     }
 
-    /// Waits for queued evaluations and records them (end of the run).
-    pub fn finish(mut self) -> std::io::Result<Vec<EvalRow>> {
+    /// Waits for queued evaluations and records them (end of the run); returns the file, for
+    /// the final policy's rows.
+    pub fn finish(mut self) -> std::io::Result<EvalsCsv> {
         self.jobs = None;
         if let Some(worker) = self.worker.take() {
             let _ = worker.join();
         }
-        self.collect(true)
-    }
-
-    /// Appends finished rows (e.g. the final evaluation) to `evals.csv`.
-    pub fn record(&mut self, rows: &[EvalRow]) -> std::io::Result<()> {
-        self.csv.append(rows)?;
-        if !rows.is_empty() {
-            self.latest = rows.to_vec();
-        }
-        Ok(())
+        self.collect(true)?;
+        Ok(self.csv)
     }
 
     fn collect(&mut self, all: bool) -> std::io::Result<Vec<EvalRow>> {
@@ -197,7 +187,7 @@ impl TrainingEvaluator {
                 self.results.try_recv().ok()
             };
             let Some(rows) = next else { break };
-            self.record(&rows)?;
+            self.csv.append(&rows)?;
             done.extend(rows);
         }
         Ok(done)

@@ -117,12 +117,9 @@ impl ActorConfig {
         }
     }
 
-    /// The MPC rate for the run's episode `n` (always 1 for GPS, whose MPC drives every
-    /// episode).
+    /// The MPC rate for the run's episode `n` (1 throughout for GPS, whose validated schedule
+    /// is eps0 = eps_decay = 1).
     pub fn mpc_rate(&self, run_episode: u64) -> f64 {
-        if self.algorithm == Algorithm::Gps {
-            return 1.0;
-        }
         let periods = run_episode as f64 / self.eps_decay_period_episodes;
         (self.eps0 * self.eps_decay.powf(periods)).clamp(0.0, 1.0)
     }

@@ -95,13 +95,6 @@ impl std::str::FromStr for Worlds {
     }
 }
 
-impl From<&str> for Worlds {
-    /// One world by name; panics on an empty name (for literals in code and tests).
-    fn from(name: &str) -> Self {
-        name.parse().expect("a non-empty world name")
-    }
-}
-
 impl Serialize for Worlds {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         match self.0.as_slice() {
