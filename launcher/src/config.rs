@@ -119,7 +119,7 @@ impl RunConfig {
             );
         }
         self.actor.validate().map_err(|e| format!("actor.{e}"))?;
-        self.actor.world.load_for_training()?;
+        self.actor.world.load()?;
         self.eval_worlds().load()?;
         Ok(())
     }

@@ -291,7 +291,7 @@ pub fn run_training(
     let world_names = config
         .actor
         .world
-        .load_for_training()?
+        .load()?
         .into_iter()
         .map(|s| s.name)
         .collect();

@@ -20,6 +20,7 @@ use mpc_expert::eval::percentile;
 use mpc_expert::ocp::Obstacle;
 use mpc_expert::planner::GoalField;
 use mpc_expert::sqp::{Expert, Problem, WarmStart};
+use mpc_expert::world::static_world;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::cleanup::RunFilesGuard;
@@ -100,6 +101,7 @@ const RTI_REPEATS: usize = 3;
 
 fn solve_times() {
     let p = MpcParams::default();
+    let w = static_world();
     let steps = 40;
     let mut rti = Vec::new();
     let mut rti_cpu = Vec::new();
@@ -128,12 +130,13 @@ fn solve_times() {
                 })
                 .collect();
             let pb = Problem {
+                world: &w,
                 x0: x,
                 goal: c.goal,
                 obstacles: &obs,
                 policy_action: None,
             };
-            let guess = ws.guess(x, c.goal, &p);
+            let guess = ws.guess(x, c.goal, &w, &p);
             let warm = guess.is_some();
             let c0 = cpu_us();
             let s = e_rti.solve_with_mode(&pb, guess.clone(), SolveMode::Rti);
@@ -152,7 +155,7 @@ fn solve_times() {
                     rti_static.push(s.solve_us);
                 }
             }
-            ws.update(&s, c.goal);
+            ws.update(&s, c.goal, &w);
             let c0 = cpu_us();
             let sc = e_conv.solve_with_mode(&pb, None, SolveMode::Converged);
             conv_cpu.push(cpu_us() - c0);
@@ -179,11 +182,13 @@ fn qp_times() {
     use mpc_expert::ocp::{Ocp, Trajectory, heading_reference};
     use mpc_expert::qp::{Linearisation, QpSolver};
     let p = MpcParams::default();
+    let w = static_world();
     let c = &cases(1)[0];
     let traj = Trajectory::standing(c.x0, p.horizon_steps);
     let reference = [c.goal[0], c.goal[1], heading_reference(&c.x0, c.goal)];
     let ocp = Ocp {
         params: &p,
+        world: &w,
         x0: c.x0,
         reference,
         obstacles: &c.obstacles,
@@ -207,12 +212,13 @@ fn qp_times() {
 
 fn planner_times() {
     let p = MpcParams::default();
+    let w = static_world();
     let mut t = Vec::new();
     let mut t_cpu = Vec::new();
     for c in cases(20) {
         let s = Instant::now();
         let c0 = cpu_us();
-        let f = GoalField::build(&p, c.goal, &c.obstacles);
+        let f = GoalField::build(&p, &w, c.goal, &c.obstacles);
         std::hint::black_box(f.lookahead([c.x0[0], c.x0[1]], p.lookahead_m));
         t_cpu.push(cpu_us() - c0);
         t.push(s.elapsed().as_micros() as u64);
@@ -248,6 +254,7 @@ fn ipc_round_trip() {
             .create()
             .unwrap();
         let p = MpcParams::default();
+        let w = static_world();
         let c = &cases(1)[0];
         let obs: Vec<ExpertObstacle> = c
             .obstacles
@@ -263,7 +270,8 @@ fn ipc_round_trip() {
         let mut x = c.x0;
         let start = Instant::now();
         for k in 0..400u64 {
-            let mut req = ExpertRequest::new(k, 0, x.map(|v| v as f32), c.goal.map(|v| v as f32));
+            let mut req =
+                ExpertRequest::new(k, 0, w, x.map(|v| v as f32), c.goal.map(|v| v as f32));
             req.set_obstacles(&obs);
             req.reset_warm_start = u8::from(k % 40 == 0);
             let t0 = Instant::now();

@@ -11,7 +11,7 @@
 
 use actor::env::{Outcome, Scenario, evaluate_with};
 use mpc_expert::config::MpcParams;
-use mpc_expert::eval::{MpcDriver, params_for};
+use mpc_expert::eval::MpcDriver;
 
 fn main() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
@@ -32,9 +32,9 @@ fn main() -> Result<(), String> {
     for w in weights {
         let params = MpcParams {
             gps_weight: w,
-            ..params_for(&scenario, MpcParams::default())
+            ..MpcParams::default()
         };
-        let mut driver = MpcDriver::new(params)?;
+        let mut driver = MpcDriver::new(params, &scenario)?;
         driver.policy_hint = Some([0.0, 0.0]);
         let report = evaluate_with(&scenario, 12345, &mut driver);
         let reached: Vec<u32> = report

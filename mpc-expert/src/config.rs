@@ -4,6 +4,10 @@
 //! Every number of the optimal control problem, the planner and the solver lives here so that a
 //! JSON `"params"` object (or a TOML/JSON file) can override any of it; unknown keys are
 //! rejected so a typo never silently falls back to a default.
+//!
+//! What belongs to the world (arena, robot radius, velocity limits, control period) is not
+//! here: it arrives with every request ([`crate::world`]), so there is nothing to keep in step
+//! with the actors' scenarios.
 
 use serde::{Deserialize, Serialize};
 
@@ -50,16 +54,6 @@ pub struct MpcParams {
     /// constraint, not the bump, keeps the robot off obstacles (docs/architecture.md,
     /// Calibration).
     pub obstacle_sigma_m: f64,
-    /// Speed limit |v| <= v_max.
-    pub v_max_mps: f64,
-    /// Turn-rate limit |w| <= w_max.
-    pub w_max_radps: f64,
-    /// Arena extent in x, [min, max].
-    pub arena_x_m: [f64; 2],
-    /// Arena extent in y, [min, max].
-    pub arena_y_m: [f64; 2],
-    /// Robot disc radius: clearances and the planner's inflation are measured from it.
-    pub robot_radius_m: f64,
     /// Track a look-ahead point on a grid shortest path instead of the bare goal.
     pub planner: bool,
     /// Arc length along the planned path to the tracked point.
@@ -121,11 +115,6 @@ impl Default for MpcParams {
             r_control: [0.001, 0.01],
             obstacle_weight: 20.0,
             obstacle_sigma_m: 0.1,
-            v_max_mps: 0.5,
-            w_max_radps: 0.785,
-            arena_x_m: [-3.0, 3.0],
-            arena_y_m: [-3.0, 3.0],
-            robot_radius_m: 0.18,
             planner: true,
             lookahead_m: 1.2,
             planner_resolution_m: 0.05,
@@ -203,30 +192,8 @@ impl MpcParams {
         }
         finite_nonneg("obstacle_weight", self.obstacle_weight)?;
         finite_pos("obstacle_sigma_m", self.obstacle_sigma_m)?;
-        finite_pos("v_max_mps", self.v_max_mps)?;
-        finite_pos("w_max_radps", self.w_max_radps)?;
-        for (name, [lo, hi]) in [("arena_x_m", self.arena_x_m), ("arena_y_m", self.arena_y_m)] {
-            if !lo.is_finite() || !hi.is_finite() || lo >= hi {
-                return Err(format!(
-                    "params.{name} must be finite [min, max] with min < max"
-                ));
-            }
-        }
-        finite_nonneg("robot_radius_m", self.robot_radius_m)?;
-        let free_x = self.arena_x_m[1] - self.arena_x_m[0] - 2.0 * self.robot_radius_m;
-        let free_y = self.arena_y_m[1] - self.arena_y_m[0] - 2.0 * self.robot_radius_m;
-        if free_x <= 0.0 || free_y <= 0.0 {
-            return Err("params.robot_radius_m leaves no free space in the arena".into());
-        }
         finite_pos("lookahead_m", self.lookahead_m)?;
         finite_pos("planner_resolution_m", self.planner_resolution_m)?;
-        let cells = (free_x.max(free_y) / self.planner_resolution_m).ceil();
-        if cells > 2000.0 {
-            return Err(format!(
-                "params.planner_resolution_m = {} gives a grid over 2000 cells wide; use a coarser cell",
-                self.planner_resolution_m
-            ));
-        }
         finite_nonneg("planner_margin_m", self.planner_margin_m)?;
         finite_nonneg("clearance_margin_m", self.clearance_margin_m)?;
         finite_nonneg("slack_weight", self.slack_weight)?;

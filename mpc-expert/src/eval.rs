@@ -3,6 +3,7 @@
 //! expert is.
 
 use actor::env::{Controller, EnvView, EvalReport, Observation, Scenario, evaluate_with};
+use shm_types::ExpertWorld;
 
 use crate::config::{MpcParams, Sensing};
 use crate::ocp::Obstacle;
@@ -12,6 +13,8 @@ use crate::sqp::{Expert, Problem, SolveStatus, WarmStart};
 /// normalised action out, one warm start carried from step to step.
 pub struct MpcDriver {
     expert: Expert,
+    /// The driven scenario's arena, robot and limits, as an actor's requests carry them.
+    world: ExpertWorld,
     warm: WarmStart,
     obstacles: Vec<Obstacle>,
     /// Solve times of every step, microseconds.
@@ -23,22 +26,15 @@ pub struct MpcDriver {
     pub policy_hint: Option<[f64; 2]>,
 }
 
-/// The parameters with the scenario's arena, robot radius and actuator limits, so the OCP
-/// and the simulator agree on them.
-pub fn params_for(scenario: &Scenario, mut p: MpcParams) -> MpcParams {
-    let h = scenario.arena.half_size_m;
-    p.arena_x_m = [-h, h];
-    p.arena_y_m = [-h, h];
-    p.robot_radius_m = scenario.robot.radius_m;
-    p.v_max_mps = scenario.robot.max_linear_mps;
-    p.w_max_radps = scenario.robot.max_angular_radps;
-    p
-}
-
 impl MpcDriver {
-    pub fn new(params: MpcParams) -> Result<Self, String> {
+    /// A driver for `scenario`: it plans in the scenario's world, as the expert process does for
+    /// an actor in that scenario.
+    pub fn new(params: MpcParams, scenario: &Scenario) -> Result<Self, String> {
+        let world = scenario.expert_world();
+        crate::world::check(&world, &params)?;
         Ok(Self {
             expert: Expert::new(params)?,
+            world,
             warm: WarmStart::default(),
             obstacles: Vec::new(),
             solve_us: Vec::new(),
@@ -73,23 +69,25 @@ impl Controller for MpcDriver {
                 }
             }
         }
-        let guess = self.warm.guess(x0, goal, &p);
+        let world = self.world;
+        let guess = self.warm.guess(x0, goal, &world, &p);
         let pb = Problem {
+            world: &world,
             x0,
             goal,
             obstacles: &self.obstacles,
             policy_action: self.policy_hint,
         };
         let sol = self.expert.solve(&pb, guess);
-        self.warm.update(&sol, goal);
+        self.warm.update(&sol, goal, &world);
         self.solve_us.push(sol.solve_us);
         if sol.status == SolveStatus::Failed {
             self.failures += 1;
         }
         let n = |v: f64, m: f64| ((v / m) as f32).clamp(-1.0, 1.0);
         [
-            n(sol.action[0], p.v_max_mps),
-            n(sol.action[1], p.w_max_radps),
+            n(sol.action[0], world.max_linear_mps),
+            n(sol.action[1], world.max_angular_radps),
         ]
     }
 
@@ -113,7 +111,7 @@ pub fn evaluate_mpc(
     seed: u64,
     params: MpcParams,
 ) -> Result<(EvalReport, MpcDriver), String> {
-    let mut driver = MpcDriver::new(params_for(scenario, params))?;
+    let mut driver = MpcDriver::new(params, scenario)?;
     let report = evaluate_with(scenario, seed, &mut driver);
     Ok((report, driver))
 }

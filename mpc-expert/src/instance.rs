@@ -1,8 +1,9 @@
 //! The JSON instance format of `mpc-expert solve`: one OCP in, one converged solution out.
 //!
 //! Input `{"x0":[x,y,theta], "goal":[x,y], "obstacles":[{"x","y","r","vx","vy"}],
-//! "policy_action":[v,w] (optional), "params":{...}}`. Every error names the field it is about,
-//! so a user can fix the file from the one line printed.
+//! "policy_action":[v,w] (optional), "world":{...} (optional, over the built-in `static`
+//! world), "params":{...}}`. Every error names the field it is about, so a user can fix the
+//! file from the one line printed.
 
 use serde::Serialize;
 use serde_json::{Map, Value};
@@ -10,6 +11,7 @@ use serde_json::{Map, Value};
 use crate::config::{MpcParams, SolveMode};
 use crate::ocp::Obstacle;
 use crate::sqp::{Expert, Problem, Solution, SolveStatus};
+use crate::world::{self, ExpertWorld};
 
 /// A parsed, validated instance.
 #[derive(Clone, Debug)]
@@ -18,6 +20,7 @@ pub struct Instance {
     pub goal: [f64; 2],
     pub obstacles: Vec<Obstacle>,
     pub policy_action: Option<[f64; 2]>,
+    pub world: ExpertWorld,
     pub params: MpcParams,
 }
 
@@ -37,6 +40,8 @@ pub struct SolveOutput {
     pub solve_us: u64,
     /// Every effective parameter value.
     pub params: MpcParams,
+    /// The world it planned in.
+    pub world: Value,
 }
 
 fn numbers<const K: usize>(v: &Value, field: &str) -> Result<[f64; K], String> {
@@ -88,6 +93,15 @@ fn parse_obstacle(v: &Value, field: &str) -> Result<Obstacle, String> {
     Ok(o)
 }
 
+/// Former parameters that the world carries now (with their new names in `world`).
+const MOVED_TO_WORLD: [&str; 5] = [
+    "arena_x_m",
+    "arena_y_m",
+    "robot_radius_m",
+    "v_max_mps",
+    "w_max_radps",
+];
+
 /// Parses parameter overrides key by key, so a type error names its key.
 pub fn parse_params(v: &Value, field: &str) -> Result<MpcParams, String> {
     parse_params_over(&MpcParams::default(), v, field)
@@ -104,6 +118,12 @@ pub fn parse_params_over(base: &MpcParams, v: &Value, field: &str) -> Result<Mpc
         .expect("params serialise to an object");
     for (k, val) in obj {
         if !base.contains_key(k) {
+            if MOVED_TO_WORLD.contains(&k.as_str()) {
+                return Err(format!(
+                    "{field}.{k} is a property of the world now, not of the expert: actors send \
+                     their scenario's with every request; in an instance, set it under \"world\""
+                ));
+            }
             return Err(format!("{field}.{k} is not a known parameter"));
         }
         let mut one = Map::new();
@@ -130,9 +150,18 @@ impl Instance {
             serde_json::from_str(text).map_err(|e| format!("instance is not valid JSON: {e}"))?;
         let obj = v.as_object().ok_or("instance must be a JSON object")?;
         for k in obj.keys() {
-            if !["x0", "goal", "obstacles", "policy_action", "params"].contains(&k.as_str()) {
+            if ![
+                "x0",
+                "goal",
+                "obstacles",
+                "policy_action",
+                "world",
+                "params",
+            ]
+            .contains(&k.as_str())
+            {
                 return Err(format!(
-                    "{k} is not a known key (x0, goal, obstacles, policy_action, params)"
+                    "{k} is not a known key (x0, goal, obstacles, policy_action, world, params)"
                 ));
             }
         }
@@ -155,15 +184,23 @@ impl Instance {
             None => base.clone(),
             Some(p) => parse_params_over(base, p, "params")?,
         };
-        let inside = |v: f64, r: [f64; 2]| v >= r[0] && v <= r[1];
-        if !inside(goal[0], params.arena_x_m) || !inside(goal[1], params.arena_y_m) {
-            return Err(format!("goal {goal:?} is outside the arena"));
+        let world = match obj.get("world") {
+            None => world::static_world(),
+            Some(w) => world::from_json(w, world::static_world(), "world")?,
+        };
+        world::check(&world, &params)?;
+        if !world.contains(goal) {
+            return Err(format!(
+                "goal {goal:?} is outside the arena (world.arena_x_m {:?}, world.arena_y_m {:?})",
+                world.arena_x_m, world.arena_y_m
+            ));
         }
         Ok(Self {
             x0,
             goal,
             obstacles,
             policy_action,
+            world,
             params,
         })
     }
@@ -172,6 +209,7 @@ impl Instance {
     pub fn solve(&self) -> Result<SolveOutput, String> {
         let mut e = Expert::new(self.params.clone())?;
         let pb = Problem {
+            world: &self.world,
             x0: self.x0,
             goal: self.goal,
             obstacles: &self.obstacles,
@@ -188,6 +226,7 @@ impl Instance {
             qp_iterations: s.qp_iterations,
             solve_us: s.solve_us,
             params: self.params.clone(),
+            world: world::to_json(&self.world),
         })
     }
 }

@@ -2,7 +2,8 @@
 //! obstacles, it solves the optimal control problem of docs/architecture.md (The NMPC expert)
 //! and returns the first control.
 //!
-//! Data enters as a [`sqp::Problem`] (pose, goal, obstacle discs with constant-velocity
+//! Data enters as a [`sqp::Problem`] (the requesting actor's world: arena, robot radius,
+//! limits and control period; pose, goal, obstacle discs with constant-velocity
 //! predictions, optionally the policy's action for the GPS deviation term) plus an initial
 //! guess from a per-client [`sqp::WarmStart`]; it leaves as a [`sqp::Solution`] whose action is
 //! always finite and within bounds, with a status (solved, iteration limit, failed). Three
@@ -15,7 +16,8 @@
 //! sensitivities), Gauss-Newton SQP with an l1-merit line search ([`sqp`]) over a sparse QP
 //! solved by one clarabel solver built once and refreshed in place ([`qp`]), tracking a
 //! look-ahead point on a grid shortest path ([`planner`]) under a hard linearised clearance
-//! constraint ([`ocp`]). Every number is a field of [`config::MpcParams`].
+//! constraint ([`ocp`]). Every tuning number is a field of [`config::MpcParams`]; every property
+//! of the world comes with the request ([`world`]).
 
 // The 3x3 / 3x2 matrix and per-stage block code indexes several arrays with one index; the
 // iterator forms clippy suggests would hide which row meets which column.
@@ -30,3 +32,4 @@ pub mod planner;
 pub mod qp;
 pub mod server;
 pub mod sqp;
+pub mod world;

@@ -5,6 +5,8 @@
 //! function and the reported cost), its Gauss-Newton model (gradient and Hessian blocks per
 //! stage) and the constraint violations (dynamics defects, clearance, arena).
 
+use shm_types::ExpertWorld;
+
 use crate::config::MpcParams;
 use crate::dynamics::{Control, State, rk4, wrap_angle};
 
@@ -82,6 +84,8 @@ impl Trajectory {
 #[derive(Clone, Debug)]
 pub struct Ocp<'a> {
     pub params: &'a MpcParams,
+    /// The requesting actor's arena, robot radius and limits.
+    pub world: &'a ExpertWorld,
     /// Current state x_0.
     pub x0: State,
     /// Tracked reference (x_ref, y_ref, th_ref).
@@ -127,9 +131,9 @@ pub fn obstacle_residual(
 /// Required centre distance to obstacle `o`, `t` seconds ahead, for the hard clearance
 /// constraint. A moving obstacle's constant-velocity prediction drifts from its real path
 /// (the `dynamic` world's discs turn), so its clearance grows with speed x prediction time.
-pub fn clearance_required(o: &Obstacle, prm: &MpcParams, t: f64) -> f64 {
+pub fn clearance_required(o: &Obstacle, prm: &MpcParams, robot_radius_m: f64, t: f64) -> f64 {
     let speed = o.vx.hypot(o.vy);
-    o.r + prm.robot_radius_m + prm.clearance_margin_m + prm.prediction_growth * speed * t
+    o.r + robot_radius_m + prm.clearance_margin_m + prm.prediction_growth * speed * t
 }
 
 impl Ocp<'_> {
@@ -178,21 +182,21 @@ impl Ocp<'_> {
     /// Worst violation at stage `k` of the clearance (when enabled) and arena constraints, in
     /// metres; 0 when the stage is feasible. This is what one slack variable covers.
     pub fn stage_violation(&self, x: &State, k: usize) -> f64 {
-        let p = self.params;
-        let wall = p.robot_radius_m + p.clearance_margin_m;
+        let (p, w) = (self.params, self.world);
+        let wall = w.robot_radius_m + p.clearance_margin_m;
         let mut v: f64 = 0.0;
         v = v
-            .max(p.arena_x_m[0] + wall - x[0])
-            .max(x[0] - (p.arena_x_m[1] - wall));
+            .max(w.arena_x_m[0] + wall - x[0])
+            .max(x[0] - (w.arena_x_m[1] - wall));
         v = v
-            .max(p.arena_y_m[0] + wall - x[1])
-            .max(x[1] - (p.arena_y_m[1] - wall));
+            .max(w.arena_y_m[0] + wall - x[1])
+            .max(x[1] - (w.arena_y_m[1] - wall));
         if p.clearance {
             let t = k as f64 * self.dt();
             for o in self.obstacles {
                 let c = o.centre_at(t);
                 let dist = (x[0] - c[0]).hypot(x[1] - c[1]);
-                v = v.max(clearance_required(o, p, t) - dist);
+                v = v.max(clearance_required(o, p, w.robot_radius_m, t) - dist);
             }
         }
         v
@@ -242,9 +246,9 @@ impl Ocp<'_> {
 
     /// Whether the control bounds hold (to `tol`).
     pub fn controls_within_bounds(&self, traj: &Trajectory, tol: f64) -> bool {
-        let p = self.params;
-        traj.controls
-            .iter()
-            .all(|u| u[0].abs() <= p.v_max_mps + tol && u[1].abs() <= p.w_max_radps + tol)
+        let w = self.world;
+        traj.controls.iter().all(|u| {
+            u[0].abs() <= w.max_linear_mps + tol && u[1].abs() <= w.max_angular_radps + tol
+        })
     }
 }

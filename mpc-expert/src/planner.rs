@@ -7,11 +7,13 @@
 //! closer than the robot radius to an obstacle or wall are very expensive (so a robot or goal
 //! that sits inside the inflated region still gets a path out), and a band of
 //! `planner_margin_m` beyond costs a little extra so paths keep some distance. Dijkstra runs
-//! from the goal, so one field serves every start position; fields are cached per (goal,
+//! from the goal, so one field serves every start position; fields are cached per (world, goal,
 //! obstacles).
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
+
+use shm_types::ExpertWorld;
 
 use crate::config::MpcParams;
 use crate::ocp::Obstacle;
@@ -63,8 +65,18 @@ const NEIGHBOURS: [(i64, i64, f32); 8] = [
     (-1, -1, std::f32::consts::SQRT_2),
 ];
 
-fn cache_key(goal: [f64; 2], obstacles: &[Obstacle]) -> Vec<u64> {
-    let mut k = vec![goal[0].to_bits(), goal[1].to_bits()];
+fn cache_key(world: &ExpertWorld, goal: [f64; 2], obstacles: &[Obstacle]) -> Vec<u64> {
+    let w = world;
+    let mut k: Vec<u64> = [
+        w.arena_x_m[0],
+        w.arena_x_m[1],
+        w.arena_y_m[0],
+        w.arena_y_m[1],
+    ]
+    .into_iter()
+    .chain([w.robot_radius_m, goal[0], goal[1]])
+    .map(f64::to_bits)
+    .collect();
     for o in obstacles {
         k.extend([o.x.to_bits(), o.y.to_bits(), o.r.to_bits()]);
     }
@@ -73,11 +85,11 @@ fn cache_key(goal: [f64; 2], obstacles: &[Obstacle]) -> Vec<u64> {
 
 impl GoalField {
     /// Builds the cost map and runs Dijkstra from the goal's cell.
-    pub fn build(p: &MpcParams, goal: [f64; 2], obstacles: &[Obstacle]) -> Self {
+    pub fn build(p: &MpcParams, w: &ExpertWorld, goal: [f64; 2], obstacles: &[Obstacle]) -> Self {
         let res = p.planner_resolution_m;
-        let origin = [p.arena_x_m[0], p.arena_y_m[0]];
-        let nx = ((p.arena_x_m[1] - origin[0]) / res).ceil().max(1.0) as usize;
-        let ny = ((p.arena_y_m[1] - origin[1]) / res).ceil().max(1.0) as usize;
+        let origin = [w.arena_x_m[0], w.arena_y_m[0]];
+        let nx = ((w.arena_x_m[1] - origin[0]) / res).ceil().max(1.0) as usize;
+        let ny = ((w.arena_y_m[1] - origin[1]) / res).ceil().max(1.0) as usize;
         let mut cost = vec![1.0f32; nx * ny];
         for iy in 0..ny {
             for ix in 0..nx {
@@ -85,14 +97,14 @@ impl GoalField {
                     origin[0] + (ix as f64 + 0.5) * res,
                     origin[1] + (iy as f64 + 0.5) * res,
                 ];
-                let mut clear = (c[0] - p.arena_x_m[0])
-                    .min(p.arena_x_m[1] - c[0])
-                    .min(c[1] - p.arena_y_m[0])
-                    .min(p.arena_y_m[1] - c[1]);
+                let mut clear = (c[0] - w.arena_x_m[0])
+                    .min(w.arena_x_m[1] - c[0])
+                    .min(c[1] - w.arena_y_m[0])
+                    .min(w.arena_y_m[1] - c[1]);
                 for o in obstacles {
                     clear = clear.min((c[0] - o.x).hypot(c[1] - o.y) - o.r);
                 }
-                clear -= p.robot_radius_m;
+                clear -= w.robot_radius_m;
                 cost[iy * nx + ix] = if clear < 0.0 {
                     LETHAL_FACTOR
                 } else if clear < p.planner_margin_m {
@@ -103,7 +115,7 @@ impl GoalField {
             }
         }
         let mut f = Self {
-            key: cache_key(goal, obstacles),
+            key: cache_key(w, goal, obstacles),
             nx,
             ny,
             origin,
@@ -250,9 +262,15 @@ pub struct Planner {
 }
 
 impl Planner {
-    /// The field for this goal and these obstacles (current positions), built if not cached.
-    pub fn field(&mut self, p: &MpcParams, goal: [f64; 2], obstacles: &[Obstacle]) -> &GoalField {
-        let key = cache_key(goal, obstacles);
+    /// The field for this world, goal and obstacles (current positions), built if not cached.
+    pub fn field(
+        &mut self,
+        p: &MpcParams,
+        world: &ExpertWorld,
+        goal: [f64; 2],
+        obstacles: &[Obstacle],
+    ) -> &GoalField {
+        let key = cache_key(world, goal, obstacles);
         if let Some(i) = self.fields.iter().position(|f| f.key == key) {
             let f = self.fields.remove(i);
             self.fields.push(f);
@@ -260,7 +278,8 @@ impl Planner {
             if self.fields.len() >= CACHE_SIZE {
                 self.fields.remove(0);
             }
-            self.fields.push(GoalField::build(p, goal, obstacles));
+            self.fields
+                .push(GoalField::build(p, world, goal, obstacles));
             self.builds += 1;
         }
         self.fields.last().unwrap()
@@ -275,6 +294,7 @@ impl Planner {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::world::static_world;
 
     fn min_clearance(path: &[[f64; 2]], o: &Obstacle) -> f64 {
         path.iter()
@@ -285,7 +305,8 @@ mod tests {
     #[test]
     fn free_space_path_is_nearly_straight() {
         let p = MpcParams::default();
-        let f = GoalField::build(&p, [2.0, 0.0], &[]);
+        let w = static_world();
+        let f = GoalField::build(&p, &w, [2.0, 0.0], &[]);
         // 8-connected grid distance over a straight line is exact along an axis.
         assert!(
             (f.cost_to_go([-2.0, 0.0]) - 4.0).abs() < 0.1,
@@ -299,11 +320,12 @@ mod tests {
     #[test]
     fn path_goes_around_an_obstacle_with_clearance() {
         let p = MpcParams::default();
+        let w = static_world();
         let o = Obstacle::fixed(0.0, 0.0, 0.5);
-        let f = GoalField::build(&p, [2.0, 0.0], &[o]);
+        let f = GoalField::build(&p, &w, [2.0, 0.0], &[o]);
         let path = f.path([-2.0, 0.0]);
         assert!(
-            min_clearance(&path, &o) >= p.robot_radius_m,
+            min_clearance(&path, &o) >= w.robot_radius_m,
             "path clips the obstacle"
         );
         // Detour is longer than the straight line but not absurdly.
@@ -322,8 +344,9 @@ mod tests {
     #[test]
     fn start_inside_an_inflated_obstacle_still_has_a_path() {
         let p = MpcParams::default();
+        let w = static_world();
         let o = Obstacle::fixed(0.0, 0.0, 0.5);
-        let f = GoalField::build(&p, [2.0, 2.0], &[o]);
+        let f = GoalField::build(&p, &w, [2.0, 2.0], &[o]);
         let path = f.path([0.6, 0.0]);
         assert_eq!(*path.last().unwrap(), [2.0, 2.0]);
         assert!(f.cost_to_go([0.6, 0.0]).is_finite());
@@ -332,12 +355,22 @@ mod tests {
     #[test]
     fn cache_reuses_fields() {
         let p = MpcParams::default();
+        let w = static_world();
         let mut pl = Planner::default();
         let obs = [Obstacle::fixed(0.0, 0.0, 0.3)];
-        pl.field(&p, [1.0, 1.0], &obs);
-        pl.field(&p, [1.0, 1.0], &obs);
+        pl.field(&p, &w, [1.0, 1.0], &obs);
+        pl.field(&p, &w, [1.0, 1.0], &obs);
         assert_eq!(pl.builds(), 1);
-        pl.field(&p, [1.0, -1.0], &obs);
+        pl.field(&p, &w, [1.0, -1.0], &obs);
         assert_eq!(pl.builds(), 2);
+        // Another actor's world with the same goal and obstacles is another field.
+        let big = ExpertWorld {
+            arena_x_m: [-4.0, 4.0],
+            robot_radius_m: 0.22,
+            ..w
+        };
+        let f = pl.field(&p, &big, [1.0, -1.0], &obs);
+        assert_eq!(f.origin, [-4.0, -3.0]);
+        assert_eq!(pl.builds(), 3);
     }
 }

@@ -143,22 +143,23 @@ impl Linearisation {
                 }
                 self.hu.push(hu);
                 self.gu.push(gu);
-                let (vm, wm) = (p.v_max_mps, p.w_max_radps);
+                let (vm, wm) = (ocp.world.max_linear_mps, ocp.world.max_angular_radps);
                 self.control_rhs
                     .push([vm - u[0], vm + u[0], wm - u[1], wm + u[1]]);
             }
         }
-        let wall = p.robot_radius_m + p.clearance_margin_m;
+        let world = ocp.world;
+        let wall = world.robot_radius_m + p.clearance_margin_m;
         let mut near: Vec<(f64, [f64; 3])> = Vec::with_capacity(ocp.obstacles.len());
         for k in 1..=n {
             let x = &traj.states[k];
             near.clear();
             // Walls as half-spaces n^T p >= c, rhs = signed distance to the boundary.
             for (nrm, rhs) in [
-                ([-1.0, 0.0], p.arena_x_m[1] - wall - x[0]),
-                ([1.0, 0.0], x[0] - (p.arena_x_m[0] + wall)),
-                ([0.0, -1.0], p.arena_y_m[1] - wall - x[1]),
-                ([0.0, 1.0], x[1] - (p.arena_y_m[0] + wall)),
+                ([-1.0, 0.0], world.arena_x_m[1] - wall - x[0]),
+                ([1.0, 0.0], x[0] - (world.arena_x_m[0] + wall)),
+                ([0.0, -1.0], world.arena_y_m[1] - wall - x[1]),
+                ([0.0, 1.0], x[1] - (world.arena_y_m[0] + wall)),
             ] {
                 if rhs <= p.clearance_radius_m {
                     near.push((rhs, [nrm[0], nrm[1], rhs]));
@@ -170,7 +171,7 @@ impl Linearisation {
                     let c = o.centre_at(t);
                     let (ex, ey) = (x[0] - c[0], x[1] - c[1]);
                     let dist = ex.hypot(ey);
-                    let need = clearance_required(o, p, t);
+                    let need = clearance_required(o, p, world.robot_radius_m, t);
                     if dist - need > p.clearance_radius_m {
                         continue;
                     }

@@ -63,11 +63,14 @@ impl ExpertCore {
         let p = self.expert.params().clone();
         let x0 = req.state.map(f64::from);
         let goal = req.goal_m.map(f64::from);
+        let world = req.world;
+        if let Err(why) = crate::world::check(&world, &p) {
+            return self.reject(req, &why);
+        }
         if !x0.iter().all(|v| v.is_finite()) {
             return self.reject(req, "non-finite state");
         }
-        let inside = |v: f64, r: [f64; 2]| v.is_finite() && v >= r[0] && v <= r[1];
-        if !inside(goal[0], p.arena_x_m) || !inside(goal[1], p.arena_y_m) {
+        if !world.contains(goal) {
             return self.reject(req, "goal outside the arena");
         }
         self.obstacles.clear();
@@ -111,8 +114,9 @@ impl ExpertCore {
         if req.reset_warm_start != 0 {
             warm.reset();
         }
-        let guess = warm.guess(x0, goal, &p);
+        let guess = warm.guess(x0, goal, &world, &p);
         let pb = Problem {
+            world: &world,
             x0,
             goal,
             obstacles: &self.obstacles,
@@ -122,7 +126,7 @@ impl ExpertCore {
         self.warm
             .entry(req.actor_id)
             .or_default()
-            .update(&sol, goal);
+            .update(&sol, goal, &world);
         let status = match sol.status {
             SolveStatus::Solved => ExpertStatus::Solved,
             SolveStatus::IterationLimit => ExpertStatus::IterationLimit,
@@ -284,21 +288,27 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyho
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shm_types::ExpertObstacle;
+    use shm_types::{ExpertObstacle, ExpertWorld};
+
+    use crate::world::static_world;
+
+    fn request(id: u64, actor: u32, state: [f32; 3], goal: [f32; 2]) -> ExpertRequest {
+        ExpertRequest::new(id, actor, static_world(), state, goal)
+    }
 
     #[test]
     fn malformed_requests_are_rejected_not_fatal() {
         let mut core = ExpertCore::new(3, MpcParams::default()).unwrap();
-        let bad_state = ExpertRequest::new(1, 0, [f32::NAN, 0.0, 0.0], [1.0, 1.0]);
+        let bad_state = request(1, 0, [f32::NAN, 0.0, 0.0], [1.0, 1.0]);
         let r = core.handle(&bad_state);
         assert_eq!(r.expert_status(), Some(ExpertStatus::Rejected));
         assert_eq!((r.request_id, r.expert_id, r.action), (1, 3, [0.0, 0.0]));
-        let outside = ExpertRequest::new(2, 0, [0.0, 0.0, 0.0], [9.0, 0.0]);
+        let outside = request(2, 0, [0.0, 0.0, 0.0], [9.0, 0.0]);
         assert_eq!(
             core.handle(&outside).expert_status(),
             Some(ExpertStatus::Rejected)
         );
-        let mut neg = ExpertRequest::new(3, 0, [0.0, 0.0, 0.0], [1.0, 0.0]);
+        let mut neg = request(3, 0, [0.0, 0.0, 0.0], [1.0, 0.0]);
         neg.set_obstacles(&[ExpertObstacle {
             x_m: 0.5,
             y_m: 0.0,
@@ -316,7 +326,7 @@ mod tests {
     fn warm_start_is_kept_per_actor_and_reset_on_request() {
         let mut core = ExpertCore::new(0, MpcParams::default()).unwrap();
         let req = |id: u64, actor: u32, reset: u8| {
-            let mut r = ExpertRequest::new(id, actor, [-1.0, 0.0, 0.0], [1.5, 0.5]);
+            let mut r = request(id, actor, [-1.0, 0.0, 0.0], [1.5, 0.5]);
             r.reset_warm_start = reset;
             r
         };
@@ -333,5 +343,56 @@ mod tests {
         let reset = core.handle(&req(4, 7, 1));
         assert_eq!(reset.iterations, cold.iterations);
         assert!(reset.action.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn each_request_is_planned_in_its_own_world() {
+        let mut core = ExpertCore::new(0, MpcParams::default()).unwrap();
+        // Far goal straight ahead: a cold start drives at the world's speed limit.
+        let ahead = |id: u64, actor: u32, world: ExpertWorld| {
+            let mut r = ExpertRequest::new(id, actor, world, [-3.0, 0.0, 0.0], [3.5, 0.0]);
+            r.reset_warm_start = 1;
+            r
+        };
+        let fast = ExpertWorld {
+            arena_x_m: [-4.0, 4.0],
+            arena_y_m: [-4.0, 4.0],
+            robot_radius_m: 0.22,
+            max_linear_mps: 0.8,
+            max_angular_radps: 1.2,
+            control_period_s: 0.2,
+        };
+        // The static world's arena ends at 3 m: the same goal is outside it.
+        let r = core.handle(&ahead(1, 0, static_world()));
+        assert_eq!(r.expert_status(), Some(ExpertStatus::Rejected));
+        let r = core.handle(&ahead(2, 0, fast));
+        assert_eq!(r.expert_status(), Some(ExpertStatus::Solved));
+        assert!(
+            r.action[0] > 0.55 && r.action[0] <= 0.8 + 1e-6,
+            "{:?}",
+            r.action
+        );
+        let slow = ExpertWorld {
+            max_linear_mps: 0.3,
+            ..fast
+        };
+        let r = core.handle(&ahead(3, 1, slow));
+        assert!(
+            r.action[0] > 0.2 && r.action[0] <= 0.3 + 1e-6,
+            "{:?}",
+            r.action
+        );
+        // A warm start from another world is not used: same actor, next request, new world.
+        let mut next = ahead(4, 1, fast);
+        next.reset_warm_start = 0;
+        assert!(core.handle(&next).iterations as usize > core.params().rti_iterations);
+        let broken = ExpertWorld {
+            control_period_s: f64::NAN,
+            ..fast
+        };
+        assert_eq!(
+            core.handle(&ahead(5, 1, broken)).expert_status(),
+            Some(ExpertStatus::Rejected)
+        );
     }
 }

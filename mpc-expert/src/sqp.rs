@@ -9,6 +9,8 @@
 
 use std::time::Instant;
 
+use shm_types::ExpertWorld;
+
 use crate::config::{MpcParams, SolveMode};
 use crate::dynamics::{Control, State, rk4};
 use crate::ocp::{Obstacle, Ocp, Trajectory, heading_reference};
@@ -32,6 +34,8 @@ pub enum SolveStatus {
 /// One solve's input.
 #[derive(Clone, Copy, Debug)]
 pub struct Problem<'a> {
+    /// The requesting actor's arena, robot radius, limits and control period.
+    pub world: &'a ExpertWorld,
     /// Current pose (x m, y m, heading rad).
     pub x0: State,
     /// Goal position, metres.
@@ -63,17 +67,25 @@ pub struct Solution {
     pub reference: State,
 }
 
-/// The previous solution as the initial guess: drop the first interval, repeat the last
-/// control, put the new x_0 in front and move every heading onto x_0's 2-pi branch.
-pub fn shifted(prev: &Trajectory, x0: State, dt: f64) -> Trajectory {
+/// The previous solution as the initial guess, `elapsed_s` later (the actor's control period;
+/// `dt` is the shooting interval): the trajectory advanced by `elapsed_s` along its own time
+/// axis, the last control held beyond its end, the new x_0 in front and every heading moved
+/// onto x_0's 2-pi branch. When the control period is the shooting interval (the built-in
+/// worlds) this drops exactly the first interval.
+pub fn shifted(prev: &Trajectory, x0: State, dt: f64, elapsed_s: f64) -> Trajectory {
     let n = prev.controls.len();
-    let mut controls: Vec<Control> = prev.controls[1.min(n)..].to_vec();
     let last_u = *prev.controls.last().unwrap_or(&[0.0, 0.0]);
-    controls.push(last_u);
-    controls.truncate(n);
-    let mut states: Vec<State> = prev.states[1..].to_vec();
     let last_x = *prev.states.last().unwrap();
-    states.push(rk4(&last_x, &last_u, dt));
+    let (mut states, controls) = if (elapsed_s - dt).abs() <= 1e-9 * dt {
+        let mut controls: Vec<Control> = prev.controls[1.min(n)..].to_vec();
+        controls.push(last_u);
+        controls.truncate(n);
+        let mut states: Vec<State> = prev.states[1..].to_vec();
+        states.push(rk4(&last_x, &last_u, dt));
+        (states, controls)
+    } else {
+        resampled(prev, dt, elapsed_s)
+    };
     let turns = ((x0[2] - states[0][2]) / std::f64::consts::TAU).round();
     for s in &mut states {
         s[2] += turns * std::f64::consts::TAU;
@@ -82,10 +94,38 @@ pub fn shifted(prev: &Trajectory, x0: State, dt: f64) -> Trajectory {
     Trajectory { states, controls }
 }
 
-/// Per-client warm start: the last solution and the goal it was for.
+/// `prev` on the grid `elapsed_s + k dt`: states interpolated linearly between nodes (and
+/// propagated with the last control past the end), controls piecewise constant like the
+/// trajectory's own.
+fn resampled(prev: &Trajectory, dt: f64, elapsed_s: f64) -> (Vec<State>, Vec<Control>) {
+    let n = prev.controls.len();
+    let last_u = *prev.controls.last().unwrap_or(&[0.0, 0.0]);
+    let last_x = *prev.states.last().unwrap();
+    let state_at = |t: f64| -> State {
+        let i = (t / dt).floor();
+        if i >= n as f64 {
+            return rk4(&last_x, &last_u, t - n as f64 * dt);
+        }
+        let (i, frac) = (i as usize, t / dt - i);
+        let (a, b) = (prev.states[i], prev.states[i + 1]);
+        [0, 1, 2].map(|j| a[j] + frac * (b[j] - a[j]))
+    };
+    let states = (0..=n)
+        .map(|k| state_at(elapsed_s + k as f64 * dt))
+        .collect();
+    let controls = (0..n)
+        .map(|k| {
+            let i = ((elapsed_s + k as f64 * dt) / dt).floor() as usize;
+            *prev.controls.get(i).unwrap_or(&last_u)
+        })
+        .collect();
+    (states, controls)
+}
+
+/// Per-client warm start: the last solution, and the goal and world it was for.
 #[derive(Clone, Debug, Default)]
 pub struct WarmStart {
-    last: Option<(Trajectory, [f64; 2])>,
+    last: Option<(Trajectory, [f64; 2], ExpertWorld)>,
 }
 
 impl WarmStart {
@@ -94,21 +134,29 @@ impl WarmStart {
         self.last = None;
     }
 
-    /// The shifted previous solution, if there is one for this goal and horizon.
-    pub fn guess(&self, x0: State, goal: [f64; 2], p: &MpcParams) -> Option<Trajectory> {
-        let (t, g) = self.last.as_ref()?;
-        // A plan toward another goal is a poor guess for two real-time iterations.
-        if *g != goal || t.controls.len() != p.horizon_steps {
+    /// The previous solution one control period later, if there is one for this goal, world
+    /// and horizon.
+    pub fn guess(
+        &self,
+        x0: State,
+        goal: [f64; 2],
+        world: &ExpertWorld,
+        p: &MpcParams,
+    ) -> Option<Trajectory> {
+        let (t, g, w) = self.last.as_ref()?;
+        // A plan toward another goal (or in another world) is a poor guess for two real-time
+        // iterations.
+        if *g != goal || w != world || t.controls.len() != p.horizon_steps {
             return None;
         }
-        Some(shifted(t, x0, p.dt_s()))
+        Some(shifted(t, x0, p.dt_s(), world.control_period_s))
     }
 
     /// Remembers a solution (failed ones are dropped so the next solve starts cold).
-    pub fn update(&mut self, sol: &Solution, goal: [f64; 2]) {
+    pub fn update(&mut self, sol: &Solution, goal: [f64; 2], world: &ExpertWorld) {
         self.last = match sol.status {
             SolveStatus::Failed => None,
-            _ => Some((sol.trajectory.clone(), goal)),
+            _ => Some((sol.trajectory.clone(), goal, *world)),
         };
     }
 }
@@ -149,7 +197,13 @@ impl Expert {
 
     /// The reference the OCP tracks: the look-ahead point on the planned path (or the goal),
     /// with the heading reference of docs/architecture.md (The NMPC expert).
-    pub fn reference(&mut self, x0: State, goal: [f64; 2], obstacles: &[Obstacle]) -> State {
+    pub fn reference(
+        &mut self,
+        world: &ExpertWorld,
+        x0: State,
+        goal: [f64; 2],
+        obstacles: &[Obstacle],
+    ) -> State {
         let target = if self.params.planner {
             // A moving disc's current position says little about the path, and keeping it in
             // the grid would rebuild the field at every step: the constraint handles it.
@@ -165,7 +219,7 @@ impl Expert {
                 &planned
             };
             self.planner
-                .field(&self.params, goal, grid_obstacles)
+                .field(&self.params, world, goal, grid_obstacles)
                 .lookahead([x0[0], x0[1]], self.params.lookahead_m)
         } else {
             goal
@@ -193,17 +247,18 @@ impl Expert {
             .as_ref()
             .is_some_and(|g| g.controls.len() == n && g.states.len() == n + 1 && g.is_finite());
         let fallback_u = match &guess {
-            Some(g) if warm => self.clamp(g.controls[0]),
+            Some(g) if warm => clamp(pb.world, g.controls[0]),
             _ => [0.0, 0.0],
         };
         let mut traj = match guess {
             Some(g) if warm => g,
             _ => Trajectory::standing(pb.x0, n),
         };
-        let reference = self.reference(pb.x0, pb.goal, pb.obstacles);
+        let reference = self.reference(pb.world, pb.x0, pb.goal, pb.obstacles);
         let params = self.params.clone();
         let ocp = Ocp {
             params: &params,
+            world: pb.world,
             x0: pb.x0,
             reference,
             obstacles: pb.obstacles,
@@ -275,7 +330,7 @@ impl Expert {
         let action = if status == SolveStatus::Failed {
             fallback_u
         } else {
-            self.clamp(traj.controls[0])
+            clamp(pb.world, traj.controls[0])
         };
         let cost = ocp.cost(&traj);
         Solution {
@@ -289,12 +344,15 @@ impl Expert {
             reference,
         }
     }
+}
 
-    fn clamp(&self, u: Control) -> Control {
-        let p = &self.params;
-        let c = |v: f64, m: f64| if v.is_finite() { v.clamp(-m, m) } else { 0.0 };
-        [c(u[0], p.v_max_mps), c(u[1], p.w_max_radps)]
-    }
+/// `u` within the world's control bounds (non-finite components become 0).
+fn clamp(world: &ExpertWorld, u: Control) -> Control {
+    let c = |v: f64, m: f64| if v.is_finite() { v.clamp(-m, m) } else { 0.0 };
+    [
+        c(u[0], world.max_linear_mps),
+        c(u[1], world.max_angular_radps),
+    ]
 }
 
 /// `traj + alpha * dz` (slacks are QP-only variables and are not applied).
@@ -340,4 +398,57 @@ fn predicted_decrease(
     let w = ocp.params.slack_weight;
     let slack: f64 = (1..=l.n).map(|k| dz[l.s(k)].max(0.0)).sum();
     w * ocp.total_violation(traj) + mu * ocp.defect_l1(traj) - model - w * slack
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A straight run at constant speed: every state is linear in time, so resampling it is
+    /// exact and can be compared with the closed form.
+    fn straight(n: usize, dt: f64, v: f64) -> Trajectory {
+        Trajectory {
+            states: (0..=n).map(|k| [v * k as f64 * dt, 0.0, 0.0]).collect(),
+            controls: vec![[v, 0.0]; n],
+        }
+    }
+
+    #[test]
+    fn a_shift_by_the_interval_drops_the_first_interval() {
+        let (n, dt) = (5, 0.2);
+        let mut prev = straight(n, dt, 0.5);
+        prev.controls[1] = [0.4, 0.1];
+        let x0 = prev.states[1];
+        let s = shifted(&prev, x0, dt, dt);
+        assert_eq!(s.states[..n], prev.states[1..]);
+        assert_eq!(s.controls[..n - 1], prev.controls[1..]);
+        assert_eq!(s.controls[n - 1], prev.controls[n - 1]);
+    }
+
+    #[test]
+    fn a_shorter_or_longer_control_period_advances_along_the_trajectory() {
+        let (n, dt, v) = (6, 0.2, 0.5);
+        let prev = straight(n, dt, v);
+        for elapsed in [0.1, 0.3, 0.2 * 7.5] {
+            let x0 = [v * elapsed, 0.0, 0.0];
+            let s = shifted(&prev, x0, dt, elapsed);
+            assert_eq!(s.states.len(), n + 1);
+            assert_eq!(s.controls.len(), n);
+            for (k, x) in s.states.iter().enumerate() {
+                let exact = v * (elapsed + k as f64 * dt);
+                assert!(
+                    (x[0] - exact).abs() < 1e-12,
+                    "{elapsed} {k}: {x:?} vs {exact}"
+                );
+            }
+        }
+        // Controls are read at each new node's time: a change at interval 2 moves to where
+        // that time now falls.
+        let mut turning = straight(n, dt, v);
+        turning.controls[2] = [0.1, 0.3];
+        let s = shifted(&turning, turning.states[0], dt, 0.3);
+        assert_eq!(s.controls[0], [v, 0.0]); // t = 0.3: interval 1
+        assert_eq!(s.controls[1], [0.1, 0.3]); // t = 0.5: interval 2
+        assert_eq!(s.controls[2], [v, 0.0]);
+    }
 }

@@ -97,12 +97,16 @@ fn eval_honours_params_and_plain() {
         "/../worlds/static.toml"
     ))
     .unwrap()
-        + "\n[eval]\ngoals = 2\nmax_steps_per_goal = 60\n";
+    // An arena and a robot of its own, to see them reach the expert.
+    .replace(
+        "[robot]\n",
+        "[arena]\nhalf_size_m = 4.0\n\n[robot]\nradius_m = 0.22\nmax_linear_mps = 0.8\n",
+    ) + "\n[eval]\ngoals = 2\nmax_steps_per_goal = 60\n";
     let world_file = dir.join("two-goals.toml");
     std::fs::write(&world_file, world).unwrap();
     let params = dir.join("p.json");
     std::fs::write(&params, r#"{"gps_weight": 0.7}"#).unwrap();
-    let first_line = |args: &[&str]| -> Value {
+    let first_lines = |args: &[&str]| -> (Value, Value) {
         let out = Command::new(env!("CARGO_BIN_EXE_mpc-expert"))
             .args(["eval", "--world", world_file.to_str().unwrap()])
             .args(args)
@@ -114,9 +118,17 @@ fn eval_honours_params_and_plain() {
             String::from_utf8_lossy(&out.stderr)
         );
         let text = String::from_utf8_lossy(&out.stdout).to_string();
-        let line = text.lines().next().unwrap();
-        serde_json::from_str(line.strip_prefix("params ").expect("params line first")).unwrap()
+        let mut lines = text.lines();
+        let mut json = |prefix: &str| -> Value {
+            let line = lines.next().unwrap();
+            let v = line
+                .strip_prefix(prefix)
+                .unwrap_or_else(|| panic!("{prefix}line: {line}"));
+            serde_json::from_str(v).unwrap()
+        };
+        (json("params "), json("world "))
     };
+    let first_line = |args: &[&str]| first_lines(args).0;
     let defaults = first_line(&[]);
     assert_eq!(
         (
@@ -138,7 +150,12 @@ fn eval_honours_params_and_plain() {
     );
     assert_eq!(defaults["mode"], "rti");
     assert_eq!(changed["mode"], "converged");
-    // The world's arena and robot are filled in whatever the flags say.
-    assert_eq!(changed["arena_x_m"], serde_json::json!([-3.0, 3.0]));
+    // The expert plans in the scenario's arena with its robot, whatever the flags say.
+    let (_, world) = first_lines(&["--plain"]);
+    assert_eq!(world["arena_x_m"], serde_json::json!([-4.0, 4.0]));
+    assert_eq!(world["robot_radius_m"], 0.22);
+    assert_eq!(world["max_linear_mps"], 0.8);
+    assert_eq!(world["max_angular_radps"], 0.785);
+    assert_eq!(world["control_period_s"], 0.2);
     std::fs::remove_dir_all(&dir).unwrap();
 }

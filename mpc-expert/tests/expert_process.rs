@@ -4,6 +4,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
+use mpc_expert::world::static_world;
 use shm_types::cleanup::RunFilesGuard;
 use shm_types::{ExpertObstacle, ExpertRequest, ExpertStatus, RunNamespace};
 
@@ -50,7 +51,7 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
             .create()
             .unwrap();
         let start = Instant::now();
-        let mut req = ExpertRequest::new(42, 5, [-2.0, 0.0, 0.0], [2.0, 0.0]);
+        let mut req = ExpertRequest::new(42, 5, static_world(), [-2.0, 0.0, 0.0], [2.0, 0.0]);
         req.reset_warm_start = 1;
         req.set_obstacles(&[ExpertObstacle {
             x_m: 0.0,
@@ -87,7 +88,7 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
             r.action
         );
         // A malformed request gets an error status back and the server keeps serving.
-        let bad = ExpertRequest::new(43, 5, [f32::INFINITY, 0.0, 0.0], [2.0, 0.0]);
+        let bad = ExpertRequest::new(43, 5, static_world(), [f32::INFINITY, 0.0, 0.0], [2.0, 0.0]);
         assert_eq!(ask(bad).expert_status(), Some(ExpertStatus::Rejected));
         let mut again = req;
         again.request_id = 44;

@@ -66,8 +66,16 @@ fn bad_instances_fail_with_one_line_naming_the_field() {
             "obstacle_weight",
         ),
         (
-            r#"{"x0":[0,0,0],"goal":[1,1],"params":{"robot_radius_m":-0.1}}"#,
-            "robot_radius_m",
+            r#"{"x0":[0,0,0],"goal":[1,1],"world":{"robot_radius_m":-0.1}}"#,
+            "world.robot_radius_m",
+        ),
+        (
+            r#"{"x0":[0,0,0],"goal":[1,1],"params":{"robot_radius_m":0.2}}"#,
+            "params.robot_radius_m is a property of the world",
+        ),
+        (
+            r#"{"x0":[0,0,0],"goal":[3.5,0],"world":{"arena_x_m":[-3,3]}}"#,
+            "outside the arena",
         ),
         (
             r#"{"x0":[0,0,0],"goal":[1,1],"params":{"no_such_key":1}}"#,

@@ -7,6 +7,7 @@ use mpc_expert::dynamics::{rk4, rk4_with_sensitivities};
 use mpc_expert::ocp::{Obstacle, Ocp, Trajectory, heading_reference};
 use mpc_expert::qp::{Linearisation, QpSolver};
 use mpc_expert::sqp::{Expert, Problem, SolveStatus, WarmStart};
+use mpc_expert::world::{ExpertWorld, static_world};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -25,6 +26,7 @@ fn rollout(x0: [f64; 3], controls: &[[f64; 2]], dt: f64) -> Trajectory {
 #[test]
 fn qp_step_satisfies_bounds_and_linearised_dynamics() {
     let p = MpcParams::default();
+    let w = static_world();
     let n = p.horizon_steps;
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let obstacles = [
@@ -57,6 +59,7 @@ fn qp_step_satisfies_bounds_and_linearised_dynamics() {
     let reference = [2.0, 0.5, heading_reference(&x0, [2.0, 0.5])];
     let ocp = Ocp {
         params: &p,
+        world: &w,
         x0,
         reference,
         obstacles: &obstacles,
@@ -91,7 +94,7 @@ fn qp_step_satisfies_bounds_and_linearised_dynamics() {
                 traj.controls[k][1] + du(k)[1],
             ];
             assert!(
-                u[0].abs() <= p.v_max_mps + 1e-6 && u[1].abs() <= p.w_max_radps + 1e-6,
+                u[0].abs() <= w.max_linear_mps + 1e-6 && u[1].abs() <= w.max_angular_radps + 1e-6,
                 "{u:?}"
             );
         }
@@ -107,8 +110,10 @@ fn converged(
     goal: [f64; 2],
     obstacles: &[Obstacle],
 ) -> (Expert, mpc_expert::sqp::Solution) {
+    let w = static_world();
     let mut e = Expert::new(p.clone()).unwrap();
     let pb = Problem {
+        world: &w,
         x0,
         goal,
         obstacles,
@@ -127,7 +132,7 @@ fn best_perturbation_gain(
     trials: usize,
     seed: u64,
 ) -> f64 {
-    let p = ocp.params;
+    let (p, w) = (ocp.params, ocp.world);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let base = rollout(ocp.x0, controls, p.dt_s());
     let j0 = ocp.cost(&base);
@@ -138,9 +143,10 @@ fn best_perturbation_gain(
             .iter()
             .map(|u| {
                 [
-                    (u[0] + scale * rng.random_range(-1.0..1.0)).clamp(-p.v_max_mps, p.v_max_mps),
+                    (u[0] + scale * rng.random_range(-1.0..1.0))
+                        .clamp(-w.max_linear_mps, w.max_linear_mps),
                     (u[1] + scale * rng.random_range(-1.0..1.0))
-                        .clamp(-p.w_max_radps, p.w_max_radps),
+                        .clamp(-w.max_angular_radps, w.max_angular_radps),
                 ]
             })
             .collect();
@@ -161,6 +167,7 @@ fn best_perturbation_gain(
 #[test]
 fn converged_cost_is_not_beaten_by_feasible_perturbations() {
     let p = MpcParams::default();
+    let w = static_world();
     let obstacles = [
         Obstacle::fixed(0.0, 0.1, 0.4),
         Obstacle::fixed(1.2, -1.0, 0.3),
@@ -170,6 +177,7 @@ fn converged_cost_is_not_beaten_by_feasible_perturbations() {
     assert_eq!(sol.status, SolveStatus::Solved, "{sol:?}");
     let ocp = Ocp {
         params: &p,
+        world: &w,
         x0,
         reference: sol.reference,
         obstacles: &obstacles,
@@ -197,19 +205,21 @@ fn rti_iterations_track_the_converged_solution() {
             rti_iterations: iterations,
             ..MpcParams::default()
         };
+        let w = static_world();
         let (mut e, sol) = converged(&p, x0, goal, &obstacles);
         let mut ws = WarmStart::default();
-        ws.update(&sol, goal);
+        ws.update(&sol, goal, &w);
         // Advance one step on the exact model, then compare RTI from the shifted plan with a
         // cold converged solve of the same problem.
         let x1 = rk4(&x0, &sol.action, p.dt_s());
         let pb = Problem {
+            world: &w,
             x0: x1,
             goal,
             obstacles: &obstacles,
             policy_action: None,
         };
-        let rti = e.solve_with_mode(&pb, ws.guess(x1, goal, &p), SolveMode::Rti);
+        let rti = e.solve_with_mode(&pb, ws.guess(x1, goal, &w, &p), SolveMode::Rti);
         assert_eq!(rti.iterations, iterations);
         let (_, conv) = converged(&p, x1, goal, &obstacles);
         (rti.action[0] - conv.action[0])
@@ -229,6 +239,7 @@ fn rti_iterations_track_the_converged_solution() {
 #[test]
 fn closed_loop_reaches_a_goal_behind_an_obstacle_without_touching_it() {
     let p = MpcParams::default();
+    let w = static_world();
     let o = Obstacle::fixed(0.0, 0.0, 0.5);
     let goal = [2.0, 0.0];
     let mut x = [-2.0, 0.0, 0.0];
@@ -238,16 +249,17 @@ fn closed_loop_reaches_a_goal_behind_an_obstacle_without_touching_it() {
     let mut reached = None;
     for step in 0..200 {
         let pb = Problem {
+            world: &w,
             x0: x,
             goal,
             obstacles: std::slice::from_ref(&o),
             policy_action: None,
         };
-        let sol = e.solve(&pb, ws.guess(x, goal, &p));
+        let sol = e.solve(&pb, ws.guess(x, goal, &w, &p));
         assert_ne!(sol.status, SolveStatus::Failed);
-        ws.update(&sol, goal);
+        ws.update(&sol, goal, &w);
         x = rk4(&x, &sol.action, p.dt_s());
-        min_gap = min_gap.min((x[0] - o.x).hypot(x[1] - o.y) - o.r - p.robot_radius_m);
+        min_gap = min_gap.min((x[0] - o.x).hypot(x[1] - o.y) - o.r - w.robot_radius_m);
         if (x[0] - goal[0]).hypot(x[1] - goal[1]) < 0.2 {
             reached = Some(step);
             break;
@@ -276,23 +288,25 @@ fn closed_loop_keeps_the_robot_inside_the_arena() {
     // Heading straight at the +x wall at full speed, goal up the wall: the wall half-space
     // must turn the robot before its disc touches the wall.
     let p = MpcParams::default();
+    let w = static_world();
     let goal = [2.6, 2.4];
     let mut x = [2.2, -2.0, 0.0];
     let mut e = Expert::new(p.clone()).unwrap();
     let mut ws = WarmStart::default();
-    let limit = p.arena_x_m[1] - p.robot_radius_m;
+    let limit = w.arena_x_m[1] - w.robot_radius_m;
     for _ in 0..150 {
         let pb = Problem {
+            world: &w,
             x0: x,
             goal,
             obstacles: &[],
             policy_action: None,
         };
-        let sol = e.solve(&pb, ws.guess(x, goal, &p));
-        ws.update(&sol, goal);
+        let sol = e.solve(&pb, ws.guess(x, goal, &w, &p));
+        ws.update(&sol, goal, &w);
         x = rk4(&x, &sol.action, p.dt_s());
         assert!(
-            x[0] <= limit && x[1] <= p.arena_y_m[1] - p.robot_radius_m,
+            x[0] <= limit && x[1] <= w.arena_y_m[1] - w.robot_radius_m,
             "left the arena: {x:?}"
         );
         if (x[0] - goal[0]).hypot(x[1] - goal[1]) < 0.2 {
@@ -300,4 +314,79 @@ fn closed_loop_keeps_the_robot_inside_the_arena() {
         }
     }
     panic!("goal by the wall not reached, final state {x:?}");
+}
+
+/// Drives the exact unicycle with the expert in `world` (stepping by its control period) from
+/// `x` towards `goal` around `o`; returns (steps to the goal, smallest gap to `o`, fastest speed).
+fn drive_in(
+    world: &ExpertWorld,
+    mut x: [f64; 3],
+    goal: [f64; 2],
+    o: Obstacle,
+) -> (usize, f64, f64) {
+    let (p, w) = (MpcParams::default(), world);
+    let mut e = Expert::new(p.clone()).unwrap();
+    let mut ws = WarmStart::default();
+    let (mut min_gap, mut top_speed) = (f64::INFINITY, 0.0f64);
+    let steps = (40.0 / w.control_period_s) as usize;
+    for step in 0..steps {
+        let pb = Problem {
+            world: w,
+            x0: x,
+            goal,
+            obstacles: std::slice::from_ref(&o),
+            policy_action: None,
+        };
+        let sol = e.solve(&pb, ws.guess(x, goal, w, &p));
+        assert_ne!(sol.status, SolveStatus::Failed);
+        let u = sol.action;
+        assert!(u[0].abs() <= w.max_linear_mps + 1e-9 && u[1].abs() <= w.max_angular_radps + 1e-9);
+        ws.update(&sol, goal, w);
+        x = rk4(&x, &u, w.control_period_s);
+        top_speed = top_speed.max(u[0].abs());
+        min_gap = min_gap.min((x[0] - o.x).hypot(x[1] - o.y) - o.r - w.robot_radius_m);
+        let wall = w.arena_x_m[1] - w.robot_radius_m;
+        assert!(
+            x[0].abs() <= wall && x[1].abs() <= wall,
+            "left the arena: {x:?}"
+        );
+        if (x[0] - goal[0]).hypot(x[1] - goal[1]) < 0.2 {
+            return (step, min_gap, top_speed);
+        }
+    }
+    panic!("goal {goal:?} not reached in {steps} steps, final state {x:?}");
+}
+
+#[test]
+fn closed_loop_plans_in_the_world_of_the_request() {
+    // An 8 m arena and a larger, faster robot: the goal lies beyond the static world's walls,
+    // and the robot may use its own speed limit.
+    let big = ExpertWorld {
+        arena_x_m: [-4.0, 4.0],
+        arena_y_m: [-4.0, 4.0],
+        robot_radius_m: 0.22,
+        max_linear_mps: 0.8,
+        max_angular_radps: 1.2,
+        control_period_s: 0.2,
+    };
+    let o = Obstacle::fixed(0.0, 0.0, 0.5);
+    let (steps, gap, speed) = drive_in(&big, [-3.5, 0.0, 0.0], [3.5, 0.3], o);
+    assert!(gap > 0.0, "touched the obstacle (gap {gap})");
+    assert!(
+        speed > 0.7,
+        "never used the world's speed limit (top {speed})"
+    );
+    // A control period shorter than the shooting interval: the warm start advances by the
+    // period, and the closed loop still gets there in about as much time.
+    let fine = ExpertWorld {
+        control_period_s: 0.1,
+        ..big
+    };
+    let (fine_steps, gap, _) = drive_in(&fine, [-3.5, 0.0, 0.0], [3.5, 0.3], o);
+    assert!(gap > 0.0, "touched the obstacle at 0.1 s (gap {gap})");
+    let (t_coarse, t_fine) = (steps as f64 * 0.2, fine_steps as f64 * 0.1);
+    assert!(
+        (t_fine - t_coarse).abs() < 0.25 * t_coarse,
+        "{t_fine} s at 0.1 s vs {t_coarse} s at 0.2 s"
+    );
 }

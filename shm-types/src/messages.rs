@@ -137,9 +137,73 @@ pub struct ExpertObstacle {
     pub vy_mps: f32,
 }
 
+/// The requesting actor's world as the expert needs it: where the walls are, how large the robot
+/// is, how fast it may go and how often it acts. It travels with every request, so one expert
+/// serves actors in different worlds and can never plan for a world other than the one the
+/// robot is in. Double precision, so the expert plans with exactly the scenario's numbers.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("mpcnav.v1.ExpertWorld")]
+#[repr(C)]
+pub struct ExpertWorld {
+    /// Arena extent in x, [min, max], metres.
+    pub arena_x_m: [f64; 2],
+    /// Arena extent in y, [min, max], metres.
+    pub arena_y_m: [f64; 2],
+    /// Robot disc radius, metres.
+    pub robot_radius_m: f64,
+    /// Speed limit |v|, m/s (the normalised action 1).
+    pub max_linear_mps: f64,
+    /// Turn-rate limit |w|, rad/s.
+    pub max_angular_radps: f64,
+    /// Time between two of the actor's actions (and so between two requests), seconds.
+    pub control_period_s: f64,
+}
+
+impl ExpertWorld {
+    /// Checks that every number is finite, the arena non-empty and the robot fits in it; the
+    /// error names the field. Receivers call this: a peer's bytes are never trusted.
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, [lo, hi]) in [("arena_x_m", self.arena_x_m), ("arena_y_m", self.arena_y_m)] {
+            if !lo.is_finite() || !hi.is_finite() || lo >= hi {
+                return Err(format!(
+                    "world.{name} must be finite [min, max] with min < max, got [{lo}, {hi}]"
+                ));
+            }
+        }
+        for (name, v, positive) in [
+            ("robot_radius_m", self.robot_radius_m, false),
+            ("max_linear_mps", self.max_linear_mps, true),
+            ("max_angular_radps", self.max_angular_radps, true),
+            ("control_period_s", self.control_period_s, true),
+        ] {
+            if !v.is_finite() || v < 0.0 || (positive && v == 0.0) {
+                let bound = if positive { "> 0" } else { ">= 0" };
+                return Err(format!(
+                    "world.{name} must be a finite number {bound}, got {v}"
+                ));
+            }
+        }
+        let free_x = self.arena_x_m[1] - self.arena_x_m[0] - 2.0 * self.robot_radius_m;
+        let free_y = self.arena_y_m[1] - self.arena_y_m[0] - 2.0 * self.robot_radius_m;
+        if free_x <= 0.0 || free_y <= 0.0 {
+            return Err(format!(
+                "world.robot_radius_m = {} leaves no free space in the arena",
+                self.robot_radius_m
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether `p` (x, y in metres) lies in the arena, boundary included.
+    pub fn contains(&self, p: [f64; 2]) -> bool {
+        let inside = |v: f64, r: [f64; 2]| v.is_finite() && v >= r[0] && v <= r[1];
+        inside(p[0], self.arena_x_m) && inside(p[1], self.arena_y_m)
+    }
+}
+
 /// A request for one expert action, sent by an actor to one expert's service.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("mpcnav.v1.ExpertRequest")]
+#[type_name("mpcnav.v2.ExpertRequest")]
 #[repr(C)]
 pub struct ExpertRequest {
     /// Echoed in the response, so an actor can discard a late answer to an older request.
@@ -166,13 +230,21 @@ pub struct ExpertRequest {
     /// Number of valid entries in `obstacles`.
     pub obstacle_count: u32,
     _reserved_tail: u32,
+    /// The requesting actor's arena, robot and limits.
+    pub world: ExpertWorld,
     /// The obstacles the environment knows, at `time_s`.
     pub obstacles: [ExpertObstacle; MAX_EXPERT_OBSTACLES],
 }
 
 impl ExpertRequest {
-    /// A request with no obstacles, no policy action and no lidar return.
-    pub fn new(request_id: u64, actor_id: u32, state: [f32; 3], goal_m: [f32; 2]) -> Self {
+    /// A request in `world` with no obstacles, no policy action and no lidar return.
+    pub fn new(
+        request_id: u64,
+        actor_id: u32,
+        world: ExpertWorld,
+        state: [f32; 3],
+        goal_m: [f32; 2],
+    ) -> Self {
         Self {
             request_id,
             actor_id,
@@ -187,6 +259,7 @@ impl ExpertRequest {
             time_s: 0.0,
             obstacle_count: 0,
             _reserved_tail: 0,
+            world,
             obstacles: [ExpertObstacle::default(); MAX_EXPERT_OBSTACLES],
         }
     }

@@ -68,7 +68,20 @@ fn samples() -> Samples {
     let weights: Vec<f32> = (0..layout.param_count())
         .map(|i| (i % 1000) as f32 * 1e-3)
         .collect();
-    let mut request = ExpertRequest::new(77, 1, [0.1, -0.2, 0.3], [2.0, 2.5]);
+    let mut request = ExpertRequest::new(
+        77,
+        1,
+        ExpertWorld {
+            arena_x_m: [-4.0, 4.5],
+            arena_y_m: [-3.0, 3.0],
+            robot_radius_m: 0.22,
+            max_linear_mps: 0.8,
+            max_angular_radps: 1.2,
+            control_period_s: 0.1,
+        },
+        [0.1, -0.2, 0.3],
+        [2.0, 2.5],
+    );
     request.set_obstacles(&[ExpertObstacle {
         x_m: 1.0,
         y_m: 0.0,

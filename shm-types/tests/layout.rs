@@ -21,9 +21,13 @@ fn payload_sizes_and_alignments_are_pinned() {
     assert_eq!(
         (size_of::<ExpertRequest>(), align_of::<ExpertRequest>()),
         (
-            8 + 4 + 4 + 12 + 8 + 8 + 8 + 4 + 4 + 4 + 20 * MAX_EXPERT_OBSTACLES,
+            8 + 4 + 4 + 12 + 8 + 8 + 8 + 4 + 4 + 4 + 64 + 20 * MAX_EXPERT_OBSTACLES,
             8
         )
+    );
+    assert_eq!(
+        (size_of::<ExpertWorld>(), align_of::<ExpertWorld>()),
+        (8 * 8, 8)
     );
     assert_eq!(
         (size_of::<ExpertResponse>(), align_of::<ExpertResponse>()),
@@ -78,17 +82,19 @@ fn type_names_carry_the_project_and_version() {
     // SAFETY: type_name only returns the static string given to the derive.
     let names = unsafe {
         [
-            Transition::type_name(),
-            ExpertRequest::type_name(),
-            ExpertResponse::type_name(),
-            WeightsHeader::type_name(),
-            LearnerStatus::type_name(),
-            EpisodeSummary::type_name(),
-            ControlMessage::type_name(),
+            (Transition::type_name(), "mpcnav.v1.Transition"),
+            (ExpertWorld::type_name(), "mpcnav.v1.ExpertWorld"),
+            // v2: the requesting actor's world travels with the request.
+            (ExpertRequest::type_name(), "mpcnav.v2.ExpertRequest"),
+            (ExpertResponse::type_name(), "mpcnav.v1.ExpertResponse"),
+            (WeightsHeader::type_name(), "mpcnav.v1.WeightsHeader"),
+            (LearnerStatus::type_name(), "mpcnav.v1.LearnerStatus"),
+            (EpisodeSummary::type_name(), "mpcnav.v1.EpisodeSummary"),
+            (ControlMessage::type_name(), "mpcnav.v1.ControlMessage"),
         ]
     };
-    for name in names {
-        assert!(name.starts_with("mpcnav.v1."), "{name}");
+    for (name, pinned) in names {
+        assert_eq!(name, pinned);
     }
 }
 
@@ -111,7 +117,7 @@ fn codes_round_trip_and_reject_unknown_values() {
         assert_eq!(ExpertStatus::from_code(s as u8), Some(s));
     }
     assert_eq!(ExpertStatus::from_code(200), None);
-    let mut request = ExpertRequest::new(1, 0, [0.0; 3], [1.0, 1.0]);
+    let mut request = ExpertRequest::new(1, 0, world(), [0.0; 3], [1.0, 1.0]);
     request.obstacle_count = 1000; // corrupt count from a bad peer
     assert_eq!(request.obstacles().len(), MAX_EXPERT_OBSTACLES);
 }
@@ -125,4 +131,40 @@ fn prefixes_are_validated() {
     let a = RunNamespace::unique("t");
     let b = RunNamespace::unique("t");
     assert_ne!(a.prefix(), b.prefix());
+}
+
+fn world() -> ExpertWorld {
+    ExpertWorld {
+        arena_x_m: [-3.0, 3.0],
+        arena_y_m: [-3.0, 3.0],
+        robot_radius_m: 0.18,
+        max_linear_mps: 0.5,
+        max_angular_radps: 0.785,
+        control_period_s: 0.2,
+    }
+}
+
+#[test]
+fn a_world_is_checked_field_by_field() {
+    assert_eq!(world().validate(), Ok(()));
+    type Spoil = fn(&mut ExpertWorld);
+    let cases: [(Spoil, &str); 5] = [
+        (|w| w.arena_x_m = [1.0, -1.0], "world.arena_x_m"),
+        (|w| w.arena_y_m[0] = f64::NAN, "world.arena_y_m"),
+        (|w| w.robot_radius_m = 3.5, "no free space"),
+        (|w| w.max_linear_mps = 0.0, "world.max_linear_mps"),
+        (
+            |w| w.control_period_s = f64::INFINITY,
+            "world.control_period_s",
+        ),
+    ];
+    for (spoil, needle) in cases {
+        let mut w = world();
+        spoil(&mut w);
+        let err = w.validate().unwrap_err();
+        assert!(err.contains(needle), "{err}");
+    }
+    assert!(world().contains([3.0, -3.0]));
+    assert!(!world().contains([3.01, 0.0]));
+    assert!(!world().contains([f64::NAN, 0.0]));
 }

@@ -28,6 +28,12 @@ pub fn bin_dir() -> PathBuf {
     dir
 }
 
+/// Fails the test if run `prefix` left files in `/dev/shm` or the iceoryx2 root.
+pub fn assert_no_files_left(prefix: &str) {
+    let left = shm_types::cleanup::leftover_files(prefix, Path::new("/tmp/iceoryx2"));
+    assert!(left.is_empty(), "run {prefix} left files behind: {left:?}");
+}
+
 /// Runs that share two cores must not overlap, or their timing assumptions break.
 pub fn serial() -> MutexGuard<'static, ()> {
     static LOCK: Mutex<()> = Mutex::new(());

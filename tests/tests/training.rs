@@ -4,13 +4,7 @@ use std::os::unix::fs::PermissionsExt;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use shm_types::cleanup::leftover_files;
 use tests::*;
-
-fn assert_no_files_left(prefix: &str) {
-    let left = leftover_files(prefix, std::path::Path::new("/tmp/iceoryx2"));
-    assert!(left.is_empty(), "run {prefix} left files behind: {left:?}");
-}
 
 #[test]
 fn a_short_run_trains_with_both_actors_and_sources_and_ends_with_an_evaluation() {

@@ -255,6 +255,21 @@ pub enum MotionSpec {
 }
 
 impl Scenario {
+    /// What an expert must know of this world to plan in it: the one conversion from a
+    /// scenario to the expert's view, used by actors (in every request) and by
+    /// `mpc-expert eval` alike.
+    pub fn expert_world(&self) -> shm_types::ExpertWorld {
+        let h = self.arena.half_size_m;
+        shm_types::ExpertWorld {
+            arena_x_m: [-h, h],
+            arena_y_m: [-h, h],
+            robot_radius_m: self.robot.radius_m,
+            max_linear_mps: self.robot.max_linear_mps,
+            max_angular_radps: self.robot.max_angular_radps,
+            control_period_s: self.robot.dt_s,
+        }
+    }
+
     /// Names of the built-in worlds.
     pub fn builtin_names() -> impl Iterator<Item = &'static str> {
         BUILTIN.iter().map(|(n, _)| *n)

@@ -90,10 +90,7 @@ pub fn run_actor(
     config: &ActorConfig,
 ) -> Result<ActorReport, ActorError> {
     config.validate().map_err(ActorError::Config)?;
-    let scenarios = config
-        .world
-        .load_for_training()
-        .map_err(ActorError::Config)?;
+    let scenarios = config.world.load().map_err(ActorError::Config)?;
     let node = namespace.node(&format!("actor-{actor_id}"))?;
 
     let ports = Ports {
@@ -373,6 +370,7 @@ fn expert_request(
     let mut request = ExpertRequest::new(
         request_id,
         actor_id,
+        env.scenario().expert_world(),
         [pose.x_m as f32, pose.y_m as f32, pose.theta_rad as f32],
         [gx as f32, gy as f32],
     );

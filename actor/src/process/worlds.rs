@@ -1,5 +1,5 @@
-//! The world (or worlds) a run trains in, and the rule that several worlds must agree on
-//! everything the expert and the action scaling take from a world.
+//! The world (or worlds) a run trains in. Worlds of one run may differ in anything, arena and
+//! robot included: every expert request carries its actor's world.
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
@@ -66,14 +66,6 @@ impl Worlds {
             .map(|w| Scenario::by_name_or_path(w).map_err(|e| e.to_string()))
             .collect()
     }
-
-    /// Loads every scenario and checks that they can share one training run (see
-    /// [`check_compatible`]).
-    pub fn load_for_training(&self) -> Result<Vec<Scenario>, String> {
-        let scenarios = self.load()?;
-        check_compatible(&scenarios)?;
-        Ok(scenarios)
-    }
 }
 
 impl Default for Worlds {
@@ -120,34 +112,6 @@ impl<'de> Deserialize<'de> for Worlds {
     }
 }
 
-/// Several worlds share one run only if they agree on what the MPC expert is configured with
-/// and what the actor scales actions by: the arena, the robot's radius, velocity limits and
-/// control period. (The expert takes these from its own parameters, once per run.)
-pub fn check_compatible(scenarios: &[Scenario]) -> Result<(), String> {
-    let Some(first) = scenarios.first() else {
-        return Ok(());
-    };
-    let key = |s: &Scenario| {
-        (
-            s.arena.half_size_m,
-            s.robot.radius_m,
-            s.robot.max_linear_mps,
-            s.robot.max_angular_radps,
-            s.robot.dt_s,
-        )
-    };
-    for other in &scenarios[1..] {
-        if key(other) != key(first) {
-            return Err(format!(
-                "worlds {} and {} differ in arena size, robot radius, velocity limits or \
-                 control period; one run's worlds must agree on these (train them in separate runs)",
-                first.name, other.name
-            ));
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -171,15 +135,5 @@ mod tests {
         let back: T = toml::from_str(&toml::to_string(&array).unwrap()).unwrap();
         assert_eq!(back.world, array.world);
         assert_eq!(array.world.label(), "train1+1");
-    }
-
-    #[test]
-    fn the_built_in_training_worlds_share_a_run_and_a_bigger_arena_does_not() {
-        let five: Worlds = "train1,train2,train3,train4,train5".parse().unwrap();
-        assert_eq!(five.load_for_training().unwrap().len(), 5);
-        let mut big = Scenario::builtin("static").unwrap();
-        big.arena.half_size_m = 4.0;
-        let err = check_compatible(&[Scenario::builtin("static").unwrap(), big]).unwrap_err();
-        assert!(err.contains("arena size"), "{err}");
     }
 }

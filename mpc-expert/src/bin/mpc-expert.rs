@@ -137,12 +137,15 @@ fn eval(world: &str, seed: u64, mode: &str, verbose: bool, params: MpcParams) ->
             return ExitCode::from(2);
         }
     };
-    let effective = mpc_expert::eval::params_for(&scenario, params.clone());
-    // The parameters the MPC drives with (the world's arena, radius and limits filled in), so
-    // a reader can check that --params and --plain took effect.
+    // The parameters the MPC drives with and the world it plans in (what an actor in this
+    // scenario sends), so a reader can check that --params, --plain and --world took effect.
     println!(
         "params {}",
-        serde_json::to_string(&effective).unwrap_or_default()
+        serde_json::to_string(&params).unwrap_or_default()
+    );
+    println!(
+        "world {}",
+        mpc_expert::world::to_json(&scenario.expert_world())
     );
     let (report, driver) = match mpc_expert::eval::evaluate_mpc(&scenario, seed, params) {
         Ok(r) => r,
