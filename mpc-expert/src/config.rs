@@ -34,6 +34,48 @@ pub enum Sensing {
     NearestReturn,
 }
 
+/// Which obstacles the soft cost `D exp(-2 (d / sigma)^2)` of a stage counts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SoftObstacles {
+    /// Every obstacle (a smooth sum; the default).
+    Every,
+    /// Only the one nearest the stage's position (the paper's literal cost; the choice switches
+    /// between iterations, so the cost is only piecewise smooth).
+    Nearest,
+}
+
+/// A named set of parameter values for ablations; applied over whatever came before it, so the
+/// parameters it does not name keep their values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// The paper's OCP as first calibrated here: bare goal as the target, no hard clearance, a
+    /// wide bump (sigma 0.3) summed over every obstacle. Deadlocks behind obstacles.
+    Plain,
+    /// The paper's cost as written: `D exp(-2 d^2)` (sigma 1 m) to the nearest obstacle only,
+    /// bare goal, no hard clearance.
+    Literal,
+}
+
+impl Preset {
+    /// Sets the fields this preset names.
+    pub fn apply(self, p: &mut MpcParams) {
+        p.planner = false;
+        p.clearance = false;
+        match self {
+            Preset::Plain => {
+                p.obstacle_sigma_m = 0.3;
+                p.soft_obstacles = SoftObstacles::Every;
+            }
+            Preset::Literal => {
+                p.obstacle_sigma_m = 1.0;
+                p.soft_obstacles = SoftObstacles::Nearest;
+            }
+        }
+    }
+}
+
 /// Parameters of the NMPC expert. Units are in the field names (`_m`, `_s`, `_mps`, `_radps`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -50,6 +92,8 @@ pub struct MpcParams {
     pub r_control: [f64; 2],
     /// Soft obstacle weight D in D * exp(-2 (d / sigma)^2).
     pub obstacle_weight: f64,
+    /// Which obstacles the soft cost counts at each stage.
+    pub soft_obstacles: SoftObstacles,
     /// Width sigma of the soft obstacle bump, metres. Narrow (0.1) because the hard clearance
     /// constraint, not the bump, keeps the robot off obstacles (docs/architecture.md,
     /// Calibration).
@@ -115,6 +159,7 @@ impl Default for MpcParams {
             r_control: [0.001, 0.01],
             obstacle_weight: 20.0,
             obstacle_sigma_m: 0.1,
+            soft_obstacles: SoftObstacles::Every,
             planner: true,
             lookahead_m: 1.2,
             planner_resolution_m: 0.05,
@@ -139,16 +184,17 @@ impl Default for MpcParams {
 }
 
 impl MpcParams {
-    /// The paper's plain OCP (first row of the calibration table in docs/architecture.md): bare
-    /// goal as the target, wide soft bump, no hard clearance. For ablations only: it deadlocks
-    /// behind obstacles.
+    /// The defaults with `preset` applied.
+    pub fn with_preset(preset: Preset) -> Self {
+        let mut p = Self::default();
+        preset.apply(&mut p);
+        p
+    }
+
+    /// The paper's plain OCP (first row of the calibration table in docs/architecture.md),
+    /// [`Preset::Plain`]. For ablations only: it deadlocks behind obstacles.
     pub fn paper_plain() -> Self {
-        Self {
-            planner: false,
-            clearance: false,
-            obstacle_sigma_m: 0.3,
-            ..Self::default()
-        }
+        Self::with_preset(Preset::Plain)
     }
 
     /// Shooting interval dt = T / N in seconds.

@@ -7,7 +7,7 @@
 
 use shm_types::ExpertWorld;
 
-use crate::config::MpcParams;
+use crate::config::{MpcParams, SoftObstacles};
 use crate::dynamics::{Control, State, rk4, wrap_angle};
 
 /// A disc obstacle with a constant-velocity prediction `o + v t`.
@@ -141,10 +141,32 @@ impl Ocp<'_> {
         self.params.dt_s()
     }
 
-    /// Sum over obstacles of the soft obstacle cost at stage `k`.
+    /// The obstacles the soft cost counts at stage `k` from position `x`: every one, or the
+    /// nearest (surface distance) with [`SoftObstacles::Nearest`]. The cost and its
+    /// linearisation both take them from here.
+    pub fn soft_obstacles(&self, x: &State, k: usize) -> &[Obstacle] {
+        match self.params.soft_obstacles {
+            SoftObstacles::Every => self.obstacles,
+            SoftObstacles::Nearest => {
+                let t = k as f64 * self.dt();
+                let gap = |o: &Obstacle| {
+                    let c = o.centre_at(t);
+                    (x[0] - c[0]).hypot(x[1] - c[1]) - o.r
+                };
+                let nearest = (0..self.obstacles.len())
+                    .min_by(|&a, &b| gap(&self.obstacles[a]).total_cmp(&gap(&self.obstacles[b])));
+                match nearest {
+                    Some(i) => std::slice::from_ref(&self.obstacles[i]),
+                    None => &[],
+                }
+            }
+        }
+    }
+
+    /// The soft obstacle cost at stage `k` (summed over [`Ocp::soft_obstacles`]).
     pub fn obstacle_cost(&self, x: &State, k: usize) -> f64 {
         let t = k as f64 * self.dt();
-        self.obstacles
+        self.soft_obstacles(x, k)
             .iter()
             .map(|o| {
                 obstacle_residual([x[0], x[1]], o.centre_at(t), o.r, self.params)

@@ -119,7 +119,7 @@ impl Linearisation {
                 g[i] = 2.0 * q[i] * (x[i] - ocp.reference[i]);
             }
             let t = k as f64 * dt;
-            for o in ocp.obstacles {
+            for o in ocp.soft_obstacles(x, k) {
                 let (rho, grad) = obstacle_residual([x[0], x[1]], o.centre_at(t), o.r, p);
                 g[0] += 2.0 * rho * grad[0];
                 g[1] += 2.0 * rho * grad[1];

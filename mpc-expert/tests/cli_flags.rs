@@ -70,6 +70,25 @@ fn solve_honours_params_plain_and_the_instance_in_that_order() {
         )
     );
 
+    // --plain is --preset plain; --preset literal is the paper's cost as written.
+    assert_eq!(solve_params(INSTANCE, &["--preset", "plain"]), plain);
+    let literal = solve_params(INSTANCE, &["--preset", "literal"]);
+    assert_eq!(
+        (
+            &literal["planner"],
+            &literal["clearance"],
+            &literal["obstacle_sigma_m"],
+            &literal["soft_obstacles"]
+        ),
+        (
+            &Value::Bool(false),
+            &Value::Bool(false),
+            &serde_json::json!(1.0),
+            &serde_json::json!("nearest")
+        )
+    );
+    assert_eq!(plain["soft_obstacles"], "every");
+
     // --plain comes after the file (sigma 0.3 wins), the file's other keys stay.
     let both = solve_params(INSTANCE, &["--params", file, "--plain"]);
     assert_eq!(

@@ -2,7 +2,7 @@
 //! bounds the QP promises, local optimality under random feasible perturbations, and a closed
 //! loop on the exact unicycle.
 
-use mpc_expert::config::{MpcParams, SolveMode};
+use mpc_expert::config::{MpcParams, Preset, SoftObstacles, SolveMode};
 use mpc_expert::dynamics::{rk4, rk4_with_sensitivities};
 use mpc_expert::ocp::{Obstacle, Ocp, Trajectory, heading_reference};
 use mpc_expert::qp::{Linearisation, QpSolver};
@@ -389,4 +389,38 @@ fn closed_loop_plans_in_the_world_of_the_request() {
         (t_fine - t_coarse).abs() < 0.25 * t_coarse,
         "{t_fine} s at 0.1 s vs {t_coarse} s at 0.2 s"
     );
+}
+
+#[test]
+fn the_literal_soft_cost_counts_the_nearest_obstacle_only() {
+    let w = static_world();
+    let obstacles = [
+        Obstacle::fixed(1.0, 0.0, 0.2),
+        Obstacle::fixed(-0.5, 0.0, 0.1),
+    ];
+    let x = [0.0, 0.0, 0.3];
+    let literal = MpcParams::with_preset(Preset::Literal);
+    let every = MpcParams {
+        soft_obstacles: SoftObstacles::Every,
+        ..literal.clone()
+    };
+    // The paper's D exp(-2 d^2), d the distance to the disc's surface (sigma 1 m).
+    let bump = |d: f64| literal.obstacle_weight * (-2.0 * d * d).exp();
+    let cost = |p: &MpcParams| {
+        Ocp {
+            params: p,
+            world: &w,
+            x0: x,
+            reference: x,
+            obstacles: &obstacles,
+            policy_action: None,
+        }
+        .obstacle_cost(&x, 0)
+    };
+    assert!((cost(&every) - (bump(0.8) + bump(0.4))).abs() < 1e-12);
+    assert!((cost(&literal) - bump(0.4)).abs() < 1e-12);
+    // The preset leaves the planner and the hard clearance out, as the paper's OCP has none.
+    assert!(!literal.planner && !literal.clearance);
+    let (_, sol) = converged(&literal, [-2.0, 0.0, 0.0], [2.0, 1.0], &obstacles);
+    assert_ne!(sol.status, SolveStatus::Failed);
 }

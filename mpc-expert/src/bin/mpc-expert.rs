@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
-use mpc_expert::config::MpcParams;
+use mpc_expert::config::{MpcParams, Preset};
 use mpc_expert::instance::{Instance, parse_params};
 use mpc_expert::server::{ServeOptions, serve};
 
@@ -20,12 +20,17 @@ struct Cli {
     #[arg(long)]
     id: Option<u32>,
     /// JSON file with parameter overrides (same keys as an instance's "params"); for every
-    /// subcommand. Order: defaults, then this file, then --plain, then an instance's own
+    /// subcommand. Order: defaults, then this file, then --preset, then an instance's own
     /// "params".
     #[arg(long, global = true)]
     params: Option<String>,
-    /// The paper's plain OCP (no planner, no hard clearance, sigma 0.3), for ablations.
-    #[arg(long, global = true)]
+    /// A named parameter set for ablations, over the defaults and --params: `plain` (no
+    /// planner, no hard clearance, sigma 0.3 over every obstacle) or `literal` (the paper's
+    /// cost as written: D exp(-2 d^2) to the nearest obstacle, no planner, no hard clearance).
+    #[arg(long, global = true, value_enum)]
+    preset: Option<Preset>,
+    /// Shorthand for --preset plain.
+    #[arg(long, global = true, conflicts_with = "preset")]
     plain: bool,
     /// Polling period for clients that do not notify, microseconds.
     #[arg(long, default_value_t = 1000)]
@@ -35,6 +40,17 @@ struct Cli {
     spin_us: u64,
     #[command(subcommand)]
     command: Option<Cmd>,
+}
+
+impl Cli {
+    /// The preset asked for, `--plain` included.
+    fn preset(&self) -> Option<Preset> {
+        if self.plain {
+            Some(Preset::Plain)
+        } else {
+            self.preset
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -62,7 +78,7 @@ enum Cmd {
     },
 }
 
-fn load_params(path: Option<&str>, plain: bool) -> Result<MpcParams, String> {
+fn load_params(path: Option<&str>, preset: Option<Preset>) -> Result<MpcParams, String> {
     let mut p = match path {
         None => MpcParams::default(),
         Some(path) => {
@@ -73,11 +89,8 @@ fn load_params(path: Option<&str>, plain: bool) -> Result<MpcParams, String> {
             parse_params(&v, "params")?
         }
     };
-    if plain {
-        let plain = MpcParams::paper_plain();
-        p.planner = plain.planner;
-        p.clearance = plain.clearance;
-        p.obstacle_sigma_m = plain.obstacle_sigma_m;
+    if let Some(preset) = preset {
+        preset.apply(&mut p);
     }
     Ok(p)
 }
@@ -182,8 +195,9 @@ fn main() -> ExitCode {
         eprintln!("error: --run/--id serve requests and do not go with a subcommand");
         return ExitCode::from(2);
     }
+    let preset = cli.preset();
     match cli.command {
-        Some(Cmd::Solve { instance }) => match load_params(cli.params.as_deref(), cli.plain) {
+        Some(Cmd::Solve { instance }) => match load_params(cli.params.as_deref(), preset) {
             Ok(p) => solve(&instance, &p),
             Err(e) => {
                 eprintln!("error: {e}");
@@ -195,7 +209,7 @@ fn main() -> ExitCode {
             seed,
             mode,
             verbose,
-        }) => match load_params(cli.params.as_deref(), cli.plain) {
+        }) => match load_params(cli.params.as_deref(), preset) {
             Ok(p) => eval(&world, seed, &mode, verbose, p),
             Err(e) => {
                 eprintln!("error: {e}");
@@ -207,7 +221,7 @@ fn main() -> ExitCode {
                 eprintln!("error: give --run PREFIX to serve, or a subcommand (solve); see --help");
                 return ExitCode::from(2);
             };
-            let params = match load_params(cli.params.as_deref(), cli.plain) {
+            let params = match load_params(cli.params.as_deref(), preset) {
                 Ok(p) => p,
                 Err(e) => {
                     eprintln!("error: {e}");
