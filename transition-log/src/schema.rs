@@ -45,14 +45,16 @@ uint64 policy_version
 /// Size of one encoded transition: 4-byte encapsulation header + 240 bytes of body.
 pub const ENCODED_LEN: usize = 4 + 240;
 
-/// The significant lines of a ros2msg text: comments and blank lines dropped, runs of
-/// whitespace collapsed. Two texts with equal significant lines describe the same wire format.
-pub fn significant_lines(text: &str) -> Vec<String> {
+/// The field definitions of a ros2msg text: comments, blank lines and constants (`TYPE
+/// NAME=VALUE`, which take no space on the wire) dropped, runs of whitespace collapsed. Two
+/// texts with equal field definitions describe the same wire format, whoever wrote them.
+pub fn field_definitions(text: &str) -> Vec<String> {
     text.lines()
         .map(|line| match line.find('#') {
             Some(at) => &line[..at],
             None => line,
         })
+        .filter(|line| !line.contains('='))
         .map(|line| line.split_whitespace().collect::<Vec<_>>().join(" "))
         .filter(|line| !line.is_empty())
         .collect()
@@ -61,12 +63,12 @@ pub fn significant_lines(text: &str) -> Vec<String> {
 /// Checks a schema text against [`SCHEMA_TEXT`]; on a mismatch says which line differs, so a
 /// user sees at once whether the file is of another version or hand-written wrongly.
 pub fn check_schema_text(text: &str) -> Result<(), String> {
-    let ours = significant_lines(SCHEMA_TEXT);
-    let theirs = significant_lines(text);
+    let ours = field_definitions(SCHEMA_TEXT);
+    let theirs = field_definitions(text);
     for (i, (a, b)) in ours.iter().zip(&theirs).enumerate() {
         if a != b {
             return Err(format!(
-                "schema line {} is {b:?}, schema version {SCHEMA_VERSION} has {a:?}",
+                "schema field {} is {b:?}, schema version {SCHEMA_VERSION} has {a:?}",
                 i + 1
             ));
         }
@@ -97,6 +99,28 @@ mod tests {
             .map(|l| format!("  {}   # a comment\n\n", l.replace(' ', "\t ")))
             .collect();
         assert_eq!(check_schema_text(&reformatted), Ok(()));
+    }
+
+    #[test]
+    fn constants_take_no_wire_space_and_may_be_left_out_or_differ() {
+        let fields_only: String = SCHEMA_TEXT
+            .lines()
+            .filter(|l| !l.contains("SOURCE_"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_eq!(check_schema_text(&fields_only), Ok(()));
+        // As the top-level README prints it: fields with trailing comments.
+        let readme = "uint32 actor_id\nuint64 episode\nuint32 step\nfloat32[24] observation\n\
+            float32[2] action  # normalised\nfloat32 reward\nfloat32[24] next_observation\n\
+            bool terminal\nbool truncated\nuint8 source  # 0 MPC\nuint64 policy_version\n";
+        assert_eq!(check_schema_text(readme), Ok(()));
+        let spaced = SCHEMA_TEXT.replace("SOURCE_MPC=0", "SOURCE_MPC = 7");
+        assert_eq!(check_schema_text(&spaced), Ok(()));
+        // A field order change is still refused, with the field.
+        let swapped =
+            fields_only.replace("uint64 episode\nuint32 step", "uint32 step\nuint64 episode");
+        let err = check_schema_text(&swapped).unwrap_err();
+        assert!(err.contains("schema field 2 is \"uint32 step\""), "{err}");
     }
 
     #[test]
