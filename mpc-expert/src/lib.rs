@@ -30,6 +30,7 @@ pub mod instance;
 pub mod ocp;
 pub mod planner;
 pub mod qp;
+pub mod run_watch;
 pub mod server;
 pub mod sqp;
 pub mod world;

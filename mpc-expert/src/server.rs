@@ -5,7 +5,8 @@
 //! request into a response (validation, per-actor warm start, solve) without any IPC, so it is
 //! tested in-process; [`serve`] wires it to the service and waits on a WaitSet: a wake-up event
 //! of the same name (clients that notify get answered at once), a polling interval (clients
-//! that do not notify still get answered), and SIGINT/SIGTERM, which end the loop cleanly.
+//! that do not notify still get answered), and SIGINT/SIGTERM, which end the loop cleanly, as
+//! does the end of the run ([`crate::run_watch`]).
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -17,6 +18,7 @@ use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, MAX_EXPERTS, RunNam
 
 use crate::config::{MpcParams, Sensing};
 use crate::ocp::Obstacle;
+use crate::run_watch::RunWatch;
 use crate::sqp::{Expert, Problem, SolveStatus, WarmStart};
 
 /// Request handling without IPC: one expert, one warm start per actor.
@@ -217,12 +219,14 @@ fn claim(
     )
 }
 
-/// Serves requests until SIGINT/SIGTERM. Returns the number of requests answered.
+/// Serves requests until SIGINT/SIGTERM or the end of the run. Returns the number of requests
+/// answered.
 pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyhow::Result<u64> {
     params.validate().map_err(anyhow::Error::msg)?;
     let node = ns.node("mpc-expert")?;
     let (id, server) = claim(ns, &node, opts.id)?;
     let mut core = ExpertCore::new(id, params).map_err(anyhow::Error::msg)?;
+    let mut run = RunWatch::new(ns, &node)?;
     let event = ns.event(&node, &format!("expert/{id}"))?;
     let listener = event
         .listener_builder()
@@ -279,6 +283,10 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyho
             Ok(WaitSetRunResult::StopRequest) => break,
             Ok(WaitSetRunResult::AllEventsHandled) => {}
             Err(e) => bail!("waiting for requests failed: {e:?}"),
+        }
+        if let Some(why) = run.ended() {
+            tracing::info!(id, "run {} is over ({why}): stopping", ns.prefix());
+            break;
         }
     }
     tracing::info!(id, answered, "expert stopped");

@@ -240,18 +240,6 @@ fn an_expert_attached_by_hand_serves_and_sigint_stops_everything_cleanly() {
         || episodes().iter().any(|e| e["source"] == "mpc"),
     );
 
-    // Stop our hand-started expert first: what is left after the launcher's SIGINT is then
-    // entirely the launcher's responsibility.
-    // SAFETY: kill(2) on our own child.
-    unsafe {
-        libc::kill(expert.id() as libc::pid_t, libc::SIGINT);
-    }
-    let status = expert.wait().expect("wait for the attached expert");
-    assert!(
-        status.success(),
-        "the attached expert did not stop cleanly: {status}"
-    );
-
     let stopped = Instant::now();
     launcher.signal(libc::SIGINT);
     let code = launcher.wait_exit(Duration::from_secs(30));
@@ -261,6 +249,22 @@ fn an_expert_attached_by_hand_serves_and_sigint_stops_everything_cleanly() {
         "SIGINT took {took:?} to stop the run"
     );
     assert_eq!(code, Some(130), "stdout: {:#?}", launcher.stdout);
+    // The expert started by hand is not the launcher's child, yet it notices that its run is
+    // over and exits by itself, cleanly.
+    let status = loop {
+        if let Some(status) = expert.try_wait().expect("poll the attached expert") {
+            break status;
+        }
+        if stopped.elapsed() > Duration::from_secs(8) {
+            let _ = expert.kill();
+            panic!("the attached expert outlived its run by over 8 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(
+        status.success(),
+        "the attached expert did not stop cleanly: {status}"
+    );
     let checkpoints = run_dir.join("learner").join("checkpoints");
     let has_checkpoint = std::fs::read_dir(&checkpoints)
         .map(|d| {

@@ -1,0 +1,63 @@
+//! Fault injection with the real binaries: what happens to a run's processes when the one
+//! that supervises them dies without a word.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use shm_types::RunNamespace;
+use tests::*;
+
+#[test]
+fn after_kill_9_of_the_launcher_its_children_and_a_hand_attached_expert_exit() {
+    let _serial = serial();
+    let scratch = Scratch::new("launcher-kill9");
+    // No launcher-started expert: the only expert is the hand-attached one.
+    let run_file = write_run_file(&scratch.0, 1_000_000, 1, 0, 1.0);
+    let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
+    let prefix = launcher.prefix();
+    let run_dir = launcher.run_dir();
+    let mut expert = Command::new(bin_dir().join("mpc-expert"))
+        .args(["--run", &prefix])
+        .spawn()
+        .expect("start an expert by hand");
+    wait_until(
+        Duration::from_secs(120),
+        "an MPC episode from the attached expert",
+        || {
+            read_csv(&run_dir.join("episodes.csv"))
+                .iter()
+                .any(|e| e["source"] == "mpc")
+        },
+    );
+    let children = |what: &str| pids_with_args(&[what, &prefix]);
+    assert!(!children("learner").is_empty() && !children("actor").is_empty());
+
+    let killed = Instant::now();
+    kill9(launcher.child.id());
+    let _ = launcher.child.wait();
+    // The launcher's children get SIGTERM from the kernel (PR_SET_PDEATHSIG) and stop
+    // cleanly; the expert sees the learner gone and stops too.
+    let status = loop {
+        if let Some(status) = expert.try_wait().expect("poll the attached expert") {
+            break status;
+        }
+        if killed.elapsed() > Duration::from_secs(10) {
+            let _ = expert.kill();
+            panic!("the attached expert outlived its launcher by over 10 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let took = killed.elapsed();
+    assert!(status.success(), "the attached expert failed: {status}");
+    assert!(
+        took < Duration::from_secs(5),
+        "the attached expert took {took:?} to notice"
+    );
+    wait_until(Duration::from_secs(5), "the launcher's children to exit", || {
+        children("learner").is_empty() && children("actor").is_empty()
+    });
+    // Nobody was left to remove the run's files (sweeping up after dead runs is not built yet:
+    // issue "lose nothing", item 3): remove them here.
+    let _ = RunNamespace::new(&prefix).unwrap().remove_files();
+    assert_no_files_left(&prefix);
+}
