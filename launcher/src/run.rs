@@ -108,7 +108,7 @@ pub fn run_training(
     let learner_dir = run_dir.join("learner");
 
     let node = namespace
-        .node_with_signals("launcher", SignalHandlingMode::Disabled)
+        .node_with_signals(shm_types::LAUNCHER_NODE, SignalHandlingMode::Disabled)
         .map_err(|e| e.to_string())?;
     let port = |e: String| format!("launcher port: {e}");
     let control = namespace

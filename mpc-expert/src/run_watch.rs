@@ -2,29 +2,26 @@
 //! (`mpc-expert --run PREFIX`) never outlives its run.
 //!
 //! Two signs, checked every [`CHECK_EVERY`]: the launcher's `Stop` on the control service (a run
-//! that ends normally or by SIGINT), and the learner's status publisher gone for
-//! [`LEARNER_GONE`] after it was once seen (a launcher killed with `kill -9` sends nothing, but
-//! its children, the learner among them, get SIGTERM from the kernel and close their ports). A
-//! learner that crashes and is restarted by the launcher leaves its stale port registered until
-//! the restart, so it never looks gone.
+//! that ends normally or by SIGINT), and the launcher's iceoryx2 node no longer alive after it
+//! was once seen (a launcher killed with `kill -9` sends nothing, but iceoryx2 sees its node die
+//! with its process). Only the launcher counts: a learner, actor or expert that crashes is
+//! restarted by the launcher and is no sign of the run's end.
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::node::NodeView;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shm_types::{ControlCommand, ControlMessage, LearnerStatus, PubSubService, RunNamespace};
+use shm_types::{ControlCommand, ControlMessage, LAUNCHER_NODE, RunNamespace};
 
-/// How often the signs are looked at (each look is a few atomic loads).
-pub const CHECK_EVERY: Duration = Duration::from_millis(100);
-/// How long the learner may be absent before the run counts as ended.
-pub const LEARNER_GONE: Duration = Duration::from_millis(1500);
+/// How often the signs are looked at (a look lists the run's few nodes).
+pub const CHECK_EVERY: Duration = Duration::from_millis(200);
 
 /// Watches one run for its end.
 pub struct RunWatch {
+    config: iceoryx2::config::Config,
     control: Subscriber<ipc::Service, ControlMessage, ()>,
-    learner_status: PubSubService<LearnerStatus>,
-    learner_seen: bool,
-    learner_gone_since: Option<Instant>,
+    launcher_seen: bool,
     last_check: Instant,
 }
 
@@ -36,10 +33,9 @@ impl RunWatch {
             .create()
             .map_err(|e| anyhow::anyhow!("creating the control subscriber: {e:?}"))?;
         Ok(Self {
+            config: ns.config().clone(),
             control,
-            learner_status: ns.learner_status(node)?,
-            learner_seen: false,
-            learner_gone_since: None,
+            launcher_seen: false,
             last_check: Instant::now(),
         })
     }
@@ -56,16 +52,33 @@ impl RunWatch {
                 return Some("the launcher stopped the run");
             }
         }
-        let learners = self.learner_status.dynamic_config().number_of_publishers();
-        if learners > 0 {
-            self.learner_seen = true;
-            self.learner_gone_since = None;
+        let alive = self.launcher_alive()?;
+        if alive {
+            self.launcher_seen = true;
             return None;
         }
-        if !self.learner_seen {
-            return None;
-        }
-        let since = *self.learner_gone_since.get_or_insert(now);
-        (now.duration_since(since) >= LEARNER_GONE).then_some("the run's learner is gone")
+        self.launcher_seen.then_some("its launcher is gone")
+    }
+
+    /// Whether a node named [`LAUNCHER_NODE`] is alive in the run; `None` when the nodes could
+    /// not be listed (no verdict, look again next time).
+    fn launcher_alive(&self) -> Option<bool> {
+        let is_launcher = |details: &Option<iceoryx2::node::NodeDetails>| {
+            details
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == LAUNCHER_NODE)
+        };
+        let mut alive = false;
+        Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = &state
+                && is_launcher(view.details())
+            {
+                alive = true;
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        })
+        .ok()?;
+        Some(alive)
     }
 }

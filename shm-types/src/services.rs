@@ -29,6 +29,9 @@ pub const TRANSITION_BUFFER: usize = 4096;
 const EXTRA_PUBLISHERS: usize = 8;
 /// Nodes per service: every process of a run, with room for restarted ones awaiting cleanup.
 const MAX_NODES: usize = 2 * (MAX_ACTORS + MAX_EXPERTS) + 16;
+/// The iceoryx2 node name of a run's launcher: processes that are not its children (an expert
+/// attached by hand) watch this node to learn that the run is over.
+pub const LAUNCHER_NODE: &str = "launcher";
 /// Service-name root inside a prefix.
 const ROOT: &str = "mpcnav";
 

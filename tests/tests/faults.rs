@@ -36,7 +36,7 @@ fn after_kill_9_of_the_launcher_its_children_and_a_hand_attached_expert_exit() {
     kill9(launcher.child.id());
     let _ = launcher.child.wait();
     // The launcher's children get SIGTERM from the kernel (PR_SET_PDEATHSIG) and stop
-    // cleanly; the expert sees the learner gone and stops too.
+    // cleanly; the expert sees the launcher's node dead and stops too.
     let status = loop {
         if let Some(status) = expert.try_wait().expect("poll the attached expert") {
             break status;
@@ -50,12 +50,14 @@ fn after_kill_9_of_the_launcher_its_children_and_a_hand_attached_expert_exit() {
     let took = killed.elapsed();
     assert!(status.success(), "the attached expert failed: {status}");
     assert!(
-        took < Duration::from_secs(5),
+        took < Duration::from_secs(2),
         "the attached expert took {took:?} to notice"
     );
-    wait_until(Duration::from_secs(5), "the launcher's children to exit", || {
-        children("learner").is_empty() && children("actor").is_empty()
-    });
+    wait_until(
+        Duration::from_secs(5),
+        "the launcher's children to exit",
+        || children("learner").is_empty() && children("actor").is_empty(),
+    );
     // Nobody was left to remove the run's files (sweeping up after dead runs is not built yet:
     // issue "lose nothing", item 3): remove them here.
     let _ = RunNamespace::new(&prefix).unwrap().remove_files();
