@@ -363,12 +363,11 @@ mod tests {
             r
         };
         let fast = ExpertWorld {
-            arena_x_m: [-4.0, 4.0],
-            arena_y_m: [-4.0, 4.0],
-            robot_radius_m: 0.22,
-            max_linear_mps: 0.8,
-            max_angular_radps: 1.2,
-            control_period_s: 0.2,
+            arena_x_m: [-5.0, 5.0],
+            arena_y_m: [-4.5, 4.5],
+            robot_radius_m: 0.25,
+            max_linear_mps: 0.9,
+            ..static_world()
         };
         // The static world's arena ends at 3 m: the same goal is outside it.
         let r = core.handle(&ahead(1, 0, static_world()));
@@ -376,7 +375,7 @@ mod tests {
         let r = core.handle(&ahead(2, 0, fast));
         assert_eq!(r.expert_status(), Some(ExpertStatus::Solved));
         assert!(
-            r.action[0] > 0.55 && r.action[0] <= 0.8 + 1e-6,
+            r.action[0] > 0.55 && r.action[0] <= 0.9 + 1e-6,
             "{:?}",
             r.action
         );

@@ -196,6 +196,22 @@ fn collect_lines(stdout: ChildStdout) -> Receiver<String> {
     rx
 }
 
+/// Waits up to `timeout` for `child` to exit on its own; kills it and fails the test with
+/// `what` if it does not.
+pub fn wait_child(child: &mut Child, timeout: Duration, what: &str) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("poll a child") {
+            return status;
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            panic!("{what} did not exit within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// Pids of processes whose command line contains every one of `parts`.
 pub fn pids_with_args(parts: &[&str]) -> Vec<u32> {
     let mut pids = Vec::new();

@@ -37,16 +37,11 @@ fn after_kill_9_of_the_launcher_its_children_and_a_hand_attached_expert_exit() {
     let _ = launcher.child.wait();
     // The launcher's children get SIGTERM from the kernel (PR_SET_PDEATHSIG) and stop
     // cleanly; the expert sees the launcher's node dead and stops too.
-    let status = loop {
-        if let Some(status) = expert.try_wait().expect("poll the attached expert") {
-            break status;
-        }
-        if killed.elapsed() > Duration::from_secs(10) {
-            let _ = expert.kill();
-            panic!("the attached expert outlived its launcher by over 10 s");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = wait_child(
+        &mut expert,
+        Duration::from_secs(10),
+        "the expert attached to a killed launcher",
+    );
     let took = killed.elapsed();
     assert!(status.success(), "the attached expert failed: {status}");
     assert!(

@@ -251,16 +251,11 @@ fn an_expert_attached_by_hand_serves_and_sigint_stops_everything_cleanly() {
     assert_eq!(code, Some(130), "stdout: {:#?}", launcher.stdout);
     // The expert started by hand is not the launcher's child, yet it notices that its run is
     // over and exits by itself, cleanly.
-    let status = loop {
-        if let Some(status) = expert.try_wait().expect("poll the attached expert") {
-            break status;
-        }
-        if stopped.elapsed() > Duration::from_secs(8) {
-            let _ = expert.kill();
-            panic!("the attached expert outlived its run by over 8 s");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = wait_child(
+        &mut expert,
+        Duration::from_secs(8),
+        "the expert attached to a stopped run",
+    );
     assert!(
         status.success(),
         "the attached expert did not stop cleanly: {status}"
