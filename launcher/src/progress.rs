@@ -8,7 +8,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
-use shm_types::{ActionSource, EpisodeEnd, EpisodeSummary, LearnerStatus};
+use shm_types::{ActionSource, EpisodeEnd, EpisodeSummary, LearnerStatus, Rejection};
 
 /// Episodes the "recent" figures average over.
 const RECENT_EPISODES: usize = 100;
@@ -114,6 +114,24 @@ impl RunStats {
         f64::from(v[v.len() / 2]) / 1000.0
     }
 
+    /// ` | rejected N (reason n, ...)` when the learner refused transitions, else nothing: a
+    /// broken actor or a bad recording must not go unnoticed.
+    pub fn rejections(&self) -> String {
+        let Some(s) = self.learner.filter(|s| s.transitions_rejected > 0) else {
+            return String::new();
+        };
+        let reasons: Vec<String> = Rejection::ALL
+            .iter()
+            .filter(|r| s.rejected_by_reason[r.index()] > 0)
+            .map(|r| format!("{} {}", r.label(), s.rejected_by_reason[r.index()]))
+            .collect();
+        format!(
+            " | rejected {} ({})",
+            s.transitions_rejected,
+            reasons.join(", ")
+        )
+    }
+
     /// One line with every figure, for logs and the progress bar.
     pub fn line(&self) -> String {
         let (updates, ups) = self
@@ -132,11 +150,12 @@ impl RunStats {
             self.policy_lag(),
             self.expert_latency_ms(),
             self.expert_fallbacks,
-        ) + &self
-            .eval
-            .as_ref()
-            .map(|e| format!(" | {e}"))
-            .unwrap_or_default()
+        ) + &self.rejections()
+            + &self
+                .eval
+                .as_ref()
+                .map(|e| format!(" | {e}"))
+                .unwrap_or_default()
     }
 }
 
@@ -306,6 +325,25 @@ mod tests {
         assert!((mpc - 8.0 / 9.0).abs() < 1e-12);
         assert!(
             stats.line().contains("success 75 % (policy 33 %)"),
+            "{}",
+            stats.line()
+        );
+    }
+
+    #[test]
+    fn rejections_are_shown_with_their_reasons_only_when_there_are_any() {
+        let mut stats = RunStats::default();
+        let mut status = LearnerStatus::default();
+        stats.learner = Some(status);
+        assert!(!stats.line().contains("rejected"), "{}", stats.line());
+        status.transitions_rejected = 502;
+        status.rejected_by_reason[Rejection::NonFinite.index()] = 500;
+        status.rejected_by_reason[Rejection::BadFlag.index()] = 2;
+        stats.learner = Some(status);
+        assert!(
+            stats
+                .line()
+                .ends_with(" | rejected 502 (non-finite 500, bad flag 2)"),
             "{}",
             stats.line()
         );

@@ -5,38 +5,10 @@
 //! Each rejected transition is counted by reason and logged (rate-limited), never stored.
 
 use serde::{Deserialize, Serialize};
-use shm_types::{ActionSource, Transition};
+pub use shm_types::Rejection;
+use shm_types::{ActionSource, REJECTION_REASONS, Transition};
 
 use crate::replay::ReplayBuffer;
-
-/// Why a transition was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-pub enum Rejection {
-    #[error("non-finite value in observation, next observation, action or reward")]
-    NonFinite,
-    #[error("action outside [-1, 1] (actions travel normalised)")]
-    ActionOutOfRange,
-    #[error("actor id at or above the configured max_actors")]
-    UnknownActor,
-    #[error("unknown action source code")]
-    UnknownSource,
-    #[error("terminal/truncated flag is neither 0 nor 1")]
-    BadFlag,
-}
-
-impl Rejection {
-    pub const ALL: [Rejection; 5] = [
-        Self::NonFinite,
-        Self::ActionOutOfRange,
-        Self::UnknownActor,
-        Self::UnknownSource,
-        Self::BadFlag,
-    ];
-
-    fn index(self) -> usize {
-        Self::ALL.iter().position(|&r| r == self).unwrap()
-    }
-}
 
 /// Checks one transition against the contracts of `shm_types::Transition`.
 pub fn validate(t: &Transition, max_actors: u32) -> Result<(), Rejection> {
@@ -70,7 +42,7 @@ pub fn validate(t: &Transition, max_actors: u32) -> Result<(), Rejection> {
 pub struct IngestCounters {
     pub accepted: u64,
     /// Rejections by reason, in the order of [`Rejection::ALL`].
-    pub rejected_by_reason: [u64; 5],
+    pub rejected_by_reason: [u64; REJECTION_REASONS],
     pub accepted_mpc: u64,
     pub accepted_policy: u64,
     /// Episodes that ended (terminal or truncated) in accepted transitions.

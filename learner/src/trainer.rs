@@ -225,6 +225,7 @@ impl Trainer {
         s.updates = self.updates;
         s.transitions_accepted = c.accepted;
         s.transitions_rejected = c.rejected();
+        s.rejected_by_reason = c.rejected_by_reason;
         s.transitions_allowed = self.transitions_allowed();
         s.buffer_len = self.replay.len() as u64;
         s.policy_version = self.policy_version;

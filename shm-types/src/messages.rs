@@ -421,7 +421,7 @@ impl WeightsHeader {
 /// gone: the feeder stops waiting for it (a checkpoint of a full buffer pauses the heartbeat
 /// for 1-2 s, so use several seconds).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("mpcnav.v1.LearnerStatus")]
+#[type_name("mpcnav.v2.LearnerStatus")]
 #[repr(C)]
 pub struct LearnerStatus {
     /// Wall clock (Unix epoch, nanoseconds) when published: a heartbeat.
@@ -447,7 +447,54 @@ pub struct LearnerStatus {
     /// 1 once the learner has finished (step budget reached or told to stop).
     pub finished: u8,
     _reserved: [u8; 7],
+    /// `transitions_rejected` by reason, in the order of [`Rejection::ALL`].
+    pub rejected_by_reason: [u64; REJECTION_REASONS],
 }
+
+/// Why the learner refused a transition (it validates every one: actors and recordings are
+/// untrusted input).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Rejection {
+    #[error("non-finite value in observation, next observation, action or reward")]
+    NonFinite,
+    #[error("action outside [-1, 1] (actions travel normalised)")]
+    ActionOutOfRange,
+    #[error("actor id at or above the configured max_actors")]
+    UnknownActor,
+    #[error("unknown action source code")]
+    UnknownSource,
+    #[error("terminal/truncated flag is neither 0 nor 1")]
+    BadFlag,
+}
+
+impl Rejection {
+    pub const ALL: [Rejection; REJECTION_REASONS] = [
+        Self::NonFinite,
+        Self::ActionOutOfRange,
+        Self::UnknownActor,
+        Self::UnknownSource,
+        Self::BadFlag,
+    ];
+
+    /// Position in [`Rejection::ALL`] (and in [`LearnerStatus::rejected_by_reason`]).
+    pub fn index(self) -> usize {
+        Self::ALL.iter().position(|&r| r == self).unwrap()
+    }
+
+    /// A few words for progress lines and summaries.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::NonFinite => "non-finite",
+            Self::ActionOutOfRange => "action out of range",
+            Self::UnknownActor => "unknown actor",
+            Self::UnknownSource => "unknown source",
+            Self::BadFlag => "bad flag",
+        }
+    }
+}
+
+/// Number of [`Rejection`] reasons.
+pub const REJECTION_REASONS: usize = 5;
 
 impl LearnerStatus {
     /// Marks the status as the learner's last (it is shutting down on purpose).

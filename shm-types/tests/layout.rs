@@ -39,7 +39,7 @@ fn payload_sizes_and_alignments_are_pinned() {
     );
     assert_eq!(
         (size_of::<LearnerStatus>(), align_of::<LearnerStatus>()),
-        (80, 8)
+        (80 + 8 * REJECTION_REASONS, 8)
     );
     assert_eq!(
         (size_of::<EpisodeSummary>(), align_of::<EpisodeSummary>()),
@@ -88,7 +88,8 @@ fn type_names_carry_the_project_and_version() {
             (ExpertRequest::type_name(), "mpcnav.v2.ExpertRequest"),
             (ExpertResponse::type_name(), "mpcnav.v1.ExpertResponse"),
             (WeightsHeader::type_name(), "mpcnav.v1.WeightsHeader"),
-            (LearnerStatus::type_name(), "mpcnav.v1.LearnerStatus"),
+            // v2: rejections by reason.
+            (LearnerStatus::type_name(), "mpcnav.v2.LearnerStatus"),
             (EpisodeSummary::type_name(), "mpcnav.v1.EpisodeSummary"),
             (ControlMessage::type_name(), "mpcnav.v1.ControlMessage"),
         ]
