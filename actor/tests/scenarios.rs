@@ -9,7 +9,8 @@ fn every_builtin_world_loads_and_round_trips() {
     assert_eq!(
         names,
         [
-            "static", "dynamic", "train1", "train2", "train3", "train4", "train5", "unseen"
+            "static", "dynamic", "train1", "train2", "train3", "train4", "train5", "unseen",
+            "office"
         ]
     );
     for n in names {
@@ -181,11 +182,23 @@ fn a_user_file_loads_by_path() {
 }
 
 #[test]
-fn too_many_expert_discs_are_rejected() {
-    // A 4 m x 0.04 m wall needs 100 covering discs, more than an expert request carries.
-    let (msg, e) = error_of(
-        "name = \"x\"\n[robot]\nstart = { x_m = 0.0, y_m = -2.0, theta_rad = 0.0 }\n[[obstacles]]\nbox = { center_m = [0.0, 1.0], half_extents_m = [2.0, 0.02] }\n",
-    );
+fn more_obstacles_than_an_expert_request_carries_are_rejected() {
+    // A thin wall is one obstacle however long (it once needed 100 covering discs) ...
+    let wall = "name = \"x\"\n[robot]\nstart = { x_m = 0.0, y_m = -2.0, theta_rad = 0.0 }\n[[obstacles]]\nbox = { center_m = [0.0, 1.0], half_extents_m = [2.0, 0.02] }\n";
+    let s = Scenario::from_toml_str(wall, "wall").unwrap();
+    assert_eq!(s.obstacles.len(), 1);
+    // ... but 65 pillars are one more than a request carries.
+    let mut text =
+        String::from("name = \"x\"\n[robot]\nstart = { x_m = 0.0, y_m = -2.0, theta_rad = 0.0 }\n");
+    for i in 0..13 {
+        for j in 0..5 {
+            let (x, y) = (-2.4 + 0.4 * i as f64, 0.4 + 0.4 * j as f64);
+            text += &format!(
+                "[[obstacles]]\ncircle = {{ center_m = [{x:.1}, {y:.1}], radius_m = 0.05 }}\n"
+            );
+        }
+    }
+    let (msg, e) = error_of(&text);
     assert_eq!(e.field(), Some("obstacles"), "{msg}");
-    assert!(msg.contains("expert"), "{msg}");
+    assert!(msg.contains("65 obstacles") && msg.contains("64"), "{msg}");
 }

@@ -2,7 +2,7 @@
 
 mod common;
 
-use actor::env::{Env, LIDAR_RAYS, OBS_DIM, Pose, Scenario};
+use actor::env::{Env, LIDAR_RAYS, OBS_DIM, Pose, RoundedBox, Scenario};
 use common::*;
 use std::f64::consts::PI;
 
@@ -147,46 +147,52 @@ fn expert_obstacles_report_discs_with_velocities() {
     }
 }
 
+/// Signed distance to a rounded box written from its definition (nearest point of the core
+/// rectangle, then the rounding), independent of the simulator's own geometry.
+fn rounded_box_distance(o: &RoundedBox, x: f64, y: f64) -> f64 {
+    let (s, c) = o.angle_rad.sin_cos();
+    let (ex, ey) = (x - o.x_m, y - o.y_m);
+    let (lx, ly) = (c * ex + s * ey, -s * ex + c * ey);
+    let (qx, qy) = (lx.abs() - o.half_x_m, ly.abs() - o.half_y_m);
+    let outside = qx.max(0.0).hypot(qy.max(0.0));
+    outside + qx.max(qy).min(0.0) - o.radius_m
+}
+
 #[test]
-fn box_obstacles_are_covered_by_their_discs() {
+fn box_obstacles_reach_the_expert_as_they_are() {
     for name in ["train2", "train5", "unseen"] {
         let s = Scenario::builtin(name).unwrap();
         let mut env = Env::new(&s, 5);
         for _ in 0..23 {
             env.step([0.0, 1.0]);
         }
-        let discs = env.expert_obstacles();
-        // Every point of every obstacle lies in some disc.
-        for st in env.obstacle_states() {
-            let rb = st.shape.bounding_radius_m();
-            let n = 40;
+        let view = env.expert_obstacles();
+        let states = env.obstacle_states();
+        // One entry per obstacle, with the same signed distance everywhere around it.
+        assert_eq!(view.len(), states.len(), "{name}");
+        for (o, st) in view.iter().zip(states) {
+            let rb = st.shape.bounding_radius_m() + 0.5;
+            let n = 30;
             for i in 0..=n {
                 for j in 0..=n {
                     let x = st.x_m - rb + 2.0 * rb * i as f64 / n as f64;
                     let y = st.y_m - rb + 2.0 * rb * j as f64 / n as f64;
-                    if st.signed_distance_m(x, y) <= 0.0 {
-                        assert!(
-                            discs
-                                .iter()
-                                .any(|d| (x - d.x_m).hypot(y - d.y_m) <= d.radius_m + 1e-9),
-                            "{name}: ({x}, {y}) uncovered"
-                        );
-                    }
+                    let (want, got) = (st.signed_distance_m(x, y), rounded_box_distance(o, x, y));
+                    assert!(
+                        (want - got).abs() < 1e-9,
+                        "{name}: ({x}, {y}) {got} vs {want}"
+                    );
                 }
             }
         }
-        // Disc velocities are the rigid-body velocities at their centres (finite difference).
-        let mut later = Env::new(&s, 5);
-        for _ in 0..23 {
-            later.step([0.0, 1.0]);
-        }
-        let before = later.expert_obstacles();
-        later.step([0.0, 1.0]);
-        let after = later.expert_obstacles();
+        // Velocities and turn rates are the rigid body's (finite difference over one step).
+        let before = env.expert_obstacles();
+        env.step([0.0, 1.0]);
+        let after = env.expert_obstacles();
         for (b, a) in before.iter().zip(&after) {
             let (fx, fy) = ((a.x_m - b.x_m) / 0.2, (a.y_m - b.y_m) / 0.2);
             let speed = b.vx_mps.hypot(b.vy_mps);
-            // A rotating point's velocity turns by w * dt <= 0.08 rad within the step.
+            // A rotating centre's velocity turns by w * dt <= 0.08 rad within the step.
             let agrees = (fx - b.vx_mps).hypot(fy - b.vy_mps) <= 0.1 * speed + 1e-9;
             // A shuttle that reverses within the step covers less than speed * dt.
             let reversed = fx.hypot(fy) < speed - 1e-9;
@@ -195,6 +201,11 @@ fn box_obstacles_are_covered_by_their_discs() {
                 "{name}: velocity ({}, {}) vs finite difference ({fx}, {fy})",
                 b.vx_mps,
                 b.vy_mps
+            );
+            let turn = (a.angle_rad - b.angle_rad) / 0.2;
+            assert!(
+                (turn - b.omega_radps).abs() < 1e-9,
+                "{name}: turn {turn} vs {b:?}"
             );
         }
     }
@@ -205,7 +216,10 @@ fn every_builtin_world_fits_an_expert_request() {
     for name in Scenario::builtin_names() {
         let env = Env::new(&Scenario::builtin(name).unwrap(), 0);
         let n = env.expert_obstacles().len();
-        assert!(n <= shm_types::MAX_EXPERT_OBSTACLES, "{name}: {n} discs");
+        assert!(
+            n <= shm_types::MAX_EXPERT_OBSTACLES,
+            "{name}: {n} obstacles"
+        );
     }
 }
 

@@ -17,7 +17,7 @@ use iceoryx2::prelude::*;
 use mpc_expert::config::{MpcParams, SolveMode};
 use mpc_expert::dynamics::rk4;
 use mpc_expert::eval::percentile;
-use mpc_expert::ocp::Obstacle;
+use mpc_expert::obstacle::Obstacle;
 use mpc_expert::planner::GoalField;
 use mpc_expert::sqp::{Expert, Problem, WarmStart};
 use mpc_expert::world::static_world;
@@ -58,6 +58,7 @@ fn cases(n: usize) -> Vec<Case> {
                     } else {
                         0.0
                     },
+                    ..Obstacle::fixed(0.0, 0.0, 0.0)
                 })
                 .collect();
             Case {
@@ -259,13 +260,7 @@ fn ipc_round_trip() {
         let obs: Vec<ExpertObstacle> = c
             .obstacles
             .iter()
-            .map(|o| ExpertObstacle {
-                x_m: o.x as f32,
-                y_m: o.y as f32,
-                radius_m: o.r as f32,
-                vx_mps: 0.0,
-                vy_mps: 0.0,
-            })
+            .map(|o| ExpertObstacle::disc(o.x as f32, o.y as f32, o.r as f32, 0.0, 0.0))
             .collect();
         let mut x = c.x0;
         let start = Instant::now();

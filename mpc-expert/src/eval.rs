@@ -6,7 +6,7 @@ use actor::env::{Controller, EnvView, EvalReport, Observation, Scenario, evaluat
 use shm_types::ExpertWorld;
 
 use crate::config::{MpcParams, Sensing};
-use crate::ocp::Obstacle;
+use crate::obstacle::Obstacle;
 use crate::sqp::{Expert, Problem, SolveStatus, WarmStart};
 
 /// Drives the robot with the expert: privileged obstacles (or the nearest lidar return) in,
@@ -61,6 +61,10 @@ impl Controller for MpcDriver {
                     r: o.radius_m,
                     vx: o.vx_mps,
                     vy: o.vy_mps,
+                    half_x: o.half_x_m,
+                    half_y: o.half_y_m,
+                    angle: o.angle_rad,
+                    omega: o.omega_radps,
                 })),
             Sensing::NearestReturn => {
                 if let Some((x, y)) = view.nearest_return_world() {

@@ -1,6 +1,7 @@
 //! The JSON instance format of `mpc-expert solve`: one OCP in, one converged solution out.
 //!
-//! Input `{"x0":[x,y,theta], "goal":[x,y], "obstacles":[{"x","y","r","vx","vy"}],
+//! Input `{"x0":[x,y,theta], "goal":[x,y], "obstacles":[{"x","y","r","vx","vy",
+//! "half_x","half_y","angle","omega"}],
 //! "policy_action":[v,w] (optional), "world":{...} (optional, over the built-in `static`
 //! world), "params":{...}}`. Every error names the field it is about, so a user can fix the
 //! file from the one line printed.
@@ -9,7 +10,7 @@ use serde::Serialize;
 use serde_json::{Map, Value};
 
 use crate::config::{MpcParams, SolveMode};
-use crate::ocp::Obstacle;
+use crate::obstacle::Obstacle;
 use crate::sqp::{Expert, Problem, Solution, SolveStatus};
 use crate::world::{self, ExpertWorld};
 
@@ -61,13 +62,22 @@ fn numbers<const K: usize>(v: &Value, field: &str) -> Result<[f64; K], String> {
     Ok(out)
 }
 
+/// An obstacle's keys: centre, rounding radius and velocity; a box adds its core's half
+/// extents, orientation and turn rate (all but x, y, r default to 0).
+const OBSTACLE_KEYS: [&str; 9] = [
+    "x", "y", "r", "vx", "vy", "half_x", "half_y", "angle", "omega",
+];
+
 fn parse_obstacle(v: &Value, field: &str) -> Result<Obstacle, String> {
     let obj = v
         .as_object()
-        .ok_or_else(|| format!("{field} must be an object {{x, y, r, vx, vy}}"))?;
+        .ok_or_else(|| format!("{field} must be an object {{{}}}", OBSTACLE_KEYS.join(", ")))?;
     for k in obj.keys() {
-        if !["x", "y", "r", "vx", "vy"].contains(&k.as_str()) {
-            return Err(format!("{field}.{k} is not a known key (x, y, r, vx, vy)"));
+        if !OBSTACLE_KEYS.contains(&k.as_str()) {
+            return Err(format!(
+                "{field}.{k} is not a known key ({})",
+                OBSTACLE_KEYS.join(", ")
+            ));
         }
     }
     let get = |k: &str, required: bool| -> Result<f64, String> {
@@ -86,9 +96,15 @@ fn parse_obstacle(v: &Value, field: &str) -> Result<Obstacle, String> {
         r: get("r", true)?,
         vx: get("vx", false)?,
         vy: get("vy", false)?,
+        half_x: get("half_x", false)?,
+        half_y: get("half_y", false)?,
+        angle: get("angle", false)?,
+        omega: get("omega", false)?,
     };
-    if o.r < 0.0 {
-        return Err(format!("{field}.r must be >= 0, got {}", o.r));
+    for (k, v) in [("r", o.r), ("half_x", o.half_x), ("half_y", o.half_y)] {
+        if v < 0.0 {
+            return Err(format!("{field}.{k} must be >= 0, got {v}"));
+        }
     }
     Ok(o)
 }

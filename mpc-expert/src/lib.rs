@@ -3,8 +3,8 @@
 //! and returns the first control.
 //!
 //! Data enters as a [`sqp::Problem`] (the requesting actor's world: arena, robot radius,
-//! limits and control period; pose, goal, obstacle discs with constant-velocity
-//! predictions, optionally the policy's action for the GPS deviation term) plus an initial
+//! limits and control period; pose, goal, obstacles as rounded rectangles ([`obstacle`]) with
+//! constant-velocity predictions, optionally the policy's action for the GPS deviation term) plus an initial
 //! guess from a per-client [`sqp::WarmStart`]; it leaves as a [`sqp::Solution`] whose action is
 //! always finite and within bounds, with a status (solved, iteration limit, failed). Three
 //! front ends wrap this: [`instance`] (one JSON instance in, JSON out: `mpc-expert solve`),
@@ -27,6 +27,7 @@ pub mod config;
 pub mod dynamics;
 pub mod eval;
 pub mod instance;
+pub mod obstacle;
 pub mod ocp;
 pub mod planner;
 pub mod qp;

@@ -9,50 +9,7 @@ use shm_types::ExpertWorld;
 
 use crate::config::{MpcParams, SoftObstacles};
 use crate::dynamics::{Control, State, rk4, wrap_angle};
-
-/// A disc obstacle with a constant-velocity prediction `o + v t`.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Obstacle {
-    /// Centre x at the request time, metres.
-    pub x: f64,
-    /// Centre y at the request time, metres.
-    pub y: f64,
-    /// Radius, metres.
-    pub r: f64,
-    /// Velocity x, m/s (0 for static obstacles).
-    #[serde(default)]
-    pub vx: f64,
-    /// Velocity y, m/s.
-    #[serde(default)]
-    pub vy: f64,
-}
-
-impl Obstacle {
-    /// A static disc.
-    pub fn fixed(x: f64, y: f64, r: f64) -> Self {
-        Self {
-            x,
-            y,
-            r,
-            vx: 0.0,
-            vy: 0.0,
-        }
-    }
-
-    /// Predicted centre `t` seconds after the request.
-    pub fn centre_at(&self, t: f64) -> [f64; 2] {
-        [self.x + self.vx * t, self.y + self.vy * t]
-    }
-
-    /// Whether every field is a finite number and the radius is not negative.
-    pub fn is_valid(&self) -> bool {
-        [self.x, self.y, self.r, self.vx, self.vy]
-            .iter()
-            .all(|v| v.is_finite())
-            && self.r >= 0.0
-    }
-}
+use crate::obstacle::{Obstacle, Proximity};
 
 /// A state/control trajectory of the multiple-shooting problem: N+1 states, N controls.
 #[derive(Clone, Debug, PartialEq)]
@@ -106,31 +63,28 @@ pub fn heading_reference(x0: &State, target: [f64; 2]) -> f64 {
     x0[2] + wrap_angle(dy.atan2(dx) - x0[2])
 }
 
-/// Soft-obstacle residual rho = sqrt(D) exp(-(d / sigma)^2) and its gradient with respect to
-/// the position (so that obs = rho^2 = D exp(-2 (d / sigma)^2)).
-pub fn obstacle_residual(
-    p: [f64; 2],
-    centre: [f64; 2],
-    r: f64,
-    prm: &MpcParams,
-) -> (f64, [f64; 2]) {
-    let (ex, ey) = (p[0] - centre[0], p[1] - centre[1]);
-    let dist = ex.hypot(ey);
+/// Soft-obstacle residual rho = sqrt(D) exp(-(d / sigma)^2) of the surface distance
+/// d = `near.dist - r` and its gradient with respect to the position (so that obs = rho^2 =
+/// D exp(-2 (d / sigma)^2)).
+pub fn obstacle_residual(near: Proximity, r: f64, prm: &MpcParams) -> (f64, [f64; 2]) {
+    let [ex, ey] = near.offset;
+    let dist = near.dist;
     let d = dist - r;
     let s2 = prm.obstacle_sigma_m * prm.obstacle_sigma_m;
     let rho = prm.obstacle_weight.sqrt() * (-(d * d) / s2).exp();
-    if dist < 1e-12 {
-        // The gradient direction is undefined at the centre; a zero gradient there is the
-        // subgradient of the symmetric bump and keeps the Jacobian finite.
+    if dist.abs() < 1e-12 {
+        // The gradient direction is undefined at a disc's centre; a zero gradient there is
+        // the subgradient of the symmetric bump and keeps the Jacobian finite.
         return (rho, [0.0, 0.0]);
     }
     let scale = rho * (-2.0 * d / s2) / dist;
     (rho, [scale * ex, scale * ey])
 }
 
-/// Required centre distance to obstacle `o`, `t` seconds ahead, for the hard clearance
-/// constraint. A moving obstacle's constant-velocity prediction drifts from its real path
-/// (the `dynamic` world's discs turn), so its clearance grows with speed x prediction time.
+/// Required distance from the robot's centre to the core of obstacle `o`, `t` seconds ahead,
+/// for the hard clearance constraint. A moving obstacle's constant-velocity prediction drifts
+/// from its real path (the `dynamic` world's discs turn), so its clearance grows with speed x
+/// prediction time.
 pub fn clearance_required(o: &Obstacle, prm: &MpcParams, robot_radius_m: f64, t: f64) -> f64 {
     let speed = o.vx.hypot(o.vy);
     o.r + robot_radius_m + prm.clearance_margin_m + prm.prediction_growth * speed * t
@@ -149,10 +103,7 @@ impl Ocp<'_> {
             SoftObstacles::Every => self.obstacles,
             SoftObstacles::Nearest => {
                 let t = k as f64 * self.dt();
-                let gap = |o: &Obstacle| {
-                    let c = o.centre_at(t);
-                    (x[0] - c[0]).hypot(x[1] - c[1]) - o.r
-                };
+                let gap = |o: &Obstacle| o.surface_distance([x[0], x[1]], t);
                 let nearest = (0..self.obstacles.len())
                     .min_by(|&a, &b| gap(&self.obstacles[a]).total_cmp(&gap(&self.obstacles[b])));
                 match nearest {
@@ -169,7 +120,7 @@ impl Ocp<'_> {
         self.soft_obstacles(x, k)
             .iter()
             .map(|o| {
-                obstacle_residual([x[0], x[1]], o.centre_at(t), o.r, self.params)
+                obstacle_residual(o.proximity([x[0], x[1]], t), o.r, self.params)
                     .0
                     .powi(2)
             })
@@ -216,8 +167,7 @@ impl Ocp<'_> {
         if p.clearance {
             let t = k as f64 * self.dt();
             for o in self.obstacles {
-                let c = o.centre_at(t);
-                let dist = (x[0] - c[0]).hypot(x[1] - c[1]);
+                let dist = o.proximity([x[0], x[1]], t).dist;
                 v = v.max(clearance_required(o, p, w.robot_radius_m, t) - dist);
             }
         }

@@ -16,7 +16,7 @@ use std::collections::BinaryHeap;
 use shm_types::ExpertWorld;
 
 use crate::config::MpcParams;
-use crate::ocp::Obstacle;
+use crate::obstacle::Obstacle;
 
 /// Cost factor of cells that the robot cannot occupy.
 const LETHAL_FACTOR: f32 = 1000.0;
@@ -78,7 +78,7 @@ fn cache_key(world: &ExpertWorld, goal: [f64; 2], obstacles: &[Obstacle]) -> Vec
     .map(f64::to_bits)
     .collect();
     for o in obstacles {
-        k.extend([o.x.to_bits(), o.y.to_bits(), o.r.to_bits()]);
+        k.extend([o.x, o.y, o.r, o.half_x, o.half_y, o.angle].map(f64::to_bits));
     }
     k
 }
@@ -102,7 +102,7 @@ impl GoalField {
                     .min(c[1] - w.arena_y_m[0])
                     .min(w.arena_y_m[1] - c[1]);
                 for o in obstacles {
-                    clear = clear.min((c[0] - o.x).hypot(c[1] - o.y) - o.r);
+                    clear = clear.min(o.surface_distance(c, 0.0));
                 }
                 clear -= w.robot_radius_m;
                 cost[iy * nx + ix] = if clear < 0.0 {
@@ -298,7 +298,7 @@ mod tests {
 
     fn min_clearance(path: &[[f64; 2]], o: &Obstacle) -> f64 {
         path.iter()
-            .map(|q| (q[0] - o.x).hypot(q[1] - o.y) - o.r)
+            .map(|&q| o.surface_distance(q, 0.0))
             .fold(f64::INFINITY, f64::min)
     }
 

@@ -120,7 +120,7 @@ impl Linearisation {
             }
             let t = k as f64 * dt;
             for o in ocp.soft_obstacles(x, k) {
-                let (rho, grad) = obstacle_residual([x[0], x[1]], o.centre_at(t), o.r, p);
+                let (rho, grad) = obstacle_residual(o.proximity([x[0], x[1]], t), o.r, p);
                 g[0] += 2.0 * rho * grad[0];
                 g[1] += 2.0 * rho * grad[1];
                 h[0] += 2.0 * grad[0] * grad[0];
@@ -168,20 +168,16 @@ impl Linearisation {
             if p.clearance {
                 let t = k as f64 * dt;
                 for o in ocp.obstacles {
-                    let c = o.centre_at(t);
-                    let (ex, ey) = (x[0] - c[0], x[1] - c[1]);
-                    let dist = ex.hypot(ey);
+                    let near_core = o.proximity([x[0], x[1]], t);
+                    let dist = near_core.dist;
                     let need = clearance_required(o, p, world.robot_radius_m, t);
                     if dist - need > p.clearance_radius_m {
                         continue;
                     }
-                    // Tangent half-space of the disc |p - c| >= need at the nominal point: |p - c|
-                    // is convex, so n^T (p - c) >= need implies the true clearance.
-                    let nrm = if dist > 1e-9 {
-                        [ex / dist, ey / dist]
-                    } else {
-                        [1.0, 0.0]
-                    };
+                    // Supporting half-space of the core at its nearest point: the signed distance
+                    // to a convex set is convex, so n^T (p - q) >= need implies the true clearance.
+                    let nrm = near_core.normal_or([1.0, 0.0]);
+                    let [ex, ey] = near_core.offset;
                     let rhs = nrm[0] * ex + nrm[1] * ey - need;
                     near.push((dist - need, [nrm[0], nrm[1], rhs]));
                 }

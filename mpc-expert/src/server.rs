@@ -17,7 +17,7 @@ use iceoryx2::waitset::WaitSetRunResult;
 use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, MAX_EXPERTS, RunNamespace};
 
 use crate::config::{MpcParams, Sensing};
-use crate::ocp::Obstacle;
+use crate::obstacle::Obstacle;
 use crate::run_watch::RunWatch;
 use crate::sqp::{Expert, Problem, SolveStatus, WarmStart};
 
@@ -85,9 +85,13 @@ impl ExpertCore {
                         r: o.radius_m.into(),
                         vx: o.vx_mps.into(),
                         vy: o.vy_mps.into(),
+                        half_x: o.half_x_m.into(),
+                        half_y: o.half_y_m.into(),
+                        angle: o.angle_rad.into(),
+                        omega: o.omega_radps.into(),
                     };
                     if !o.is_valid() {
-                        return self.reject(req, "non-finite or negative-radius obstacle");
+                        return self.reject(req, "non-finite obstacle or negative obstacle size");
                     }
                     self.obstacles.push(o);
                 }
@@ -317,13 +321,7 @@ mod tests {
             Some(ExpertStatus::Rejected)
         );
         let mut neg = request(3, 0, [0.0, 0.0, 0.0], [1.0, 0.0]);
-        neg.set_obstacles(&[ExpertObstacle {
-            x_m: 0.5,
-            y_m: 0.0,
-            radius_m: -1.0,
-            vx_mps: 0.0,
-            vy_mps: 0.0,
-        }]);
+        neg.set_obstacles(&[ExpertObstacle::disc(0.5, 0.0, -1.0, 0.0, 0.0)]);
         assert_eq!(
             core.handle(&neg).expert_status(),
             Some(ExpertStatus::Rejected)

@@ -13,7 +13,8 @@ use shm_types::ExpertWorld;
 
 use crate::config::{MpcParams, SolveMode};
 use crate::dynamics::{Control, State, rk4};
-use crate::ocp::{Obstacle, Ocp, Trajectory, heading_reference};
+use crate::obstacle::Obstacle;
+use crate::ocp::{Ocp, Trajectory, heading_reference};
 use crate::planner::Planner;
 use crate::qp::{Layout, Linearisation, QpSolver};
 
@@ -205,7 +206,7 @@ impl Expert {
         obstacles: &[Obstacle],
     ) -> State {
         let target = if self.params.planner {
-            // A moving disc's current position says little about the path, and keeping it in
+            // A moving obstacle's current pose says little about the path, and keeping it in
             // the grid would rebuild the field at every step: the constraint handles it.
             let planned: Vec<Obstacle>;
             let grid_obstacles = if self.params.plan_around_moving {
@@ -213,7 +214,7 @@ impl Expert {
             } else {
                 planned = obstacles
                     .iter()
-                    .filter(|o| o.vx == 0.0 && o.vy == 0.0)
+                    .filter(|o| !o.is_moving())
                     .copied()
                     .collect();
                 &planned

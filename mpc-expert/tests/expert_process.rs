@@ -53,13 +53,7 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
         let start = Instant::now();
         let mut req = ExpertRequest::new(42, 5, static_world(), [-2.0, 0.0, 0.0], [2.0, 0.0]);
         req.reset_warm_start = 1;
-        req.set_obstacles(&[ExpertObstacle {
-            x_m: 0.0,
-            y_m: 0.0,
-            radius_m: 0.5,
-            vx_mps: 0.0,
-            vy_mps: 0.0,
-        }]);
+        req.set_obstacles(&[ExpertObstacle::disc(0.0, 0.0, 0.5, 0.0, 0.0)]);
         let ask = |req: ExpertRequest| {
             let pending = loop {
                 let pending = client.send_copy(req).unwrap();

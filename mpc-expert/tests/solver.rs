@@ -4,7 +4,8 @@
 
 use mpc_expert::config::{MpcParams, Preset, SoftObstacles, SolveMode};
 use mpc_expert::dynamics::{rk4, rk4_with_sensitivities};
-use mpc_expert::ocp::{Obstacle, Ocp, Trajectory, heading_reference};
+use mpc_expert::obstacle::Obstacle;
+use mpc_expert::ocp::{Ocp, Trajectory, heading_reference};
 use mpc_expert::qp::{Linearisation, QpSolver};
 use mpc_expert::sqp::{Expert, Problem, SolveStatus, WarmStart};
 use mpc_expert::world::{ExpertWorld, static_world};
@@ -37,6 +38,7 @@ fn qp_step_satisfies_bounds_and_linearised_dynamics() {
             r: 0.2,
             vx: 0.1,
             vy: -0.2,
+            ..Obstacle::fixed(0.0, 0.0, 0.0)
         },
     ];
     let x0 = [-1.5, 0.0, 0.3];
@@ -317,24 +319,26 @@ fn closed_loop_keeps_the_robot_inside_the_arena() {
 }
 
 /// Drives the exact unicycle with the expert in `world` (stepping by its control period) from
-/// `x` towards `goal` around `o`; returns (steps to the goal, smallest gap to `o`, fastest speed).
+/// `x` towards `goal` among `obstacles`; returns (steps to the goal, smallest `gap` of the
+/// robot's disc along the way, fastest speed).
 fn drive_in(
     world: &ExpertWorld,
     mut x: [f64; 3],
     goal: [f64; 2],
-    o: Obstacle,
+    obstacles: &[Obstacle],
+    gap: impl Fn([f64; 2]) -> f64,
 ) -> (usize, f64, f64) {
     let (p, w) = (MpcParams::default(), world);
     let mut e = Expert::new(p.clone()).unwrap();
     let mut ws = WarmStart::default();
     let (mut min_gap, mut top_speed) = (f64::INFINITY, 0.0f64);
-    let steps = (40.0 / w.control_period_s) as usize;
+    let steps = (60.0 / w.control_period_s) as usize;
     for step in 0..steps {
         let pb = Problem {
             world: w,
             x0: x,
             goal,
-            obstacles: std::slice::from_ref(&o),
+            obstacles,
             policy_action: None,
         };
         let sol = e.solve(&pb, ws.guess(x, goal, w, &p));
@@ -344,7 +348,7 @@ fn drive_in(
         ws.update(&sol, goal, w);
         x = rk4(&x, &u, w.control_period_s);
         top_speed = top_speed.max(u[0].abs());
-        min_gap = min_gap.min((x[0] - o.x).hypot(x[1] - o.y) - o.r - w.robot_radius_m);
+        min_gap = min_gap.min(gap([x[0], x[1]]) - w.robot_radius_m);
         let wall = w.arena_x_m[1] - w.robot_radius_m;
         assert!(
             x[0].abs() <= wall && x[1].abs() <= wall,
@@ -355,6 +359,50 @@ fn drive_in(
         }
     }
     panic!("goal {goal:?} not reached in {steps} steps, final state {x:?}");
+}
+
+/// Distance from `p` to the axis-aligned rectangle `[lo, hi]` (0 inside), written out here so
+/// the doorway test does not lean on the expert's own geometry.
+fn rectangle_distance(p: [f64; 2], lo: [f64; 2], hi: [f64; 2]) -> f64 {
+    let dx = (lo[0] - p[0]).max(p[0] - hi[0]).max(0.0);
+    let dy = (lo[1] - p[1]).max(p[1] - hi[1]).max(0.0);
+    dx.hypot(dy)
+}
+
+#[test]
+fn closed_loop_passes_the_doorway_of_a_thin_wall() {
+    // A 0.16 m wall across the arena at x = 0 with a 0.9 m doorway between y = -1.45 and
+    // -0.55; start and goal are level with the wall's solid upper part, so the straight line
+    // is blocked and the robot must detour through the door. As two boxes the wall is two
+    // obstacles (it was 34 covering discs).
+    let w = static_world();
+    let walls = [
+        ([-0.08, -3.0], [0.08, -1.45]),
+        ([-0.08, -0.55], [0.08, 3.0]),
+    ];
+    let obstacles: Vec<Obstacle> = walls
+        .iter()
+        .map(|&(lo, hi)| {
+            let c = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
+            Obstacle::fixed_box(
+                c[0],
+                c[1],
+                0.5 * (hi[0] - lo[0]),
+                0.5 * (hi[1] - lo[1]),
+                0.0,
+            )
+        })
+        .collect();
+    let gap = |q: [f64; 2]| {
+        walls
+            .iter()
+            .map(|&(lo, hi)| rectangle_distance(q, lo, hi))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (steps, min_gap, _) = drive_in(&w, [-2.0, 1.5, 0.0], [2.0, 1.5], &obstacles, gap);
+    assert!(min_gap > 0.0, "robot touched a wall (gap {min_gap})");
+    // Through the door is about 7.5 m; at 0.5 m/s that is 15 s (75 steps).
+    assert!(steps < 150, "took {steps} steps");
 }
 
 #[test]
@@ -370,7 +418,8 @@ fn closed_loop_plans_in_the_world_of_the_request() {
         control_period_s: 0.2,
     };
     let o = Obstacle::fixed(0.0, 0.0, 0.5);
-    let (steps, gap, speed) = drive_in(&big, [-3.5, 0.0, 0.0], [3.5, 0.3], o);
+    let disc_gap = |q: [f64; 2]| (q[0] - o.x).hypot(q[1] - o.y) - o.r;
+    let (steps, gap, speed) = drive_in(&big, [-3.5, 0.0, 0.0], [3.5, 0.3], &[o], disc_gap);
     assert!(gap > 0.0, "touched the obstacle (gap {gap})");
     assert!(
         speed > 0.7,
@@ -382,7 +431,7 @@ fn closed_loop_plans_in_the_world_of_the_request() {
         control_period_s: 0.1,
         ..big
     };
-    let (fine_steps, gap, _) = drive_in(&fine, [-3.5, 0.0, 0.0], [3.5, 0.3], o);
+    let (fine_steps, gap, _) = drive_in(&fine, [-3.5, 0.0, 0.0], [3.5, 0.3], &[o], disc_gap);
     assert!(gap > 0.0, "touched the obstacle at 0.1 s (gap {gap})");
     let (t_coarse, t_fine) = (steps as f64 * 0.2, fine_steps as f64 * 0.1);
     assert!(

@@ -125,9 +125,16 @@ impl Transition {
     }
 }
 
-/// A moving disc as the expert predicts it: constant velocity over the horizon.
+/// An obstacle as the expert predicts it: a rounded rectangle moving as a rigid body.
+///
+/// The shape is every point within `radius_m` of the rectangle with half extents
+/// (`half_x_m`, `half_y_m`) about the centre, turned by `angle_rad`: a disc is a rectangle of
+/// zero extent, a box or a wall has radius 0, a capsule has one extent 0. One entry covers
+/// one obstacle of the scenario, so a thin wall costs what a pillar costs. The prediction
+/// over the horizon is constant velocity (`vx_mps`, `vy_mps`) of the centre and constant turn
+/// rate `omega_radps` of the orientation.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("mpcnav.v1.ExpertObstacle")]
+#[type_name("mpcnav.v2.ExpertObstacle")]
 #[repr(C)]
 pub struct ExpertObstacle {
     pub x_m: f32,
@@ -135,6 +142,24 @@ pub struct ExpertObstacle {
     pub radius_m: f32,
     pub vx_mps: f32,
     pub vy_mps: f32,
+    pub half_x_m: f32,
+    pub half_y_m: f32,
+    pub angle_rad: f32,
+    pub omega_radps: f32,
+}
+
+impl ExpertObstacle {
+    /// A disc of radius `radius_m` at (`x_m`, `y_m`) moving at (`vx_mps`, `vy_mps`).
+    pub fn disc(x_m: f32, y_m: f32, radius_m: f32, vx_mps: f32, vy_mps: f32) -> Self {
+        Self {
+            x_m,
+            y_m,
+            radius_m,
+            vx_mps,
+            vy_mps,
+            ..Self::default()
+        }
+    }
 }
 
 /// The requesting actor's world as the expert needs it: where the walls are, how large the robot
@@ -203,7 +228,7 @@ impl ExpertWorld {
 
 /// A request for one expert action, sent by an actor to one expert's service.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("mpcnav.v2.ExpertRequest")]
+#[type_name("mpcnav.v3.ExpertRequest")]
 #[repr(C)]
 pub struct ExpertRequest {
     /// Echoed in the response, so an actor can discard a late answer to an older request.

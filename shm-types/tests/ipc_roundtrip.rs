@@ -82,13 +82,16 @@ fn samples() -> Samples {
         [0.1, -0.2, 0.3],
         [2.0, 2.5],
     );
-    request.set_obstacles(&[ExpertObstacle {
-        x_m: 1.0,
-        y_m: 0.0,
-        radius_m: 0.3,
-        vx_mps: 0.1,
-        vy_mps: -0.1,
-    }]);
+    request.set_obstacles(&[
+        ExpertObstacle::disc(1.0, 0.0, 0.3, 0.1, -0.1),
+        ExpertObstacle {
+            half_x_m: 1.3,
+            half_y_m: 0.08,
+            angle_rad: 0.5,
+            omega_radps: -0.2,
+            ..ExpertObstacle::disc(-1.0, 2.0, 0.0, 0.0, 0.3)
+        },
+    ]);
     request.set_policy_action([0.2, 0.1]);
     Samples {
         transition,

@@ -16,12 +16,12 @@ fn payload_sizes_and_alignments_are_pinned() {
     );
     assert_eq!(
         (size_of::<ExpertObstacle>(), align_of::<ExpertObstacle>()),
-        (20, 4)
+        (36, 4)
     );
     assert_eq!(
         (size_of::<ExpertRequest>(), align_of::<ExpertRequest>()),
         (
-            8 + 4 + 4 + 12 + 8 + 8 + 8 + 4 + 4 + 4 + 64 + 20 * MAX_EXPERT_OBSTACLES,
+            8 + 4 + 4 + 12 + 8 + 8 + 8 + 4 + 4 + 4 + 64 + 36 * MAX_EXPERT_OBSTACLES,
             8
         )
     );
@@ -84,8 +84,10 @@ fn type_names_carry_the_project_and_version() {
         [
             (Transition::type_name(), "mpcnav.v1.Transition"),
             (ExpertWorld::type_name(), "mpcnav.v1.ExpertWorld"),
-            // v2: the requesting actor's world travels with the request.
-            (ExpertRequest::type_name(), "mpcnav.v2.ExpertRequest"),
+            // v2: the requesting actor's world travels with the request; v3: obstacles are
+            // rounded boxes (ExpertObstacle v2) and a request carries 64.
+            (ExpertRequest::type_name(), "mpcnav.v3.ExpertRequest"),
+            (ExpertObstacle::type_name(), "mpcnav.v2.ExpertObstacle"),
             (ExpertResponse::type_name(), "mpcnav.v1.ExpertResponse"),
             (WeightsHeader::type_name(), "mpcnav.v1.WeightsHeader"),
             // v2: rejections by reason.

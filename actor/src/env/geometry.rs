@@ -5,6 +5,7 @@
 //! simulator, the validator, the expert view and the renderer agree without sharing state,
 //! and the tests can check them against hand-computed values.
 
+use super::RoundedBox;
 use super::scenario::{MotionSpec, ObstacleSpec};
 
 /// The shape of an obstacle in its own frame.
@@ -69,6 +70,28 @@ impl ObstacleState {
             self.vx_mps - self.omega_radps * (py - self.y_m),
             self.vy_mps + self.omega_radps * (px - self.x_m),
         )
+    }
+
+    /// The obstacle as the expert sees it: the same shape and motion as one rounded box.
+    pub fn expert_view(&self) -> RoundedBox {
+        let (half_x_m, half_y_m, radius_m, angle_rad, omega_radps) = match self.shape {
+            // A disc's orientation is invisible, so it is left out.
+            Shape::Circle { radius_m } => (0.0, 0.0, radius_m, 0.0, 0.0),
+            Shape::Rect { half_x_m, half_y_m } => {
+                (half_x_m, half_y_m, 0.0, self.angle_rad, self.omega_radps)
+            }
+        };
+        RoundedBox {
+            x_m: self.x_m,
+            y_m: self.y_m,
+            angle_rad,
+            half_x_m,
+            half_y_m,
+            radius_m,
+            vx_mps: self.vx_mps,
+            vy_mps: self.vy_mps,
+            omega_radps,
+        }
     }
 
     /// Corners of a rectangle (counter-clockwise), or None for a disc.

@@ -100,13 +100,20 @@ pub struct StepOutcome {
     pub stuck: bool,
 }
 
-/// An obstacle as a disc with its current velocity, the form the NMPC expert consumes.
-/// Boxes are covered by a row of discs; arena walls are not included.
+/// An obstacle now as the NMPC expert consumes it: every point within `radius_m` of a
+/// rectangle with half extents (`half_x_m`, `half_y_m`) about (`x_m`, `y_m`), turned by
+/// `angle_rad` (a disc has extents 0, a box radius 0), moving as a rigid body with its centre's
+/// velocity and turn rate `omega_radps`. One per obstacle of the scenario; arena walls are not
+/// included (the expert has the arena as a constraint).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct DiscObstacle {
+pub struct RoundedBox {
     pub x_m: f64,
     pub y_m: f64,
+    pub angle_rad: f64,
+    pub half_x_m: f64,
+    pub half_y_m: f64,
     pub radius_m: f64,
     pub vx_mps: f64,
     pub vy_mps: f64,
+    pub omega_radps: f64,
 }

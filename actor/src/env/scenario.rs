@@ -23,6 +23,7 @@ const BUILTIN: &[(&str, &str)] = &[
     ("train4", include_str!("../../../worlds/train4.toml")),
     ("train5", include_str!("../../../worlds/train5.toml")),
     ("unseen", include_str!("../../../worlds/unseen.toml")),
+    ("office", include_str!("../../../worlds/office.toml")),
 ];
 
 /// A complete world and task description. See the crate README for the file format.

@@ -4,10 +4,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::geometry::{ObstacleState, Shape, clearance_m, wrap_angle_rad};
+use super::geometry::{ObstacleState, clearance_m, wrap_angle_rad};
 use super::scenario::Scenario;
 use super::world::World;
-use super::{DiscObstacle, LIDAR_RAYS, OBS_DIM, Observation, Pose, StepOutcome};
+use super::{LIDAR_RAYS, OBS_DIM, Observation, Pose, RoundedBox, StepOutcome};
 
 /// RNG streams derived from the one seed, so that e.g. switching noise on does not change
 /// the goal sequence.
@@ -291,57 +291,14 @@ impl Env {
         Some((self.pose.x_m + r * a.cos(), self.pose.y_m + r * a.sin()))
     }
 
-    /// Every obstacle now, as discs with their current velocities (privileged state for
-    /// the MPC expert). A box becomes a row of `ceil(long / short)` discs along its long
-    /// axis that together cover it; arena walls are left out (the MPC has the arena as a
-    /// box constraint).
-    pub fn expert_obstacles(&self) -> Vec<DiscObstacle> {
-        let mut out = Vec::with_capacity(self.world.states().len());
-        for st in self.world.states() {
-            push_covering_discs(st, &mut out);
-        }
-        out
-    }
-}
-
-/// Covers an obstacle with discs carrying the rigid-body velocity of their centres.
-pub(crate) fn push_covering_discs(st: &ObstacleState, out: &mut Vec<DiscObstacle>) {
-    match st.shape {
-        Shape::Circle { radius_m } => out.push(DiscObstacle {
-            x_m: st.x_m,
-            y_m: st.y_m,
-            radius_m,
-            vx_mps: st.vx_mps,
-            vy_mps: st.vy_mps,
-        }),
-        Shape::Rect { half_x_m, half_y_m } => {
-            let (long, short, ax) = if half_x_m >= half_y_m {
-                (half_x_m, half_y_m, st.angle_rad)
-            } else {
-                (
-                    half_y_m,
-                    half_x_m,
-                    st.angle_rad + std::f64::consts::FRAC_PI_2,
-                )
-            };
-            // n discs each covering a 2a x 2short cell: radius = hypot(a, short).
-            let n = (long / short).ceil().max(1.0) as usize;
-            let a = long / n as f64;
-            let radius_m = a.hypot(short);
-            let (s, c) = ax.sin_cos();
-            for k in 0..n {
-                let off = -long + a * (2 * k + 1) as f64;
-                let (x, y) = (st.x_m + c * off, st.y_m + s * off);
-                let (vx, vy) = st.point_velocity_mps(x, y);
-                out.push(DiscObstacle {
-                    x_m: x,
-                    y_m: y,
-                    radius_m,
-                    vx_mps: vx,
-                    vy_mps: vy,
-                });
-            }
-        }
+    /// Every obstacle now, with its current velocity, in the expert's form (privileged state
+    /// for the MPC expert); arena walls are left out (the MPC has the arena as a constraint).
+    pub fn expert_obstacles(&self) -> Vec<RoundedBox> {
+        self.world
+            .states()
+            .iter()
+            .map(ObstacleState::expert_view)
+            .collect()
     }
 }
 
@@ -437,7 +394,7 @@ impl<'a> EnvView<'a> {
     pub fn time_s(&self) -> f64 {
         self.0.time_s()
     }
-    pub fn expert_obstacles(&self) -> Vec<DiscObstacle> {
+    pub fn expert_obstacles(&self) -> Vec<RoundedBox> {
         self.0.expert_obstacles()
     }
     pub fn nearest_return_world(&self) -> Option<(f64, f64)> {

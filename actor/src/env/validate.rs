@@ -208,17 +208,13 @@ pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
         models.push(model);
     }
 
-    // The expert view (boxes as rows of discs) must fit one expert request.
-    let mut discs = Vec::new();
-    for m in &models {
-        super::sim::push_covering_discs(&m.state_at(0.0), &mut discs);
-    }
-    if discs.len() > shm_types::MAX_EXPERT_OBSTACLES {
+    // The expert view (one entry per obstacle) must fit one expert request.
+    if models.len() > shm_types::MAX_EXPERT_OBSTACLES {
         return Err(err(
             "obstacles".into(),
             format!(
-                "the expert view needs {} discs (a box is covered by ceil(long / short side) discs), more than the {} an expert request carries: use fewer, shorter or thicker boxes",
-                discs.len(),
+                "{} obstacles, more than the {} an expert request carries: merge boxes that touch into one",
+                models.len(),
                 shm_types::MAX_EXPERT_OBSTACLES
             ),
         ));

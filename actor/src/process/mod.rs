@@ -385,6 +385,10 @@ fn expert_request(
             radius_m: o.radius_m as f32,
             vx_mps: o.vx_mps as f32,
             vy_mps: o.vy_mps as f32,
+            half_x_m: o.half_x_m as f32,
+            half_y_m: o.half_y_m as f32,
+            angle_rad: o.angle_rad as f32,
+            omega_radps: o.omega_radps as f32,
         })
         .collect();
     let dropped = request.set_obstacles(&obstacles);
