@@ -6,10 +6,12 @@
 //! processes ([`children`]), reads the actors' episode summaries and the learner's status to
 //! show progress and write CSV metrics ([`progress`]), stops everything on a signal or when
 //! the learner has consumed the step budget, removes the run's shared-memory files, and
-//! finally evaluates the policy with the 70-goal protocol ([`evaluation`]). It never links
-//! libtorch: it reads policies from the learner's libtorch-free `policy.bin`.
+//! finally evaluates the policy with the 70-goal protocol ([`evaluation`]). Files that killed
+//! runs left behind go at the next start ([`clean`]). It never links libtorch: it reads
+//! policies from the learner's libtorch-free `policy.bin`.
 
 pub mod children;
+pub mod clean;
 pub mod config;
 pub mod evaluation;
 pub mod experiment;

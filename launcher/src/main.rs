@@ -125,6 +125,8 @@ enum Command {
         #[arg(long, value_enum, default_value = "cell")]
         order: launcher::experiment::runner::Order,
     },
+    /// Remove the shared-memory files of runs whose launcher died (every start does this too).
+    Clean,
     /// Evaluate a saved policy with the 70-goal protocol.
     Eval {
         /// A checkpoint directory, a run directory, or a policy.bin.
@@ -180,6 +182,10 @@ fn main() -> ExitCode {
             },
             report,
         ),
+        Some(Command::Clean) => launcher::clean::sweep_dead_runs().map(|swept| {
+            println!("{swept}");
+            ExitCode::SUCCESS
+        }),
         None => train(cli.train),
     };
     match result {

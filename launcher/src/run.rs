@@ -98,6 +98,12 @@ pub fn run_training(
         libc::umask(0o077);
     }
     let l = &config.launcher;
+    match crate::clean::sweep_dead_runs() {
+        Ok(swept) if !swept.prefixes.is_empty() => tracing::info!("{swept}"),
+        Ok(_) => {}
+        // Leftovers of other runs never stop this one.
+        Err(e) => tracing::warn!("{e}"),
+    }
     let namespace = RunNamespace::unique("run");
     let run_dir = create_run_dir(config)?;
     let logs = run_dir.join("logs");

@@ -280,6 +280,12 @@ impl RunNamespace {
         crate::cleanup::remove_prefix_files(&self.prefix, &self.root_dir())
     }
 
+    /// The iceoryx2 root directory of every run with the default configuration (the one the
+    /// launcher's runs use), where dead runs leave their files.
+    pub fn default_root_dir() -> std::path::PathBuf {
+        std::path::PathBuf::from(Config::default().global.root_path().to_string())
+    }
+
     /// The iceoryx2 root directory this run's node and service files live under.
     pub fn root_dir(&self) -> std::path::PathBuf {
         std::path::PathBuf::from(self.config.global.root_path().to_string())

@@ -5,6 +5,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use shm_types::RunNamespace;
+use shm_types::cleanup::leftover_files;
 use tests::*;
 
 #[test]
@@ -53,8 +54,27 @@ fn after_kill_9_of_the_launcher_its_children_and_a_hand_attached_expert_exit() {
         "the launcher's children to exit",
         || children("learner").is_empty() && children("actor").is_empty(),
     );
-    // Nobody was left to remove the run's files (sweeping up after dead runs is not built yet:
-    // issue "lose nothing", item 3): remove them here.
-    let _ = RunNamespace::new(&prefix).unwrap().remove_files();
+    // Nobody was left to remove the run's files: `launcher clean` (which every launcher start
+    // also runs) finds the run dead and removes them, and nothing of a live run.
+    let live = RunNamespace::unique("live");
+    let bystander = live.node("bystander").expect("a live run's node");
+    assert!(!leftover_files(live.prefix(), &live.root_dir()).is_empty());
+    assert!(!leftover_files(&prefix, &live.root_dir()).is_empty());
+    let out = Command::new(bin_dir().join("launcher"))
+        .arg("clean")
+        .output()
+        .expect("run launcher clean");
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "launcher clean failed: {said}");
+    assert!(
+        said.contains(&prefix),
+        "launcher clean did not name the dead run: {said}"
+    );
     assert_no_files_left(&prefix);
+    assert!(
+        !leftover_files(live.prefix(), &live.root_dir()).is_empty(),
+        "launcher clean removed a live run's files"
+    );
+    drop(bystander);
+    let _ = live.remove_files();
 }
