@@ -96,6 +96,10 @@ pub struct LearnerConfig {
     pub broadcast_every_updates: u64,
     /// Write a checkpoint every this many updates (0 = only at shutdown and on request).
     pub checkpoint_every_updates: u64,
+    /// Also write one when this many seconds of wall time have passed since the last, if
+    /// anything was accepted or learned since (0 = off). A learner that crashes loses at most
+    /// this much of the run, also before the first update-count checkpoint.
+    pub checkpoint_every_s: f64,
     /// Checkpoints kept on disk (the newest ones); at least 1.
     pub checkpoints_kept: usize,
     /// Actor ids must be below this (at most `shm_types::MAX_ACTORS`).
@@ -136,6 +140,7 @@ impl Default for LearnerConfig {
             allowance_lead: 64,
             broadcast_every_updates: 1_000,
             checkpoint_every_updates: 100_000,
+            checkpoint_every_s: 300.0,
             checkpoints_kept: 2,
             max_actors: shm_types::MAX_ACTORS as u32,
             threads: 1,
@@ -261,6 +266,10 @@ impl LearnerConfig {
             "broadcast_every_updates must be >= 1",
         )?;
         check(self.checkpoints_kept >= 1, "checkpoints_kept must be >= 1")?;
+        check(
+            self.checkpoint_every_s >= 0.0 && self.checkpoint_every_s.is_finite(),
+            "checkpoint_every_s must be a finite number >= 0",
+        )?;
         check(
             self.max_actors >= 1 && self.max_actors as usize <= shm_types::MAX_ACTORS,
             &format!("max_actors must be in 1..={}", shm_types::MAX_ACTORS),

@@ -112,6 +112,12 @@ pub fn run(
     let mut last_allowed = allowance(&trainer);
     let mut last_status = publish_status(&mut trainer, &status, last_allowed, false)?;
     let mut last_control_seq = None;
+    // What the newest checkpoint holds, to skip timed checkpoints with nothing new.
+    let mut saved = (
+        Instant::now(),
+        trainer.ingest.counters.accepted,
+        trainer.updates,
+    );
 
     let reason = loop {
         let timeout = if trainer.may_update() {
@@ -179,8 +185,18 @@ pub fn run(
                 checkpoint_now = true;
             }
         }
+        let every_s = trainer.cfg.checkpoint_every_s;
+        let progressed = (trainer.ingest.counters.accepted, trainer.updates) != (saved.1, saved.2);
+        if every_s > 0.0 && progressed && saved.0.elapsed().as_secs_f64() >= every_s {
+            checkpoint_now = true;
+        }
         if checkpoint_now {
             save(&trainer, run_dir)?;
+            saved = (
+                Instant::now(),
+                trainer.ingest.counters.accepted,
+                trainer.updates,
+            );
         }
 
         let allowed = allowance(&trainer);

@@ -197,3 +197,31 @@ fn sigterm_and_stop_command_end_the_run_with_a_checkpoint() {
         assert!(dir.path().join("curves.csv").is_file());
     }
 }
+
+#[test]
+fn checkpoints_also_come_by_wall_time_so_a_kill_9_loses_at_most_that_window() {
+    for every_s in [0.0, 1.0] {
+        let ns = RunNamespace::unique("lrntime");
+        let dir = tempfile::tempdir().unwrap();
+        let config = write_config(dir.path(), &format!("checkpoint_every_s = {every_s}\n"));
+        let mut learner = spawn_learner(&ns, dir.path(), &config, &[]);
+        let mut actor = spawn_actor(&ns, 0, 600, 0);
+        assert!(wait(&mut actor, Duration::from_secs(60), "fake actor").success());
+        // Longer than the interval after the last transition, then no chance of a final one.
+        std::thread::sleep(Duration::from_millis(2500));
+        learner.kill().unwrap();
+        let _ = learner.wait();
+        ns.remove_files().unwrap();
+        let newest = checkpoint::locate(dir.path());
+        if every_s == 0.0 {
+            // Update-count checkpoints are off here, so only time could have written one.
+            assert!(newest.is_err(), "a checkpoint without a timer: {newest:?}");
+        } else {
+            let state = checkpoint::read_state(&newest.unwrap()).unwrap();
+            assert_eq!(
+                state.ingest.accepted, 600,
+                "the timed checkpoint missed transitions"
+            );
+        }
+    }
+}
