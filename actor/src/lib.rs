@@ -1,9 +1,7 @@
-//! The mpcnav actor crate.
+//! The actor process of a run: it steps one [`navsim`] environment, lets the MPC expert or the
+//! policy drive each episode, and publishes every transition to the learner ([`process`]).
 //!
-//! Today it holds the navigation simulator, [`env`]: scenarios (built-in worlds and TOML
-//! files) go in, normalised actions go in step by step, and observations, rewards,
-//! privileged expert state, evaluation reports and episode pictures come out. The actor
-//! process (policy runner, expert client, transition publisher) will build on it.
+//! The simulator itself is its own crate, so the expert's evaluation and the launcher use it
+//! without depending on this process.
 
-pub mod env;
 pub mod process;

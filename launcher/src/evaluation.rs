@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use actor::env::{Controller, EnvView, EpisodeTrace, EvalReport, Observation, Scenario};
+use navsim::{Controller, EnvView, EpisodeTrace, EvalReport, Observation, Scenario};
 use shm_types::policy::ActorNetwork;
 use shm_types::policy_file::PolicyFile;
 
@@ -38,7 +38,7 @@ pub fn evaluate_policy(
         .network()
         .map_err(|e| format!("{}: {e}", policy.display()))?;
     let mut controller = MeanPolicy(network);
-    let (report, trace) = actor::env::evaluate_recorded(&scenario, seed, &mut controller);
+    let (report, trace) = navsim::evaluate_recorded(&scenario, seed, &mut controller);
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let mut pictures = Vec::new();
     for (i, part) in split_by_goals(&trace, GOALS_PER_PICTURE).iter().enumerate() {
@@ -47,7 +47,7 @@ pub fn evaluate_policy(
             scenario.name,
             i * GOALS_PER_PICTURE + 1
         ));
-        actor::env::render_episode(part, &scenario, &path).map_err(|e| e.to_string())?;
+        navsim::render_episode(part, &scenario, &path).map_err(|e| e.to_string())?;
         pictures.push(path);
     }
     Ok((report, pictures))
@@ -63,7 +63,7 @@ pub fn evaluate_network(
     let network = file
         .network()
         .map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(actor::env::evaluate_with(
+    Ok(navsim::evaluate_with(
         scenario,
         seed,
         &mut MeanPolicy(network),

@@ -7,8 +7,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
-use actor::env::EvalReport;
 use iceoryx2::prelude::*;
+use navsim::EvalReport;
 use shm_types::cleanup::leftover_files;
 use shm_types::{ControlCommand, ControlMessage, RunNamespace};
 

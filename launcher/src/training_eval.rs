@@ -13,9 +13,9 @@ use std::path::Path;
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
 
-use actor::env::{EvalReport, Scenario};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use navsim::{EvalReport, Scenario};
 use shm_types::WeightsHeader;
 use shm_types::policy::ActorNetwork;
 
@@ -204,7 +204,7 @@ fn evaluate_job(job: Job, scenarios: &[Scenario], seed: u64) -> Vec<EvalRow> {
                 wall_s: job.wall_s,
                 policy_version: job.version,
                 world: scenario.name.clone(),
-                report: actor::env::evaluate_with(scenario, seed, &mut policy),
+                report: navsim::evaluate_with(scenario, seed, &mut policy),
             }
         })
         .collect()
@@ -239,7 +239,7 @@ pub fn summary(rows: &[EvalRow]) -> Option<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use actor::env::{GoalOutcome, Outcome};
+    use navsim::{GoalOutcome, Outcome};
 
     fn row(world: &str, success: f64) -> EvalRow {
         let goal = |outcome| GoalOutcome {

@@ -9,9 +9,9 @@
 //!
 //! `cargo run --release -p mpc-expert --example gps_weight [-- WORLD [WEIGHT...]]`
 
-use actor::env::{Outcome, Scenario, evaluate_with};
 use mpc_expert::config::MpcParams;
 use mpc_expert::eval::MpcDriver;
+use navsim::{Outcome, Scenario, evaluate_with};
 
 fn main() -> Result<(), String> {
     let mut args = std::env::args().skip(1);

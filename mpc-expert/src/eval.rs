@@ -1,8 +1,8 @@
-//! The MPC alone as the controller of the simulator (`actor::env`), over the 70-goal
+//! The MPC alone as the controller of the simulator (`navsim`), over the 70-goal
 //! evaluation protocol (docs/architecture.md, Evaluation protocol): how good a teacher the
 //! expert is.
 
-use actor::env::{Controller, EnvView, EvalReport, Observation, Scenario, evaluate_with};
+use navsim::{Controller, EnvView, EvalReport, Observation, Scenario, evaluate_with};
 use shm_types::ExpertWorld;
 
 use crate::config::{MpcParams, Sensing};

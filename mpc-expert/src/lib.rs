@@ -9,7 +9,7 @@
 //! always finite and within bounds, with a status (solved, iteration limit, failed). Three
 //! front ends wrap this: [`instance`] (one JSON instance in, JSON out: `mpc-expert solve`),
 //! [`server`] (iceoryx2 request-response service `<prefix>/mpcnav/expert/<id>`, the process
-//! actors talk to) and [`eval`] (the MPC driving the `actor::env` simulator over the 70-goal
+//! actors talk to) and [`eval`] (the MPC driving the `navsim` simulator over the 70-goal
 //! protocol).
 //!
 //! The solver: multiple shooting with one RK4 step per interval ([`dynamics`], exact

@@ -6,7 +6,7 @@
 //! plans for cannot happen. This module checks a world against the expert's parameters and reads
 //! and writes it in the JSON instance format of `mpc-expert solve`.
 
-use actor::env::Scenario;
+use navsim::Scenario;
 use serde_json::{Map, Value};
 pub use shm_types::ExpertWorld;
 

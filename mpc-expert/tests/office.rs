@@ -2,9 +2,9 @@
 //! walls 0.16 m thick with doorways, pillars, a cart on a loop). Before boxes reached the expert
 //! as boxes, such walls had to be covered by rows of discs and the world did not fit a request.
 
-use actor::env::{Outcome, Scenario};
 use mpc_expert::config::MpcParams;
 use mpc_expert::eval::evaluate_mpc;
+use navsim::{Outcome, Scenario};
 
 #[test]
 fn the_expert_reaches_every_office_goal_without_touching_a_wall() {

@@ -27,9 +27,9 @@ use shm_types::{
     ExpertRequest, NamespaceError, RunNamespace, Transition,
 };
 
-use crate::env::{Env, Scenario, ScenarioError, StepOutcome};
 pub use config::{ActorConfig, Algorithm, Worlds};
 use expert_client::ExpertPool;
+use navsim::{Env, Scenario, ScenarioError, StepOutcome};
 use policy::PolicyRunner;
 use throttle::{StopReason, Throttle};
 

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use actor::env::draw_text;
+use navsim::draw_text;
 use plotters::prelude::*;
 
 use super::stats::CurvePoint;

@@ -247,7 +247,7 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf, Strin
 
 /// The scenario name a world's evaluation reports (a path's scenario has its own name).
 fn scenario_name(world: &str) -> String {
-    actor::env::Scenario::by_name_or_path(world)
+    navsim::Scenario::by_name_or_path(world)
         .map(|s| s.name)
         .unwrap_or_else(|_| world.to_string())
 }

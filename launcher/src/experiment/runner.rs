@@ -432,7 +432,7 @@ fn only_run_dir(scratch: &Path) -> Result<PathBuf, String> {
 fn read_final_eval(path: &Path) -> Result<Vec<FinalRates>, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    let reports: Vec<actor::env::EvalReport> =
+    let reports: Vec<navsim::EvalReport> =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(reports
         .into_iter()

@@ -143,7 +143,7 @@ fn eval(world: &str, seed: u64, mode: &str, verbose: bool, params: MpcParams) ->
             return ExitCode::from(2);
         }
     };
-    let scenario = match actor::env::Scenario::by_name_or_path(world) {
+    let scenario = match navsim::Scenario::by_name_or_path(world) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: --world {world}: {e}");

@@ -2,8 +2,8 @@
 
 mod common;
 
-use actor::env::{Env, Pose, Scenario, wrap_angle_rad};
 use common::scenario;
+use navsim::{Env, Pose, Scenario, wrap_angle_rad};
 use rand::{Rng, SeedableRng};
 use rapier2d::prelude::{Ball, Vector};
 
@@ -114,7 +114,7 @@ fn actions_are_scaled_and_clamped() {
 }
 
 /// A robot moving straight along +x by exactly 0.05 m into a target position.
-fn drive_to(env: &mut Env, x_end: f64, y: f64) -> actor::env::StepOutcome {
+fn drive_to(env: &mut Env, x_end: f64, y: f64) -> navsim::StepOutcome {
     env.set_pose(Pose {
         x_m: x_end - 0.05,
         y_m: y,

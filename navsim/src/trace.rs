@@ -2,9 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::eval::Controller;
-use super::sim::{Env, EnvView};
-use super::{Pose, StepOutcome};
+use crate::eval::Controller;
+use crate::sim::{Env, EnvView};
+use crate::{Pose, StepOutcome};
 
 /// One recorded step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

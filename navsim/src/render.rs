@@ -9,10 +9,10 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use super::font::draw_text;
-use super::geometry::{ObstacleState, Shape};
-use super::scenario::Scenario;
-use super::trace::EpisodeTrace;
+use crate::font::draw_text;
+use crate::geometry::{ObstacleState, Shape};
+use crate::scenario::Scenario;
+use crate::trace::EpisodeTrace;
 
 /// Why a picture could not be written.
 #[derive(Debug, thiserror::Error)]

@@ -1,7 +1,7 @@
 //! Helpers shared by the integration tests: small scenarios and analytic ray distances.
 #![allow(dead_code)]
 
-use actor::env::Scenario;
+use navsim::Scenario;
 
 /// A scenario from TOML text (panics with the loader's message on error).
 pub fn scenario(text: &str) -> Scenario {

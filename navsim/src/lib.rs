@@ -2,6 +2,11 @@
 //! unicycle kinematics in a walled arena with static and moving obstacles, a 20-beam lidar, a
 //! 24-value observation and the paper's sparse reward.
 //!
+//! Why a crate of its own: the actors step it, the MPC expert is evaluated in it
+//! (`mpc-expert eval`), the launcher evaluates policies and draws pictures with it, and none of
+//! them should depend on another's process. It has no shared memory, no libtorch and no
+//! processes: a world, a seed and actions in; observations, rewards and reports out.
+//!
 //! Data in: a [`Scenario`] (built in or a TOML file, see the crate README) and normalised
 //! actions in [-1, 1]^2. Data out: [`Observation`]s and [`StepOutcome`]s from [`Env::step`],
 //! privileged state for an expert ([`Env::expert_obstacles`]), evaluation reports

@@ -4,9 +4,9 @@
 
 use std::f64::consts::PI;
 
-use super::eval::Controller;
-use super::sim::EnvView;
-use super::{LIDAR_RAYS, Observation};
+use crate::eval::Controller;
+use crate::sim::EnvView;
+use crate::{LIDAR_RAYS, Observation};
 
 /// Parameters of the reactive controller.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,7 +1,7 @@
 //! Built-in worlds load, round-trip, and invalid files are rejected with errors that name
 //! the file, the field and the problem.
 
-use actor::env::{Scenario, ScenarioError};
+use navsim::{Scenario, ScenarioError};
 
 #[test]
 fn every_builtin_world_loads_and_round_trips() {
@@ -36,7 +36,7 @@ fn every_builtin_world_loads_and_round_trips() {
             .unwrap()
             .obstacle_models()
             .iter()
-            .any(|m| m.is_moving() && matches!(m.shape, actor::env::Shape::Rect { .. })),
+            .any(|m| m.is_moving() && matches!(m.shape, navsim::Shape::Rect { .. })),
         "unseen needs moving walls"
     );
 }

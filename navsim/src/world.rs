@@ -14,8 +14,8 @@ use rapier2d::prelude::{
     RigidBodySet,
 };
 
-use super::geometry::{Obstacle, ObstacleState, clearance_m};
-use super::scenario::Scenario;
+use crate::geometry::{Obstacle, ObstacleState, clearance_m};
+use crate::scenario::Scenario;
 
 pub(crate) struct World {
     colliders: ColliderSet,
@@ -42,8 +42,8 @@ fn rpose(x: f64, y: f64, angle: f64) -> RPose {
 
 fn collider_for(st: &ObstacleState) -> Collider {
     let b = match st.shape {
-        super::geometry::Shape::Circle { radius_m } => ColliderBuilder::ball(radius_m as f32),
-        super::geometry::Shape::Rect { half_x_m, half_y_m } => {
+        crate::geometry::Shape::Circle { radius_m } => ColliderBuilder::ball(radius_m as f32),
+        crate::geometry::Shape::Rect { half_x_m, half_y_m } => {
             ColliderBuilder::cuboid(half_x_m as f32, half_y_m as f32)
         }
     };

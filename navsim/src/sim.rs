@@ -4,10 +4,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::geometry::{ObstacleState, clearance_m, wrap_angle_rad};
-use super::scenario::Scenario;
-use super::world::World;
-use super::{LIDAR_RAYS, OBS_DIM, Observation, Pose, RoundedBox, StepOutcome};
+use crate::geometry::{ObstacleState, clearance_m, wrap_angle_rad};
+use crate::scenario::Scenario;
+use crate::world::World;
+use crate::{LIDAR_RAYS, OBS_DIM, Observation, Pose, RoundedBox, StepOutcome};
 
 /// RNG streams derived from the one seed, so that e.g. switching noise on does not change
 /// the goal sequence.

@@ -8,22 +8,22 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::Pose;
-use super::geometry::Obstacle;
-use super::validate::{self, ScenarioError};
+use crate::Pose;
+use crate::geometry::Obstacle;
+use crate::validate::{self, ScenarioError};
 
 /// Built-in worlds: (name, TOML text). The files in `worlds/` are the source of truth, so
 /// the shipped worlds exercise the same parser and validator as a user's file.
 const BUILTIN: &[(&str, &str)] = &[
-    ("static", include_str!("../../../worlds/static.toml")),
-    ("dynamic", include_str!("../../../worlds/dynamic.toml")),
-    ("train1", include_str!("../../../worlds/train1.toml")),
-    ("train2", include_str!("../../../worlds/train2.toml")),
-    ("train3", include_str!("../../../worlds/train3.toml")),
-    ("train4", include_str!("../../../worlds/train4.toml")),
-    ("train5", include_str!("../../../worlds/train5.toml")),
-    ("unseen", include_str!("../../../worlds/unseen.toml")),
-    ("office", include_str!("../../../worlds/office.toml")),
+    ("static", include_str!("../../worlds/static.toml")),
+    ("dynamic", include_str!("../../worlds/dynamic.toml")),
+    ("train1", include_str!("../../worlds/train1.toml")),
+    ("train2", include_str!("../../worlds/train2.toml")),
+    ("train3", include_str!("../../worlds/train3.toml")),
+    ("train4", include_str!("../../worlds/train4.toml")),
+    ("train5", include_str!("../../worlds/train5.toml")),
+    ("unseen", include_str!("../../worlds/unseen.toml")),
+    ("office", include_str!("../../worlds/office.toml")),
 ];
 
 /// A complete world and task description. See the crate README for the file format.

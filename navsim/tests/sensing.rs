@@ -2,8 +2,8 @@
 
 mod common;
 
-use actor::env::{Env, LIDAR_RAYS, OBS_DIM, Pose, RoundedBox, Scenario};
 use common::*;
+use navsim::{Env, LIDAR_RAYS, OBS_DIM, Pose, RoundedBox, Scenario};
 use std::f64::consts::PI;
 
 #[test]

@@ -1,10 +1,10 @@
 //! Env steps per second on one core (lidar + observation every step), per world.
 //!
-//! Run: `cargo bench -p actor --bench env_step` (release build). Prints one line per world.
+//! Run: `cargo bench -p navsim --bench env_step` (release build). Prints one line per world.
 
 use std::time::Instant;
 
-use actor::env::{Env, Scenario};
+use navsim::{Env, Scenario};
 
 /// A cheap deterministic action stream (xorshift), so the RNG costs nothing measurable.
 struct Actions(u64);

@@ -7,9 +7,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::sim::{Env, EnvView, sample_free_point};
-use super::trace::EpisodeTrace;
-use super::{Observation, Scenario};
+use crate::sim::{Env, EnvView, sample_free_point};
+use crate::trace::EpisodeTrace;
+use crate::{Observation, Scenario};
 
 /// RNG stream of the evaluation goal sequence (distinct from the env's own streams).
 const EVAL_GOAL_STREAM: u64 = 3;

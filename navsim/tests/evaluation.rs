@@ -1,6 +1,6 @@
 //! The evaluation protocol: fixed goal sequence, outcome accounting, respawn, pictures.
 
-use actor::env::{
+use navsim::{
     Controller, EnvView, EpisodeTrace, GoToGoal, Observation, Outcome, Pose, Scenario, eval_goals,
     evaluate, evaluate_recorded, evaluate_with, render_episode,
 };
@@ -12,7 +12,7 @@ fn the_goal_sequence_is_fixed_by_the_seed_and_valid() {
     assert_eq!(a.len(), 70);
     assert_eq!(a, eval_goals(&s, 2023));
     assert_ne!(a, eval_goals(&s, 2024));
-    let env = actor::env::Env::new(&s, 0);
+    let env = navsim::Env::new(&s, 0);
     let start = (s.robot.start.x_m, s.robot.start.y_m);
     let mut prev = start;
     for g in &a {
@@ -55,7 +55,7 @@ impl Controller for Homing {
             self.pending = false;
         }
         let (gx, gy) = view.goal();
-        let err = actor::env::wrap_angle_rad((gy - p.y_m).atan2(gx - p.x_m) - p.theta_rad);
+        let err = navsim::wrap_angle_rad((gy - p.y_m).atan2(gx - p.x_m) - p.theta_rad);
         let w = (2.0 * err).clamp(-1.0, 1.0);
         let v = if err.abs() < 0.3 { 1.0 } else { 0.0 };
         [v as f32, w as f32]
@@ -136,7 +136,7 @@ fn reports_add_up_and_the_heuristic_does_something() {
 #[test]
 fn an_episode_renders_to_a_png() {
     let s = Scenario::builtin("dynamic").unwrap();
-    let mut env = actor::env::Env::new(&s, 1);
+    let mut env = navsim::Env::new(&s, 1);
     let trace = EpisodeTrace::run(&mut env, &mut GoToGoal::default(), 150);
     assert!(!trace.steps.is_empty());
     let path = std::env::temp_dir().join(format!("actor-render-{}.png", std::process::id()));

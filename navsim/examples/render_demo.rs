@@ -1,9 +1,9 @@
 //! Drives one episode with the reactive go-to-goal heuristic and renders it.
 //!
-//! `cargo run -p actor --example render_demo -- [WORLD|FILE] [OUT.png] [SEED] [STEPS]`
+//! `cargo run -p navsim --example render_demo -- [WORLD|FILE] [OUT.png] [SEED] [STEPS]`
 //! (defaults: static, docs/static-example.png, 7, 400).
 
-use actor::env::{Env, EpisodeTrace, GoToGoal, Scenario, render_episode};
+use navsim::{Env, EpisodeTrace, GoToGoal, Scenario, render_episode};
 
 fn main() -> std::process::ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();

@@ -5,8 +5,8 @@
 //! simulator, the validator, the expert view and the renderer agree without sharing state,
 //! and the tests can check them against hand-computed values.
 
-use super::RoundedBox;
-use super::scenario::{MotionSpec, ObstacleSpec};
+use crate::RoundedBox;
+use crate::scenario::{MotionSpec, ObstacleSpec};
 
 /// The shape of an obstacle in its own frame.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,8 +1,8 @@
 //! Scenario validation: every problem is reported as one line naming the file, the field
 //! and what is wrong, so a user can fix a world file without reading code.
 
-use super::geometry::{Obstacle, clearance_m};
-use super::scenario::Scenario;
+use crate::geometry::{Obstacle, clearance_m};
+use crate::scenario::Scenario;
 
 /// Why a scenario could not be loaded.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -157,8 +157,8 @@ pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
             return Err(err(at(&format!("{pre}.center_m")), "must be finite".into()));
         }
         match o.motion {
-            super::scenario::MotionSpec::Static => {}
-            super::scenario::MotionSpec::Rotate {
+            crate::scenario::MotionSpec::Static => {}
+            crate::scenario::MotionSpec::Rotate {
                 pivot_m,
                 angular_speed_radps,
             } => {
@@ -169,7 +169,7 @@ pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
                     ));
                 }
             }
-            super::scenario::MotionSpec::Shuttle {
+            crate::scenario::MotionSpec::Shuttle {
                 to_m,
                 speed_mps,
                 phase_s,

@@ -2,9 +2,9 @@
 //! world (or the worlds named on the command line) and prints the rates: a reference point
 //! below which a learned policy is not worth much.
 //!
-//! `cargo run -p actor --example eval_heuristic -- [SEED] [WORLD|FILE]...`
+//! `cargo run -p navsim --example eval_heuristic -- [SEED] [WORLD|FILE]...`
 
-use actor::env::{GoToGoal, Scenario, evaluate_with};
+use navsim::{GoToGoal, Scenario, evaluate_with};
 
 fn main() -> std::process::ExitCode {
     let mut args = std::env::args().skip(1).peekable();
