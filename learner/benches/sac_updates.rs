@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 
-use learner::{Algo, LearnerConfig, MatmulPrecision, Trainer};
+use learner::{Algorithm, LearnerConfig, MatmulPrecision, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{ActionSource, Transition};
@@ -29,7 +29,7 @@ fn main() -> anyhow::Result<()> {
     let algos = std::env::var("BENCH_ALGOS").unwrap_or_else(|_| "sac,td3,gps".into());
     let threads_list = std::env::var("BENCH_THREADS").unwrap_or_else(|_| "1,2".into());
     let precisions = std::env::var("BENCH_PRECISION").unwrap_or_else(|_| "highest,medium".into());
-    for algo in [Algo::Sac, Algo::Td3, Algo::Gps] {
+    for algo in [Algorithm::Sac, Algorithm::Td3, Algorithm::Gps] {
         if !algos.split(',').any(|a| a.trim() == algo.name()) {
             continue;
         }
@@ -55,7 +55,7 @@ fn main() -> anyhow::Result<()> {
 }
 
 fn measure(
-    algo: Algo,
+    algo: Algorithm,
     threads: usize,
     matmul_precision: MatmulPrecision,
     timed: u64,
@@ -101,7 +101,7 @@ fn measure(
     // Reading the losses forces any queued work to finish before the clock stops.
     let _ = trainer.agent.stats();
     let rate = timed as f64 / start.elapsed().as_secs_f64();
-    if algo == Algo::Sac && threads == 1 && matmul_precision == MatmulPrecision::Highest {
+    if algo == Algorithm::Sac && threads == 1 && matmul_precision == MatmulPrecision::Highest {
         broadcast_cost(&mut trainer, rate);
     }
     Ok(rate)

@@ -10,7 +10,7 @@ use shm_types::{ACT_DIM, OBS_DIM};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
-use crate::config::{Algo, LearnerConfig};
+use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::Actor;
 use crate::replay::{Batch, ReplayBuffer};
 
@@ -55,7 +55,7 @@ pub struct UpdateStats {
 
 /// One learning algorithm.
 pub trait Agent {
-    fn algo(&self) -> Algo;
+    fn algo(&self) -> Algorithm;
     /// One gradient update from `replay`. Returns false when the algorithm had nothing to learn
     /// from (GPS before enough MPC data); the caller still counts the update slot so the rate
     /// limiter never stalls the actors.
@@ -73,9 +73,9 @@ pub trait Agent {
 /// Builds the configured algorithm with freshly initialised networks.
 pub fn build(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Box<dyn Agent> {
     match cfg.algo {
-        Algo::Sac => Box::new(crate::sac::Sac::new(cfg, rng, device)),
-        Algo::Td3 => Box::new(crate::td3::Td3::new(cfg, rng, device)),
-        Algo::Gps => Box::new(crate::gps::Gps::new(cfg, rng, device)),
+        Algorithm::Sac => Box::new(crate::sac::Sac::new(cfg, rng, device)),
+        Algorithm::Td3 => Box::new(crate::td3::Td3::new(cfg, rng, device)),
+        Algorithm::Gps => Box::new(crate::gps::Gps::new(cfg, rng, device)),
     }
 }
 

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use shm_types::policy::ActorLayout;
 use tch::{Device, Tensor};
 
-use crate::config::{Algo, LearnerConfig};
+use crate::config::{Algorithm, LearnerConfig};
 use crate::ingest::IngestCounters;
 use crate::replay::ReplayBuffer;
 use crate::trainer::{CurvePoint, Trainer};
@@ -69,7 +69,7 @@ impl RngState {
 pub struct CheckpointState {
     pub format_version: u32,
     pub layout_id: u32,
-    pub algo: Algo,
+    pub algo: Algorithm,
     pub config: LearnerConfig,
     pub updates: u64,
     pub skipped_updates: u64,

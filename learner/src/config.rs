@@ -7,27 +7,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-/// Which learning algorithm runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum Algo {
-    /// Soft Actor-Critic (Haarnoja et al. 2018), the paper's agent.
-    Sac,
-    /// TD3 (Fujimoto et al. 2018), the paper's second agent.
-    Td3,
-    /// Guided Policy Search baseline: the actor regressed on the MPC's actions.
-    Gps,
-}
-
-impl Algo {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Sac => "sac",
-            Self::Td3 => "td3",
-            Self::Gps => "gps",
-        }
-    }
-}
+pub use shm_types::Algorithm;
 
 /// Where the networks live.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -69,7 +49,7 @@ impl MatmulPrecision {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LearnerConfig {
-    pub algo: Algo,
+    pub algo: Algorithm,
     /// Seeds network initialisation and the learner's random stream (batch indices, noise).
     pub seed: u64,
     /// Replay buffer capacity in transitions (preallocated at start).
@@ -127,7 +107,7 @@ pub struct LearnerConfig {
 impl Default for LearnerConfig {
     fn default() -> Self {
         Self {
-            algo: Algo::Sac,
+            algo: Algorithm::Sac,
             seed: 0,
             replay_capacity: 1_000_000,
             batch_size: 256,
@@ -307,7 +287,7 @@ mod tests {
     #[test]
     fn partial_toml_keeps_defaults_and_typos_fail() {
         let c: LearnerConfig = toml::from_str("algo = \"td3\"\n[td3]\npolicy_delay = 3\n").unwrap();
-        assert_eq!(c.algo, Algo::Td3);
+        assert_eq!(c.algo, Algorithm::Td3);
         assert_eq!(c.td3.policy_delay, 3);
         assert_eq!(c.td3.target_noise, 0.2);
         assert_eq!(c.batch_size, 256);

@@ -13,7 +13,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
-use crate::config::{Algo, LearnerConfig};
+use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::Actor;
 use crate::replay::{Batch, ReplayBuffer};
 
@@ -51,8 +51,8 @@ impl Gps {
 }
 
 impl Agent for Gps {
-    fn algo(&self) -> Algo {
-        Algo::Gps
+    fn algo(&self) -> Algorithm {
+        Algorithm::Gps
     }
 
     fn update(

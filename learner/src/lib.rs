@@ -33,5 +33,5 @@ pub mod sac_grad;
 pub mod td3;
 pub mod trainer;
 
-pub use config::{Algo, DeviceChoice, LearnerConfig, MatmulPrecision};
+pub use config::{Algorithm, DeviceChoice, LearnerConfig, MatmulPrecision};
 pub use trainer::Trainer;

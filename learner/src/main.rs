@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use learner::checkpoint::{self, ResumeOverrides};
-use learner::{Algo, DeviceChoice, LearnerConfig, MatmulPrecision, Trainer};
+use learner::{Algorithm, DeviceChoice, LearnerConfig, MatmulPrecision, Trainer};
 use shm_types::RunNamespace;
 
 #[derive(Debug, Parser)]
@@ -28,7 +28,7 @@ struct Cli {
     #[arg(long, value_name = "DIR")]
     resume: Option<PathBuf>,
     #[arg(long, value_enum, conflicts_with = "resume")]
-    algo: Option<Algo>,
+    algo: Option<Algorithm>,
     #[arg(long, value_enum)]
     device: Option<DeviceChoice>,
     /// Torch intra-op threads (default 1: fastest while actors share the CPU).

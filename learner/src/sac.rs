@@ -19,7 +19,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
-use crate::config::{Algo, LearnerConfig};
+use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
 use crate::replay::{Batch, ReplayBuffer};
 use crate::sac_grad::{ActorNet, ActorSample, TwinNet};
@@ -190,8 +190,8 @@ impl Sac {
 }
 
 impl Agent for Sac {
-    fn algo(&self) -> Algo {
-        Algo::Sac
+    fn algo(&self) -> Algorithm {
+        Algorithm::Sac
     }
 
     fn update(

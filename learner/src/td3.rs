@@ -17,7 +17,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
-use crate::config::{Algo, LearnerConfig};
+use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
 use crate::replay::{Batch, ReplayBuffer};
 
@@ -105,8 +105,8 @@ impl Td3 {
 }
 
 impl Agent for Td3 {
-    fn algo(&self) -> Algo {
-        Algo::Td3
+    fn algo(&self) -> Algorithm {
+        Algorithm::Td3
     }
 
     fn update(

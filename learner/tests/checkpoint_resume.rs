@@ -5,10 +5,10 @@ mod common;
 
 use common::{bandit_transition, rng};
 use learner::checkpoint::{self, ResumeOverrides};
-use learner::{Algo, LearnerConfig, Trainer};
+use learner::{Algorithm, LearnerConfig, Trainer};
 use shm_types::ActionSource;
 
-fn config(algo: Algo) -> LearnerConfig {
+fn config(algo: Algorithm) -> LearnerConfig {
     LearnerConfig {
         algo,
         replay_capacity: 300,
@@ -41,7 +41,7 @@ fn buffer_bytes(t: &Trainer) -> Vec<u8> {
 
 #[test]
 fn resumed_run_is_bit_identical_to_an_uninterrupted_one() {
-    for algo in [Algo::Sac, Algo::Td3, Algo::Gps] {
+    for algo in [Algorithm::Sac, Algorithm::Td3, Algorithm::Gps] {
         let dir = tempfile::tempdir().unwrap();
         let mut data = rng(3);
         let mut a = Trainer::new(config(algo)).unwrap();
@@ -90,7 +90,7 @@ fn resumed_run_is_bit_identical_to_an_uninterrupted_one() {
 fn newest_checkpoint_is_found_and_old_ones_pruned() {
     let dir = tempfile::tempdir().unwrap();
     let mut data = rng(4);
-    let mut t = Trainer::new(config(Algo::Sac)).unwrap();
+    let mut t = Trainer::new(config(Algorithm::Sac)).unwrap();
     let mut written = Vec::new();
     for round in 0..3 {
         feed(&mut t, &mut data, round * 50, 50);
@@ -109,7 +109,7 @@ fn newest_checkpoint_is_found_and_old_ones_pruned() {
 #[test]
 fn other_versions_layouts_and_corruption_are_refused_clearly() {
     let dir = tempfile::tempdir().unwrap();
-    let mut t = Trainer::new(config(Algo::Sac)).unwrap();
+    let mut t = Trainer::new(config(Algorithm::Sac)).unwrap();
     feed(&mut t, &mut rng(5), 0, 60);
     let ckpt = checkpoint::write(&t, dir.path()).unwrap();
     let state_path = ckpt.join("state.json");

@@ -4,12 +4,12 @@ mod common;
 
 use common::bandit::{config, train};
 use common::{bandit_transition, rng};
-use learner::{Algo, Trainer};
+use learner::{Algorithm, Trainer};
 use shm_types::ActionSource;
 
 #[test]
 fn sac_solves_the_contextual_bandit() {
-    let (before, after) = train(config(Algo::Sac), 1_500, ActionSource::Policy, false);
+    let (before, after) = train(config(Algorithm::Sac), 1_500, ActionSource::Policy, false);
     assert!(
         after < 0.1 && after < before / 3.0,
         "SAC policy error {before:.3} -> {after:.3}"
@@ -18,7 +18,7 @@ fn sac_solves_the_contextual_bandit() {
 
 #[test]
 fn td3_solves_the_contextual_bandit() {
-    let (before, after) = train(config(Algo::Td3), 1_500, ActionSource::Policy, false);
+    let (before, after) = train(config(Algorithm::Td3), 1_500, ActionSource::Policy, false);
     assert!(
         after < 0.1 && after < before / 3.0,
         "TD3 policy error {before:.3} -> {after:.3}"
@@ -27,7 +27,7 @@ fn td3_solves_the_contextual_bandit() {
 
 #[test]
 fn gps_imitates_the_expert() {
-    let (before, after) = train(config(Algo::Gps), 600, ActionSource::Mpc, true);
+    let (before, after) = train(config(Algorithm::Gps), 600, ActionSource::Mpc, true);
     assert!(
         after < 0.05 && after < before / 5.0,
         "GPS policy error {before:.3} -> {after:.3}"
@@ -37,7 +37,7 @@ fn gps_imitates_the_expert() {
 #[test]
 fn gps_ignores_policy_transitions() {
     // Only policy data: GPS must not regress on it (it would learn random actions).
-    let mut trainer = Trainer::new(config(Algo::Gps)).unwrap();
+    let mut trainer = Trainer::new(config(Algorithm::Gps)).unwrap();
     let mut r = rng(2);
     for k in 0..500 {
         trainer

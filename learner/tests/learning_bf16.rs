@@ -5,7 +5,7 @@
 mod common;
 
 use common::bandit::{config, train};
-use learner::{Algo, LearnerConfig, MatmulPrecision, Trainer};
+use learner::{Algorithm, LearnerConfig, MatmulPrecision, Trainer};
 use shm_types::ActionSource;
 use tch::{Kind, Tensor};
 
@@ -13,7 +13,7 @@ use tch::{Kind, Tensor};
 fn sac_solves_the_contextual_bandit_with_bfloat16_products() {
     let cfg = LearnerConfig {
         matmul_precision: MatmulPrecision::Medium,
-        ..config(Algo::Sac)
+        ..config(Algorithm::Sac)
     };
     let (before, after) = train(cfg, 1_500, ActionSource::Policy, false);
     assert!(
@@ -35,7 +35,7 @@ fn medium_precision_rounds_products_on_amx_cpus() {
     let _trainer = Trainer::new(LearnerConfig {
         matmul_precision: MatmulPrecision::Medium,
         replay_capacity: 16,
-        ..config(Algo::Sac)
+        ..config(Algorithm::Sac)
     })
     .unwrap();
     let a = Tensor::randn([256, 256], (Kind::Float, tch::Device::Cpu));

@@ -4,42 +4,7 @@ use serde::{Deserialize, Serialize};
 
 pub use super::worlds::Worlds;
 
-/// Which learner the run trains; it decides how the actor explores with the policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Algorithm {
-    /// SAC: sample the squashed Gaussian policy.
-    #[default]
-    Sac,
-    /// TD3: deterministic policy plus clipped Gaussian action noise.
-    Td3,
-    /// Guided Policy Search baseline as the paper runs it: the MPC drives every episode, told
-    /// the policy's action and penalised for deviating from it; the policy learns by
-    /// regression on the MPC's actions. The MPC-rate schedule does not apply (eps = 1).
-    Gps,
-}
-
-impl std::str::FromStr for Algorithm {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.to_ascii_lowercase().as_str() {
-            "sac" => Ok(Self::Sac),
-            "td3" => Ok(Self::Td3),
-            "gps" => Ok(Self::Gps),
-            other => Err(format!("unknown algorithm {other:?}: use sac, td3 or gps")),
-        }
-    }
-}
-
-impl Algorithm {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Sac => "sac",
-            Self::Td3 => "td3",
-            Self::Gps => "gps",
-        }
-    }
-}
+pub use shm_types::Algorithm;
 
 /// Everything an actor needs besides the run prefix and its id.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

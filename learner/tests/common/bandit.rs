@@ -1,13 +1,13 @@
 //! Training on the contextual bandit of `common`, shared by the learning tests (several test
 //! binaries, because libtorch's matmul precision is process-wide).
 
-use learner::{Algo, LearnerConfig, Trainer};
+use learner::{Algorithm, LearnerConfig, Trainer};
 use shm_types::{ACT_DIM, ActionSource, OBS_DIM};
 use tch::{Device, Kind, Tensor};
 
 use super::{bandit_transition, best_action, rng};
 
-pub fn config(algo: Algo) -> LearnerConfig {
+pub fn config(algo: Algorithm) -> LearnerConfig {
     LearnerConfig {
         algo,
         replay_capacity: 4_000,
