@@ -20,12 +20,14 @@
 
 pub mod cleanup;
 pub mod cli;
+mod expert;
 mod messages;
 pub mod policy;
 pub mod policy_file;
 mod services;
 mod settings;
 
+pub use expert::*;
 pub use messages::*;
 pub use services::*;
 pub use settings::Algorithm;
