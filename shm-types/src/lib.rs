@@ -42,7 +42,7 @@ pub const ACT_DIM: usize = 2;
 /// Hidden width of every network (the paper: two hidden layers of 256 units).
 pub const HIDDEN: usize = 256;
 /// Most obstacles an expert request can carry. Every obstacle is one entry whatever its shape
-/// (a wall is one rounded rectangle), so 64 holds a furnished indoor floor: `worlds/office.toml`
-/// needs 9, a four-room flat about 30. The request stays 2.4 KiB, and each entry costs the
-/// expert one distance per horizon stage and SQP iteration (about 20 ns).
+/// (a wall is one rounded rectangle), so 64 leaves room for a furnished indoor floor:
+/// `worlds/office.toml` needs 7. The request stays 2.4 KiB; each entry costs the expert one
+/// distance per horizon stage and SQP iteration.
 pub const MAX_EXPERT_OBSTACLES: usize = 64;
