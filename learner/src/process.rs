@@ -112,12 +112,10 @@ pub fn run(
     let mut last_allowed = allowance(&trainer);
     let mut last_status = publish_status(&mut trainer, &status, last_allowed, false)?;
     let mut last_control_seq = None;
-    // What the newest checkpoint holds, to skip timed checkpoints with nothing new.
-    let mut saved = (
-        Instant::now(),
-        trainer.ingest.counters.accepted,
-        trainer.updates,
-    );
+    // When the newest checkpoint was written and what it holds (a timed checkpoint with
+    // nothing new is skipped).
+    let progress = |t: &Trainer| (t.ingest.counters.accepted, t.updates);
+    let (mut saved_at, mut saved_progress) = (Instant::now(), progress(&trainer));
 
     let reason = loop {
         let timeout = if trainer.may_update() {
@@ -186,17 +184,15 @@ pub fn run(
             }
         }
         let every_s = trainer.cfg.checkpoint_every_s;
-        let progressed = (trainer.ingest.counters.accepted, trainer.updates) != (saved.1, saved.2);
-        if every_s > 0.0 && progressed && saved.0.elapsed().as_secs_f64() >= every_s {
+        if every_s > 0.0
+            && saved_at.elapsed().as_secs_f64() >= every_s
+            && progress(&trainer) != saved_progress
+        {
             checkpoint_now = true;
         }
         if checkpoint_now {
             save(&trainer, run_dir)?;
-            saved = (
-                Instant::now(),
-                trainer.ingest.counters.accepted,
-                trainer.updates,
-            );
+            (saved_at, saved_progress) = (Instant::now(), progress(&trainer));
         }
 
         let allowed = allowance(&trainer);
