@@ -55,17 +55,7 @@ impl Controller for MpcDriver {
         match p.sensing {
             Sensing::Obstacles => self
                 .obstacles
-                .extend(view.expert_obstacles().iter().map(|o| Obstacle {
-                    x: o.x_m,
-                    y: o.y_m,
-                    r: o.radius_m,
-                    vx: o.vx_mps,
-                    vy: o.vy_mps,
-                    half_x: o.half_x_m,
-                    half_y: o.half_y_m,
-                    angle: o.angle_rad,
-                    omega: o.omega_radps,
-                })),
+                .extend(view.expert_obstacles().iter().map(Obstacle::from)),
             Sensing::NearestReturn => {
                 if let Some((x, y)) = view.nearest_return_world() {
                     self.obstacles

@@ -39,6 +39,40 @@ pub struct Obstacle {
     pub omega: f64,
 }
 
+impl From<&shm_types::ExpertObstacle> for Obstacle {
+    /// An obstacle as an actor's request carries it (single precision on the wire).
+    fn from(o: &shm_types::ExpertObstacle) -> Self {
+        Self {
+            x: o.x_m.into(),
+            y: o.y_m.into(),
+            r: o.radius_m.into(),
+            vx: o.vx_mps.into(),
+            vy: o.vy_mps.into(),
+            half_x: o.half_x_m.into(),
+            half_y: o.half_y_m.into(),
+            angle: o.angle_rad.into(),
+            omega: o.omega_radps.into(),
+        }
+    }
+}
+
+impl From<&navsim::RoundedBox> for Obstacle {
+    /// An obstacle as the simulator shows it to an expert (`mpc-expert eval`, double precision).
+    fn from(o: &navsim::RoundedBox) -> Self {
+        Self {
+            x: o.x_m,
+            y: o.y_m,
+            r: o.radius_m,
+            vx: o.vx_mps,
+            vy: o.vy_mps,
+            half_x: o.half_x_m,
+            half_y: o.half_y_m,
+            angle: o.angle_rad,
+            omega: o.omega_radps,
+        }
+    }
+}
+
 /// Where a point is relative to an obstacle's core.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Proximity {

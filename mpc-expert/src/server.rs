@@ -79,17 +79,7 @@ impl ExpertCore {
         match p.sensing {
             Sensing::Obstacles => {
                 for o in req.obstacles() {
-                    let o = Obstacle {
-                        x: o.x_m.into(),
-                        y: o.y_m.into(),
-                        r: o.radius_m.into(),
-                        vx: o.vx_mps.into(),
-                        vy: o.vy_mps.into(),
-                        half_x: o.half_x_m.into(),
-                        half_y: o.half_y_m.into(),
-                        angle: o.angle_rad.into(),
-                        omega: o.omega_radps.into(),
-                    };
+                    let o = Obstacle::from(o);
                     if !o.is_valid() {
                         return self.reject(req, "non-finite obstacle or negative obstacle size");
                     }
