@@ -7,7 +7,7 @@
 //! and writes it in the JSON instance format of `mpc-expert solve`.
 
 use navsim::Scenario;
-use serde_json::{Map, Value};
+use serde_json::Value;
 pub use shm_types::ExpertWorld;
 
 use crate::config::MpcParams;
@@ -38,64 +38,33 @@ pub fn check(world: &ExpertWorld, params: &MpcParams) -> Result<(), String> {
     Ok(())
 }
 
-const KEYS: [&str; 6] = [
-    "arena_x_m",
-    "arena_y_m",
-    "robot_radius_m",
-    "max_linear_mps",
-    "max_angular_radps",
-    "control_period_s",
-];
-
 /// Parses a JSON `world` object over `base` (absent keys keep `base`'s value); errors name the
-/// key.
+/// key. The keys are `ExpertWorld`'s fields.
 pub fn from_json(v: &Value, base: ExpertWorld, field: &str) -> Result<ExpertWorld, String> {
+    let Value::Object(mut merged) = to_json(&base) else {
+        unreachable!("a world serialises to an object")
+    };
+    let keys = merged.keys().cloned().collect::<Vec<_>>().join(", ");
     let obj = v
         .as_object()
-        .ok_or_else(|| format!("{field} must be an object ({})", KEYS.join(", ")))?;
-    let mut w = base;
+        .ok_or_else(|| format!("{field} must be an object ({keys})"))?;
     for (k, x) in obj {
-        let number = |x: &Value, name: String| {
-            x.as_f64()
-                .ok_or_else(|| format!("{name} must be a number, got {x}"))
+        let expected = match merged.get(k) {
+            None => return Err(format!("{field}.{k} is not a known key ({keys})")),
+            Some(Value::Array(_)) => "[min, max]",
+            Some(_) => "a number",
         };
-        let pair = |x: &Value| -> Result<[f64; 2], String> {
-            match x.as_array().map(Vec::as_slice) {
-                Some([lo, hi]) => Ok([
-                    number(lo, format!("{field}.{k}[0]"))?,
-                    number(hi, format!("{field}.{k}[1]"))?,
-                ]),
-                _ => Err(format!("{field}.{k} must be [min, max], got {x}")),
-            }
-        };
-        match k.as_str() {
-            "arena_x_m" => w.arena_x_m = pair(x)?,
-            "arena_y_m" => w.arena_y_m = pair(x)?,
-            "robot_radius_m" => w.robot_radius_m = number(x, format!("{field}.{k}"))?,
-            "max_linear_mps" => w.max_linear_mps = number(x, format!("{field}.{k}"))?,
-            "max_angular_radps" => w.max_angular_radps = number(x, format!("{field}.{k}"))?,
-            "control_period_s" => w.control_period_s = number(x, format!("{field}.{k}"))?,
-            _ => {
-                return Err(format!(
-                    "{field}.{k} is not a known key ({})",
-                    KEYS.join(", ")
-                ));
-            }
-        }
+        merged.insert(k.clone(), x.clone());
+        // One key at a time, so a bad value is named by its key.
+        serde_json::from_value::<ExpertWorld>(Value::Object(merged.clone()))
+            .map_err(|_| format!("{field}.{k} must be {expected}, got {x}"))?;
     }
-    Ok(w)
+    serde_json::from_value(Value::Object(merged)).map_err(|e| format!("{field}: {e}"))
 }
 
 /// The JSON object [`from_json`] reads.
 pub fn to_json(w: &ExpertWorld) -> Value {
-    let mut m = Map::new();
-    m.insert("arena_x_m".into(), w.arena_x_m.to_vec().into());
-    m.insert("arena_y_m".into(), w.arena_y_m.to_vec().into());
-    m.insert("robot_radius_m".into(), w.robot_radius_m.into());
-    m.insert("max_linear_mps".into(), w.max_linear_mps.into());
-    m.insert("max_angular_radps".into(), w.max_angular_radps.into());
-    m.insert("control_period_s".into(), w.control_period_s.into());
-    Value::Object(m)
+    serde_json::to_value(w).expect("a world serialises")
 }
 
 #[cfg(test)]

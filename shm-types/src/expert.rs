@@ -47,7 +47,8 @@ impl ExpertObstacle {
 /// is, how fast it may go and how often it acts. It travels with every request, so one expert
 /// serves actors in different worlds and can never plan for a world other than the one the
 /// robot is in. Double precision, so the expert plans with exactly the scenario's numbers.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 #[type_name("mpcnav.v1.ExpertWorld")]
 #[repr(C)]
 pub struct ExpertWorld {
