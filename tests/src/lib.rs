@@ -277,6 +277,30 @@ pub fn wait_until(timeout: Duration, what: &str, mut cond: impl FnMut() -> bool)
 
 /// A run file for short test runs: small budget, early learning and frequent broadcasts.
 pub fn write_run_file(dir: &Path, steps: u64, actors: u32, experts: u32, eps0: f64) -> PathBuf {
+    write_run_file_with(
+        dir,
+        steps,
+        actors,
+        experts,
+        eps0,
+        LOADED_MACHINE_EXPERT_TIMEOUTS,
+    )
+}
+
+/// Debug builds on a loaded 2-core machine: give the expert room before the policy steps in.
+pub const LOADED_MACHINE_EXPERT_TIMEOUTS: &str =
+    "expert_timeout_ms = 1000\nexpert_cold_timeout_ms = 5000";
+
+/// [`write_run_file`] with its expert timeouts replaced by `actor_keys` (TOML lines of the
+/// `[actor]` table other than `world`, `eps0`, `eps_decay` and `seed`).
+pub fn write_run_file_with(
+    dir: &Path,
+    steps: u64,
+    actors: u32,
+    experts: u32,
+    eps0: f64,
+    actor_keys: &str,
+) -> PathBuf {
     let text = format!(
         r#"[launcher]
 actors = {actors}
@@ -292,9 +316,7 @@ world = "static"
 eps0 = {eps0}
 eps_decay = 1.0
 seed = 3
-# Debug builds on a loaded 2-core machine: give the expert room before the policy takes over.
-expert_timeout_ms = 1000
-expert_cold_timeout_ms = 5000
+{actor_keys}
 
 [learner]
 learning_starts = 200

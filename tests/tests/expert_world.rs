@@ -2,7 +2,9 @@
 //! robot radius and velocity limits all differ from the defaults (and from each other) share
 //! one run with one expert; every episode is the MPC's (eps0 = 1), so what the episodes do is
 //! what the expert planned. Each world's MPC episodes must reach goals and collide no more
-//! often than the expert alone does on that world (`mpc-expert eval`).
+//! often than the expert alone does on that world (`mpc-expert eval`). Only episodes the
+//! expert steered at every step are judged: a step the expert missed (a late answer on a
+//! loaded machine) was the untrained policy's, and most episodes must have none.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -115,8 +117,19 @@ fn one_expert_plans_for_two_worlds_that_differ_from_the_defaults_and_from_each_o
         "{episodes:?}"
     );
     for (world, bound) in ["big-fast", "small-slow"].into_iter().zip(bound) {
-        let mine: Vec<&HashMap<String, String>> =
+        let all: Vec<&HashMap<String, String>> =
             episodes.iter().filter(|e| e["world"] == world).collect();
+        let mine: Vec<&HashMap<String, String>> = all
+            .iter()
+            .copied()
+            .filter(|e| e["expert_fallbacks"] == "0")
+            .collect();
+        assert!(
+            3 * mine.len() >= 2 * all.len(),
+            "{world}: the expert missed steps in {} of {} episodes: {all:?}",
+            all.len() - mine.len(),
+            all.len()
+        );
         let goals: u32 = mine
             .iter()
             .map(|e| e["goals"].parse::<u32>().unwrap())
@@ -126,7 +139,8 @@ fn one_expert_plans_for_two_worlds_that_differ_from_the_defaults_and_from_each_o
         // attempt, each reached goal is one.
         let share = collisions / (f64::from(goals) + collisions).max(1.0);
         eprintln!(
-            "{world}: {} MPC episodes, {goals} goals, {collisions} collisions ({:.1} % per goal; expert alone {:.1} %)",
+            "{world}: {} MPC episodes ({} steered throughout), {goals} goals, {collisions} collisions ({:.1} % per goal; expert alone {:.1} %)",
+            all.len(),
             mine.len(),
             100.0 * share,
             100.0 * bound

@@ -1,6 +1,7 @@
 //! Fault injection with the real binaries: what happens to a run's processes when the one
 //! that supervises them dies without a word.
 
+use std::collections::{HashMap, HashSet};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -77,4 +78,75 @@ fn after_kill_9_of_the_launcher_its_children_and_a_hand_attached_expert_exit() {
     );
     drop(bystander);
     let _ = live.remove_files();
+}
+
+#[test]
+fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
+    let _serial = serial();
+    let scratch = Scratch::new("expert-sigstop");
+    // Every episode is the MPC's; short timeouts so that a stopped expert is noticed quickly,
+    // and a hand-over after 2 failures in a row (not the default 3, so the key is what acts).
+    let run_file = write_run_file_with(
+        &scratch.0,
+        1_000_000,
+        2,
+        1,
+        1.0,
+        "expert_timeout_ms = 300\nexpert_cold_timeout_ms = 600\nexpert_max_consecutive_failures = 2",
+    );
+    let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
+    let prefix = launcher.prefix();
+    let episodes = launcher.run_dir().join("episodes.csv");
+    // An MPC episode the expert answered at least once (a median latency) that reached a goal.
+    let served = |e: &HashMap<String, String>| {
+        e["source"] == "mpc"
+            && e["goals"] != "0"
+            && e["expert_latency_p50_us"].parse::<f64>().unwrap_or(0.0) > 0.0
+    };
+    wait_until(
+        Duration::from_secs(120),
+        "an MPC episode that reached a goal",
+        || read_csv(&episodes).iter().any(served),
+    );
+    let experts = pids_with_args(&["mpc-expert", &prefix]);
+    assert_eq!(experts.len(), 1, "one expert expected: {experts:?}");
+    let expert = experts[0] as libc::pid_t;
+
+    // SAFETY: kill(2) on the run's expert, found by its command line above.
+    unsafe { libc::kill(expert, libc::SIGSTOP) };
+    let ended_before_stop = read_csv(&episodes).len();
+    // Episodes go on: each one that starts now fails twice in a row (one warm, one cold
+    // request), then the policy finishes it.
+    wait_until(
+        Duration::from_secs(60),
+        "an MPC episode handed to the policy after 2 failures",
+        || {
+            read_csv(&episodes)[ended_before_stop..]
+                .iter()
+                .any(|e| e["source"] == "mpc" && e["expert_fallbacks"] == "2")
+        },
+    );
+    // SAFETY: as above.
+    unsafe { libc::kill(expert, libc::SIGCONT) };
+    let ended_before_resume = read_csv(&episodes).len();
+    // An episode that ends after the resume may have begun during the stop; an actor's second
+    // such episode began after it.
+    wait_until(
+        Duration::from_secs(120),
+        "an MPC episode served by the resumed expert",
+        || {
+            let mut seen = HashSet::new();
+            read_csv(&episodes)[ended_before_resume..]
+                .iter()
+                .any(|e| !seen.insert(e["actor_id"].clone()) && served(e))
+        },
+    );
+    assert_eq!(
+        pids_with_args(&["mpc-expert", &prefix]),
+        experts,
+        "a stopped expert is slow, not dead: it must not be restarted"
+    );
+    launcher.signal(libc::SIGINT);
+    assert_eq!(launcher.wait_exit(Duration::from_secs(30)), Some(130));
+    assert_no_files_left(&prefix);
 }

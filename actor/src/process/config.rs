@@ -36,11 +36,15 @@ pub struct ActorConfig {
     /// implementations do before learning starts (rl-baselines3-zoo: 10,000). MPC episodes
     /// are not affected. 0 turns it off.
     pub uniform_warmup_env_steps: u64,
-    /// How long to wait for an expert's answer before the policy takes over the episode, ms.
+    /// How long to wait for an expert's answer before the policy takes that step, ms.
     pub expert_timeout_ms: u64,
-    /// The same for the first request of an episode or after a new goal, when the expert
-    /// starts cold and iterates to convergence, ms.
+    /// The same for a cold request (the first of an episode, after a new goal or after a
+    /// failure), when the expert iterates to convergence, ms.
     pub expert_cold_timeout_ms: u64,
+    /// Expert failures in a row (late or unusable answers) after which the policy finishes
+    /// the MPC episode; below it, the policy takes each failed step and the next step asks
+    /// the expert again. 1 hands over at the first failure.
+    pub expert_max_consecutive_failures: u32,
     /// How often to look for experts that joined the run, ms.
     pub expert_rescan_ms: u64,
     /// A learner status older than this means the learner is gone: stop waiting for it, s.
@@ -64,6 +68,7 @@ impl Default for ActorConfig {
             uniform_warmup_env_steps: 10_000,
             expert_timeout_ms: 200,
             expert_cold_timeout_ms: 1000,
+            expert_max_consecutive_failures: 3,
             expert_rescan_ms: 1000,
             learner_timeout_s: 5.0,
             max_env_steps: None,
@@ -113,6 +118,14 @@ impl ActorConfig {
         check(
             self.expert_timeout_ms >= 1,
             "expert_timeout_ms must be >= 1",
+        )?;
+        check(
+            self.expert_cold_timeout_ms >= 1,
+            "expert_cold_timeout_ms must be >= 1",
+        )?;
+        check(
+            self.expert_max_consecutive_failures >= 1,
+            "expert_max_consecutive_failures must be >= 1 (1 hands over at the first failure)",
         )?;
         check(
             self.learner_timeout_s > 0.0,

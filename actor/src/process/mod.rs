@@ -195,6 +195,7 @@ pub fn run_actor(
             report.env_steps * u64::from(config.run_actors) < config.uniform_warmup_env_steps;
         let mut obs = env.reset();
         let mut reset_warm_start = true;
+        let mut failures_in_a_row = 0u32;
         let mut latencies_us: Vec<f32> = Vec::new();
         let mut episode = Episode::default();
 
@@ -243,16 +244,32 @@ pub fn run_actor(
                     Ok(response) => {
                         latencies_us.push(started.elapsed().as_secs_f32() * 1e6);
                         reset_warm_start = false;
+                        failures_in_a_row = 0;
                         normalise_action(scenario, response.action)
                     }
                     Err(e) => {
-                        tracing::info!(
-                            actor_id,
-                            "expert unavailable, the policy finishes the episode: {e}"
-                        );
+                        // A late or unusable answer is usually a moment of CPU contention or
+                        // one hard state, not a lost expert: the policy takes this step and
+                        // the next one asks again, cold (the expert's warm start is stale).
+                        // Only a streak of failures hands the rest of the episode over.
                         fallbacks += 1;
-                        source = ActionSource::Policy;
+                        failures_in_a_row += 1;
+                        reset_warm_start = true;
                         step_source = ActionSource::Policy;
+                        if failures_in_a_row >= config.expert_max_consecutive_failures {
+                            tracing::info!(
+                                actor_id,
+                                failures_in_a_row,
+                                "expert unavailable, the policy finishes the episode: {e}"
+                            );
+                            source = ActionSource::Policy;
+                        } else {
+                            tracing::debug!(
+                                actor_id,
+                                failures_in_a_row,
+                                "expert failed once, the policy takes this step: {e}"
+                            );
+                        }
                         policy.act_exploring(&obs.0, &mut rng)
                     }
                 }
