@@ -191,8 +191,17 @@ pub fn run(
             checkpoint_now = true;
         }
         if checkpoint_now {
-            save(&trainer, run_dir)?;
-            (saved_at, saved_progress) = (Instant::now(), progress(&trainer));
+            // A failed checkpoint (full disk, a directory gone read-only) leaves the previous
+            // one whole (checkpoints are renamed into place) and costs only the window since
+            // then: training goes on and the next trigger tries again. Only the final one,
+            // below, ends the learner with the error.
+            match save(&trainer, run_dir) {
+                Ok(_) => (saved_at, saved_progress) = (Instant::now(), progress(&trainer)),
+                Err(e) => {
+                    tracing::error!("checkpoint failed, training goes on without it: {e:#}");
+                    saved_at = Instant::now();
+                }
+            }
         }
 
         let allowed = allowance(&trainer);

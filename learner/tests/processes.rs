@@ -1,6 +1,7 @@
 //! The learner as a real process with real fake-actor processes over iceoryx2: the rate limiter
 //! holds the update-to-data ratio with 1 and 4 actors, invalid transitions are counted and kept
-//! out of the buffer, and SIGTERM / a Stop command end the run with a final checkpoint.
+//! out of the buffer, SIGTERM / a Stop command end the run with a final checkpoint, and a
+//! checkpoint that cannot be written costs only itself.
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -38,6 +39,7 @@ fn spawn_learner(ns: &RunNamespace, run_dir: &Path, config: &Path, args: &[&str]
             std::env::var("LEARNER_TEST_LOG").unwrap_or_else(|_| "warn".into()),
         )
         .stdin(Stdio::null())
+        .stderr(std::fs::File::create(run_dir.join("learner.stderr")).unwrap())
         .spawn()
         .expect("spawn learner")
 }
@@ -55,6 +57,14 @@ fn spawn_actor(ns: &RunNamespace, id: u32, transitions: u64, bad_every: u64) -> 
         .stdin(Stdio::null())
         .spawn()
         .expect("spawn fake actor")
+}
+
+fn sigterm(child: &Child) {
+    let ok = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success());
 }
 
 fn wait(child: &mut Child, limit: Duration, what: &str) -> std::process::ExitStatus {
@@ -171,11 +181,7 @@ fn sigterm_and_stop_command_end_the_run_with_a_checkpoint() {
             .create()
             .unwrap();
         if how == "sigterm" {
-            let ok = Command::new("kill")
-                .args(["-TERM", &learner.id().to_string()])
-                .status()
-                .unwrap();
-            assert!(ok.success());
+            sigterm(&learner);
         } else {
             publisher
                 .send_copy(ControlMessage::new(1, ControlCommand::Stop))
@@ -224,4 +230,68 @@ fn checkpoints_also_come_by_wall_time_so_a_kill_9_loses_at_most_that_window() {
             );
         }
     }
+}
+
+#[test]
+fn a_checkpoint_that_cannot_be_written_costs_that_checkpoint_not_the_run() {
+    let ns = RunNamespace::unique("lrnckfail");
+    let dir = tempfile::tempdir().unwrap();
+    let config = write_config(dir.path(), "checkpoint_every_s = 0.5\n");
+    let mut learner = spawn_learner(&ns, dir.path(), &config, &[]);
+    let mut actor = spawn_actor(&ns, 0, 300, 0);
+    assert!(wait(&mut actor, Duration::from_secs(60), "fake actor").success());
+    let checkpoints = dir.path().join("checkpoints");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let first = loop {
+        if let Ok(found) = checkpoint::locate(dir.path())
+            && checkpoint::read_state(&found).unwrap().ingest.accepted == 300
+        {
+            break found;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no timed checkpoint of 300 transitions"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+
+    // The checkpoint directory becomes a file: every write fails with a real filesystem error
+    // (as root, which CI may be, permissions would not stop the learner).
+    let kept = dir.path().join("checkpoints.kept");
+    std::fs::rename(&checkpoints, &kept).unwrap();
+    std::fs::write(&checkpoints, b"not a directory").unwrap();
+    let mut actor = spawn_actor(&ns, 1, 300, 0);
+    assert!(wait(&mut actor, Duration::from_secs(60), "second fake actor").success());
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(
+        learner.try_wait().unwrap().is_none(),
+        "the learner stopped when a checkpoint failed"
+    );
+    let log = std::fs::read_to_string(dir.path().join("learner.stderr")).unwrap();
+    let failures: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("checkpoint failed"))
+        .collect();
+    assert!(
+        !failures.is_empty(),
+        "no error for the failed checkpoint: {log}"
+    );
+    assert!(
+        failures
+            .iter()
+            .all(|l| l.contains(&*checkpoints.to_string_lossy())),
+        "the error does not name the directory: {failures:?}"
+    );
+
+    // Put the directory back: the checkpoint written before the failures is whole, and the
+    // final one holds every transition, those accepted while no checkpoint could be written.
+    std::fs::remove_file(&checkpoints).unwrap();
+    std::fs::rename(&kept, &checkpoints).unwrap();
+    let first = checkpoints.join(first.file_name().unwrap());
+    assert_eq!(checkpoint::read_state(&first).unwrap().ingest.accepted, 300);
+    sigterm(&learner);
+    assert!(wait(&mut learner, Duration::from_secs(60), "learner").success());
+    ns.remove_files().unwrap();
+    let last = checkpoint::locate(dir.path()).unwrap();
+    assert_eq!(checkpoint::read_state(&last).unwrap().ingest.accepted, 600);
 }
