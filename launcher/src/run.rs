@@ -169,7 +169,7 @@ pub fn run_training(
         "--max-transitions",
         &max_transitions,
     ]);
-    let resume_args = common(&[
+    let mut resume_args = common(&[
         "--run-dir",
         &learner_dir_s,
         "--resume",
@@ -184,14 +184,17 @@ pub fn run_training(
     }
     if let Some(record) = &l.record {
         let path = run_dir.join(record);
-        learner_args.extend([
+        let record_args = [
             "--record".to_string(),
             path.display().to_string(),
             "--record-meta".to_string(),
             format!("world={}", config.actor.world),
             "--record-meta".to_string(),
             format!("eps0={}", config.actor.eps0),
-        ]);
+        ];
+        // A restarted learner records on, into the next segment (`<stem>.1.mcap`, ...).
+        learner_args.extend(record_args.clone());
+        resume_args.extend(record_args);
     }
     start(
         &mut supervisor,

@@ -49,7 +49,8 @@ struct Cli {
     /// Checkpoint every N updates (0 = only at shutdown and on request).
     #[arg(long)]
     checkpoint_every: Option<u64>,
-    /// Record every accepted transition to this MCAP file.
+    /// Record every accepted transition to this MCAP file (if it exists, to the first free
+    /// `<stem>.<n>.mcap`: a restarted learner records on in the next segment).
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
     /// Metadata of the recording, `KEY=VALUE` (world, eps0, or any extra key); repeatable.
@@ -169,5 +170,8 @@ fn open_recording(
             }
         }
     }
-    transition_log::TranscriptWriter::create(path, &metadata).map_err(|e| anyhow::anyhow!("{e}"))
+    // A learner restarted by the launcher gets the same `--record`: it goes on in a new segment.
+    let path = transition_log::next_free_segment(path);
+    tracing::info!(path = %path.display(), "recording accepted transitions");
+    transition_log::TranscriptWriter::create(&path, &metadata).map_err(|e| anyhow::anyhow!("{e}"))
 }

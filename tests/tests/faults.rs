@@ -1,5 +1,5 @@
-//! Fault injection with the real binaries: what happens to a run's processes when the one
-//! that supervises them dies without a word.
+//! Fault injection with the real binaries: a launcher killed without a word, an expert that
+//! stops answering, a learner killed while it records. Each test is bounded in time.
 
 use std::collections::{HashMap, HashSet};
 use std::process::Command;
@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use shm_types::RunNamespace;
 use shm_types::cleanup::leftover_files;
 use tests::*;
+use transition_log::TranscriptReader;
 
 #[test]
 fn after_kill_9_of_the_launcher_its_children_and_a_hand_attached_expert_exit() {
@@ -148,5 +149,38 @@ fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
     );
     launcher.signal(libc::SIGINT);
     assert_eq!(launcher.wait_exit(Duration::from_secs(30)), Some(130));
+    assert_no_files_left(&prefix);
+}
+
+#[test]
+fn a_learner_killed_while_recording_comes_back_and_records_on_in_a_new_segment() {
+    let _serial = serial();
+    let scratch = Scratch::new("record-kill9");
+    let run_file = write_run_file(&scratch.0, 2500, 1, 1, 0.5);
+    let mut launcher = Launcher::start(&run_file, &["--no-eval", "--record", "rec.mcap"]);
+    let prefix = launcher.prefix();
+    let run_dir = launcher.run_dir();
+    let checkpoints = run_dir.join("learner").join("checkpoints");
+    // After a checkpoint (every 500 updates here), so the restart resumes from it.
+    wait_until(Duration::from_secs(200), "a learner checkpoint", || {
+        std::fs::read_dir(&checkpoints).is_ok_and(|mut d| d.next().is_some())
+    });
+    let learners = pids_with_args(&["learner", &prefix]);
+    assert_eq!(learners.len(), 1, "{learners:?}");
+    kill9(learners[0]);
+    wait_until(Duration::from_secs(30), "a restarted learner", || {
+        let now = pids_with_args(&["learner", &prefix]);
+        !now.is_empty() && now != learners
+    });
+    let code = launcher.wait_exit(Duration::from_secs(300));
+    assert_eq!(code, Some(0), "stdout: {:#?}", launcher.stdout);
+
+    // The killed learner's segment is cut off but readable; the restarted one's is whole.
+    let (before, cut) = TranscriptReader::read_all(run_dir.join("rec.mcap")).unwrap();
+    let (after, whole) = TranscriptReader::read_all(run_dir.join("rec.1.mcap")).unwrap();
+    assert!(cut.recovered_from_truncated, "{cut:?}");
+    assert!(!whole.recovered_from_truncated, "{whole:?}");
+    assert!(!before.is_empty() && !after.is_empty());
+    assert!(!run_dir.join("rec.2.mcap").exists());
     assert_no_files_left(&prefix);
 }

@@ -36,4 +36,4 @@ pub use error::{ReadError, WriteError};
 pub use metadata::{RunMetadata, rfc3339_utc, unix_now_ns};
 pub use reader::{ReadReport, StampedTransition, TranscriptReader};
 pub use replay::{FileReplay, ReplayError, ReplayReport, ReplayStop, replay_into_run};
-pub use writer::{TranscriptWriter, WriteSummary};
+pub use writer::{TranscriptWriter, WriteSummary, next_free_segment};

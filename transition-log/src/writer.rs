@@ -49,6 +49,24 @@ pub struct WriteSummary {
     pub bytes: u64,
 }
 
+/// `path` if nothing is there, else the first free `<stem>.<n>.<ext>` (n = 1, 2, ...): a
+/// recording that goes on after a learner restart continues in the next segment and never
+/// overwrites the previous one. Replay the segments in order (`--mcap` per file).
+pub fn next_free_segment(path: &Path) -> PathBuf {
+    if !path.exists() {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()))
+        .unwrap_or_default();
+    (1u32..)
+        .map(|n| path.with_file_name(format!("{stem}.{n}{ext}")))
+        .find(|p| !p.exists())
+        .expect("some segment number is free")
+}
+
 /// Writes transitions to one MCAP file; see the crate docs for the layout.
 ///
 /// Call [`finish`](Self::finish) to write the summary and footer and see any error; dropping

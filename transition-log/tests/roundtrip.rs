@@ -9,6 +9,7 @@ use transition_log::dynamic::{MessageDefinition, Value};
 use transition_log::schema::{SCHEMA_NAME, SCHEMA_TEXT, TOPIC};
 use transition_log::{
     ChunkCompression, RecordOptions, TranscriptReader, TranscriptWriter, WriteError,
+    next_free_segment,
 };
 
 #[test]
@@ -205,6 +206,23 @@ fn existing_files_are_kept_unless_overwrite_is_set() {
     let missing_dir = dir.path().join("no/such/dir/x.mcap");
     let err = TranscriptWriter::create(&missing_dir, &metadata()).unwrap_err();
     assert!(err.to_string().contains("no/such/dir"), "{err}");
+}
+
+#[test]
+fn segments_continue_a_recording_without_overwriting_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("rec.mcap");
+    assert_eq!(next_free_segment(&path), path);
+    write_recording(&path, 5, &RecordOptions::default());
+    let first = next_free_segment(&path);
+    assert_eq!(first, dir.path().join("rec.1.mcap"));
+    write_recording(&first, 3, &RecordOptions::default());
+    assert_eq!(next_free_segment(&path), dir.path().join("rec.2.mcap"));
+    assert_eq!(TranscriptReader::read_all(&path).unwrap().0.len(), 5);
+    assert_eq!(TranscriptReader::read_all(&first).unwrap().0.len(), 3);
+    let bare = dir.path().join("log");
+    std::fs::write(&bare, b"").unwrap();
+    assert_eq!(next_free_segment(&bare), dir.path().join("log.1"));
 }
 
 #[test]
