@@ -80,6 +80,11 @@ pub struct LearnerConfig {
     /// anything was accepted or learned since (0 = off). A learner that crashes loses at most
     /// this much of the run, also before the first update-count checkpoint.
     pub checkpoint_every_s: f64,
+    /// Every accepted transition reaches the write-ahead log in `<run dir>/wal/` within this
+    /// many milliseconds; a restarted learner takes the logged transitions its checkpoint lacks
+    /// (see `learner::wal`). A crash then loses at most this window of accepted transitions
+    /// (0 = no log: a crash loses everything since the newest checkpoint).
+    pub wal_flush_interval_ms: u64,
     /// Checkpoints kept on disk (the newest ones); at least 1.
     pub checkpoints_kept: usize,
     /// Actor ids must be below this (at most `shm_types::MAX_ACTORS`).
@@ -121,6 +126,7 @@ impl Default for LearnerConfig {
             broadcast_every_updates: 1_000,
             checkpoint_every_updates: 100_000,
             checkpoint_every_s: 300.0,
+            wal_flush_interval_ms: 1000,
             checkpoints_kept: 2,
             max_actors: shm_types::MAX_ACTORS as u32,
             threads: 1,

@@ -9,7 +9,8 @@
 //! - the actor's flat weights (`shm_types::policy::ActorLayout::v1()`) broadcast every K
 //!   updates with a version ([`broadcast`]),
 //! - a `LearnerStatus` heartbeat that carries the actors' publishing allowance,
-//! - checkpoints and `curves.csv` in the run directory ([`checkpoint`]).
+//! - checkpoints and `curves.csv` in the run directory ([`checkpoint`]), with every accepted
+//!   transition in a write-ahead log between them ([`wal`]).
 //!
 //! Every hyperparameter lives in [`config::LearnerConfig`]. Networks are flat tensors
 //! ([`nets`]) trained by a checkpointable Adam ([`adam`]); SAC's gradients are written out by
@@ -32,6 +33,7 @@ pub mod sac;
 pub mod sac_grad;
 pub mod td3;
 pub mod trainer;
+pub mod wal;
 
 pub use config::{Algorithm, DeviceChoice, LearnerConfig, MatmulPrecision};
 pub use trainer::Trainer;

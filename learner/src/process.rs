@@ -17,6 +17,7 @@ use crate::broadcast::{StatusPublisher, WeightsBroadcaster};
 use crate::checkpoint;
 use crate::rate_limit::fair_share;
 use crate::trainer::Trainer;
+use crate::wal::{self, Wal};
 
 /// Longest stretch of updates between two looks at the events.
 const BURST: Duration = Duration::from_millis(5);
@@ -89,6 +90,8 @@ pub fn run(
         .attach_notification(&control_event)
         .map_err(|e| anyhow::anyhow!("cannot attach the control event: {e:?}"))?;
 
+    let mut wal = start_wal(&mut trainer, run_dir)?;
+
     tracing::info!(
         run = ns.prefix(),
         algo = trainer.cfg.algo.name(),
@@ -160,13 +163,26 @@ pub fn run(
             .receive()
             .map_err(|e| anyhow::anyhow!("receiving transitions: {e:?}"))?
         {
-            if let Ok(true) = trainer.offer(&sample)
-                && let Some(writer) = recorder.as_mut()
-                && let Err(e) = writer.write(&sample)
-            {
-                tracing::error!("recording stopped, training goes on: {e}");
-                recorder = None;
+            if let Ok(true) = trainer.offer(&sample) {
+                if let Some(log) = wal.as_mut()
+                    && let Err(e) = log.append(&sample)
+                {
+                    tracing::error!("write-ahead log stopped, training goes on: {e:#}");
+                    wal = None;
+                }
+                if let Some(writer) = recorder.as_mut()
+                    && let Err(e) = writer.write(&sample)
+                {
+                    tracing::error!("recording stopped, training goes on: {e}");
+                    recorder = None;
+                }
             }
+        }
+        if let Some(log) = wal.as_mut()
+            && let Err(e) = log.tick()
+        {
+            tracing::error!("write-ahead log stopped, training goes on: {e:#}");
+            wal = None;
         }
 
         let burst = Instant::now();
@@ -196,7 +212,15 @@ pub fn run(
             // then: training goes on and the next trigger tries again. Only the final one,
             // below, ends the learner with the error.
             match save(&trainer, run_dir) {
-                Ok(_) => (saved_at, saved_progress) = (Instant::now(), progress(&trainer)),
+                Ok(_) => {
+                    (saved_at, saved_progress) = (Instant::now(), progress(&trainer));
+                    if let Some(log) = wal.as_mut()
+                        && let Err(e) = log.checkpointed(trainer.ingest.counters.accepted)
+                    {
+                        tracing::error!("write-ahead log stopped, training goes on: {e:#}");
+                        wal = None;
+                    }
+                }
                 Err(e) => {
                     tracing::error!("checkpoint failed, training goes on without it: {e:#}");
                     saved_at = Instant::now();
@@ -217,6 +241,11 @@ pub fn run(
     tracing::info!(?reason, updates = trainer.updates, "learner stopping");
     broadcast(&mut trainer, &weights)?;
     let final_checkpoint = save(&trainer, run_dir)?;
+    if let Some(log) = wal
+        && let Err(e) = log.close_covered()
+    {
+        tracing::warn!("write-ahead log not cleaned up (the final checkpoint covers it): {e:#}");
+    }
     if let Some(writer) = recorder {
         match writer.finish() {
             Ok(done) => tracing::info!(
@@ -237,6 +266,34 @@ pub fn run(
         rejected: c.rejected(),
         final_checkpoint,
     })
+}
+
+/// Re-offers what the write-ahead log holds beyond the trainer's own state (a learner that
+/// crashed before or after its newest checkpoint), then opens the log for this learner's
+/// transitions (none when `wal_flush_interval_ms` is 0).
+fn start_wal(trainer: &mut Trainer, run_dir: &Path) -> anyhow::Result<Option<Wal>> {
+    let dir = wal::dir(run_dir);
+    let from = trainer.ingest.counters.accepted;
+    let recovery = wal::recover(&dir, from, |t| matches!(trainer.offer(t), Ok(true)))?;
+    if recovery.segments > 0 {
+        tracing::info!(
+            from,
+            recovered = recovery.offered,
+            segments = recovery.segments,
+            cut_off = recovery.truncated,
+            "transitions recovered from the write-ahead log"
+        );
+    }
+    let interval_ms = trainer.cfg.wal_flush_interval_ms;
+    if interval_ms == 0 {
+        return Ok(None);
+    }
+    let accepted = trainer.ingest.counters.accepted;
+    Ok(Some(Wal::open(
+        &dir,
+        accepted,
+        Duration::from_millis(interval_ms),
+    )?))
 }
 
 fn broadcast(trainer: &mut Trainer, weights: &WeightsBroadcaster) -> anyhow::Result<()> {

@@ -27,12 +27,17 @@ fn write_config(dir: &Path, extra: &str) -> std::path::PathBuf {
     path
 }
 
+/// A learner on `run_dir`; with `--resume` among `args` it takes its config from the
+/// checkpoint (the learner refuses `--config` then), else from `config`.
 fn spawn_learner(ns: &RunNamespace, run_dir: &Path, config: &Path, args: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_learner"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_learner"));
+    command
         .args(["--run", ns.prefix(), "--run-dir"])
-        .arg(run_dir)
-        .arg("--config")
-        .arg(config)
+        .arg(run_dir);
+    if !args.contains(&"--resume") {
+        command.arg("--config").arg(config);
+    }
+    command
         .args(args)
         .env(
             "RUST_LOG",
@@ -294,4 +299,75 @@ fn a_checkpoint_that_cannot_be_written_costs_that_checkpoint_not_the_run() {
     ns.remove_files().unwrap();
     let last = checkpoint::locate(dir.path()).unwrap();
     assert_eq!(checkpoint::read_state(&last).unwrap().ingest.accepted, 600);
+}
+
+/// Sends `transitions` from a fake actor to a learner started with `args` on `run_dir`, waits
+/// past the log's flush interval and kills the learner with SIGKILL.
+fn feed_and_kill_9(run_dir: &Path, config: &Path, args: &[&str], actor_id: u32, transitions: u64) {
+    let ns = RunNamespace::unique("lrnwal");
+    let mut learner = spawn_learner(&ns, run_dir, config, args);
+    let mut actor = spawn_actor(&ns, actor_id, transitions, 0);
+    let sent = wait(&mut actor, Duration::from_secs(60), "fake actor");
+    let log = std::fs::read_to_string(run_dir.join("learner.stderr")).unwrap_or_default();
+    assert!(sent.success(), "fake actor failed; learner: {log}");
+    std::thread::sleep(Duration::from_millis(800));
+    learner.kill().unwrap();
+    let _ = learner.wait();
+    ns.remove_files().unwrap();
+}
+
+/// Starts a learner with `args` on `run_dir`, stops it with SIGTERM (a final checkpoint) and
+/// returns how many transitions that checkpoint's buffer holds.
+fn restart_and_count(run_dir: &Path, config: &Path, args: &[&str]) -> (u64, u64) {
+    let ns = RunNamespace::unique("lrnwal");
+    let mut learner = spawn_learner(&ns, run_dir, config, args);
+    // Long enough to start and take what the log holds (it does so before its first status).
+    std::thread::sleep(Duration::from_millis(1500));
+    sigterm(&learner);
+    assert!(wait(&mut learner, Duration::from_secs(60), "learner").success());
+    ns.remove_files().unwrap();
+    let newest = checkpoint::locate(run_dir).unwrap();
+    let state = checkpoint::read_state(&newest).unwrap();
+    let trainer = checkpoint::resume(&newest, &ResumeOverrides::default()).unwrap();
+    (state.ingest.accepted, trainer.replay.len() as u64)
+}
+
+#[test]
+fn a_learner_killed_with_sigkill_comes_back_with_every_transition_its_log_flushed() {
+    for flush_ms in [200, 0] {
+        let dir = tempfile::tempdir().unwrap();
+        // No timed or update-count checkpoints: only the log can carry the transitions.
+        let config = write_config(
+            dir.path(),
+            &format!("checkpoint_every_s = 0\nwal_flush_interval_ms = {flush_ms}\n"),
+        );
+        let wal = dir.path().join("wal");
+        // Killed before any checkpoint existed: the next learner starts fresh, from the log.
+        feed_and_kill_9(dir.path(), &config, &[], 0, 600);
+        assert!(checkpoint::locate(dir.path()).is_err());
+        let (accepted, buffered) = restart_and_count(dir.path(), &config, &[]);
+        let expect = if flush_ms > 0 { 600 } else { 0 };
+        assert_eq!(
+            (accepted, buffered),
+            (expect, expect),
+            "flush {flush_ms} ms"
+        );
+        // The final checkpoint covers the log: nothing of it is left.
+        let left = std::fs::read_dir(&wal).map_or(0, |d| d.count());
+        assert_eq!(
+            left, 0,
+            "flush {flush_ms} ms: log segments after a final checkpoint"
+        );
+
+        // Killed after a checkpoint: the resumed learner takes the checkpoint and the log.
+        let resume = ["--resume", dir.path().to_str().unwrap()];
+        feed_and_kill_9(dir.path(), &config, &resume, 1, 300);
+        let (accepted, buffered) = restart_and_count(dir.path(), &config, &resume);
+        let expect = if flush_ms > 0 { 900 } else { 0 };
+        assert_eq!(
+            (accepted, buffered),
+            (expect, expect),
+            "flush {flush_ms} ms"
+        );
+    }
 }

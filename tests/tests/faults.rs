@@ -182,5 +182,22 @@ fn a_learner_killed_while_recording_comes_back_and_records_on_in_a_new_segment()
     assert!(!whole.recovered_from_truncated, "{whole:?}");
     assert!(!before.is_empty() && !after.is_empty());
     assert!(!run_dir.join("rec.2.mcap").exists());
+    // The restarted learner took its checkpoint and the write-ahead log: what the killed one
+    // accepted (the first segment, flushed at the same 1 s as the log) is in its buffer, give
+    // or take that second.
+    let learner = read_csv(&run_dir.join("learner.csv"));
+    let accepted: usize = learner.last().unwrap()["transitions_accepted"]
+        .parse()
+        .unwrap();
+    let recorded = before.len() + after.len();
+    assert!(
+        accepted + 200 >= recorded,
+        "the learner ends with {accepted} transitions, the recording has {recorded}"
+    );
+    let log = std::fs::read_to_string(run_dir.join("logs").join("learner.log")).unwrap();
+    assert!(
+        log.contains("transitions recovered from the write-ahead log"),
+        "{log}"
+    );
     assert_no_files_left(&prefix);
 }

@@ -1,0 +1,199 @@
+//! The write-ahead log: every accepted transition reaches the run directory within
+//! `wal_flush_interval_ms`, so a learner that crashes loses at most that window of accepted
+//! transitions, not everything since its last checkpoint.
+//!
+//! The log is a sequence of MCAP segments in `<run dir>/wal/` (the transition-log format, so
+//! any recording tool reads them), named `wal-<first index>-<unix ms>.mcap`, where the index
+//! of a transition is its position in the learner's accepted stream (0, 1, ...; the same count
+//! as `IngestCounters::accepted`). A checkpoint holding the first `C` accepted transitions
+//! covers every transition below `C`: after each checkpoint the learner starts a new segment at
+//! `C` and deletes the older ones. A starting learner (fresh or resumed) re-offers every logged
+//! transition at or above its own accepted count, in order, then logs on in a new segment.
+//!
+//! A flushed chunk survives a crash of the learner process; it is not fsynced, so a crash of
+//! the machine may lose more.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use shm_types::Transition;
+use transition_log::{RecordOptions, RunMetadata, TranscriptReader, TranscriptWriter};
+
+/// The log's directory under a learner's run directory.
+pub fn dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("wal")
+}
+
+/// One segment on disk: the accepted index of its first transition, and its file.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+struct Segment {
+    first_index: u64,
+    created_unix_ms: u64,
+    path: PathBuf,
+}
+
+fn segments(dir: &Path) -> anyhow::Result<Vec<Segment>> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(Vec::new());
+    };
+    let mut found = Vec::new();
+    for entry in entries {
+        let path = entry?.path();
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        let Some(stem) = name
+            .strip_prefix("wal-")
+            .and_then(|s| s.strip_suffix(".mcap"))
+        else {
+            continue;
+        };
+        let parsed = stem
+            .split_once('-')
+            .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)));
+        let Some((first_index, created_unix_ms)) = parsed else {
+            anyhow::bail!(
+                "{}: not a write-ahead log segment name (wal-<index>-<ms>.mcap); move it out of {}",
+                path.display(),
+                dir.display()
+            );
+        };
+        found.push(Segment {
+            first_index,
+            created_unix_ms,
+            path,
+        });
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// What [`recover`] found.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Recovery {
+    pub segments: usize,
+    /// Transitions at or above the starting index, offered again.
+    pub offered: u64,
+    /// Segments cut off by a crash (read up to their last complete chunk).
+    pub truncated: usize,
+}
+
+/// Offers `offer` every logged transition whose accepted index is `from` or above, in order.
+/// `offer` returns whether it took the transition; the first refusal ends the recovery (the
+/// learner's budget is spent). A segment whose indices do not continue the stream (a gap: a
+/// segment lost or cut off before a later one began) ends it too, with a warning.
+pub fn recover(
+    dir: &Path,
+    from: u64,
+    mut offer: impl FnMut(&Transition) -> bool,
+) -> anyhow::Result<Recovery> {
+    let mut recovery = Recovery::default();
+    let mut next = from;
+    for segment in segments(dir)? {
+        if segment.first_index > next {
+            tracing::warn!(
+                segment = %segment.path.display(),
+                expected = next,
+                "write-ahead log has a gap: recovery stops before this segment"
+            );
+            break;
+        }
+        let mut reader = TranscriptReader::open(&segment.path)?;
+        recovery.segments += 1;
+        for (index, t) in (segment.first_index..).zip(reader.by_ref()) {
+            let t = t?;
+            if index == next {
+                if !offer(&t) {
+                    return Ok(recovery);
+                }
+                recovery.offered += 1;
+                next += 1;
+            }
+        }
+        if reader.report().recovered_from_truncated {
+            recovery.truncated += 1;
+        }
+    }
+    Ok(recovery)
+}
+
+/// The open log: appends accepted transitions and flushes them at the interval.
+#[derive(Debug)]
+pub struct Wal {
+    dir: PathBuf,
+    writer: TranscriptWriter,
+    flush_interval: Duration,
+    last_flush: Instant,
+    unflushed: bool,
+}
+
+impl Wal {
+    /// Opens a new segment whose first transition will have accepted index `next_index`.
+    pub fn open(dir: &Path, next_index: u64, flush_interval: Duration) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            writer: Self::segment(dir, next_index)?,
+            flush_interval,
+            last_flush: Instant::now(),
+            unflushed: false,
+        })
+    }
+
+    fn segment(dir: &Path, first_index: u64) -> anyhow::Result<TranscriptWriter> {
+        let unix_ms = transition_log::unix_now_ns() / 1_000_000;
+        let path = dir.join(format!("wal-{first_index:012}-{unix_ms}.mcap"));
+        let mut meta = RunMetadata::new("unknown", 0, "unknown", f64::NAN);
+        meta.extra
+            .insert("wal_first_index".into(), first_index.to_string());
+        // The log flushes itself (`tick`), also when no transition arrives.
+        let options = RecordOptions {
+            flush_interval_ms: 0,
+            ..RecordOptions::default()
+        };
+        Ok(TranscriptWriter::create_with(&path, &meta, &options)?)
+    }
+
+    /// Appends one accepted transition.
+    pub fn append(&mut self, t: &Transition) -> anyhow::Result<()> {
+        self.writer.write(t)?;
+        self.unflushed = true;
+        self.tick()
+    }
+
+    /// Flushes what was appended if the interval has passed; call it from the learner's loop.
+    pub fn tick(&mut self) -> anyhow::Result<()> {
+        if self.unflushed && self.last_flush.elapsed() >= self.flush_interval {
+            self.writer.flush()?;
+            self.unflushed = false;
+            self.last_flush = Instant::now();
+        }
+        Ok(())
+    }
+
+    /// A checkpoint now holds every transition accepted so far (`covered` of them): log on in
+    /// a new segment from there and delete all the others.
+    pub fn checkpointed(&mut self, covered: u64) -> anyhow::Result<()> {
+        let next = Self::segment(&self.dir, covered)?;
+        let keep = next.path().to_path_buf();
+        std::mem::replace(&mut self.writer, next).finish()?;
+        for segment in segments(&self.dir)? {
+            if segment.path != keep {
+                std::fs::remove_file(&segment.path).map_err(|e| {
+                    anyhow::anyhow!("cannot remove {}: {e}", segment.path.display())
+                })?;
+            }
+        }
+        self.unflushed = false;
+        Ok(())
+    }
+
+    /// The final checkpoint holds everything: finish the segment and delete every segment.
+    pub fn close_covered(self) -> anyhow::Result<()> {
+        self.writer.finish()?;
+        for segment in segments(&self.dir)? {
+            std::fs::remove_file(&segment.path)
+                .map_err(|e| anyhow::anyhow!("cannot remove {}: {e}", segment.path.display()))?;
+        }
+        Ok(())
+    }
+}
