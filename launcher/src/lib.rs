@@ -16,5 +16,6 @@ pub mod config;
 pub mod evaluation;
 pub mod experiment;
 pub mod progress;
+pub mod resume;
 pub mod run;
 pub mod training_eval;

@@ -7,6 +7,7 @@ use actor::process::{Algorithm, Worlds};
 use clap::{Args, Parser, Subcommand};
 use launcher::config::RunConfig;
 use launcher::evaluation;
+use launcher::resume::PriorRun;
 use launcher::run::{FeedPlan, Signals, run_training};
 use shm_types::RunNamespace;
 
@@ -23,6 +24,11 @@ struct Cli {
 
 #[derive(Debug, Args)]
 struct TrainArgs {
+    /// Continue the stopped, interrupted or crashed run in RUN_DIR with its own config: the
+    /// budget counts on, the MPC-rate schedule goes on, the CSVs are appended to. A finished
+    /// run is left as it is.
+    #[arg(long, value_name = "RUN_DIR", exclusive = true)]
+    resume: Option<PathBuf>,
     /// Run file with [launcher], [actor], [learner] and [expert] tables; flags override it.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
@@ -198,6 +204,14 @@ fn main() -> ExitCode {
 }
 
 fn train(args: TrainArgs) -> Result<ExitCode, String> {
+    if let Some(run_dir) = &args.resume {
+        if launcher::resume::finished(run_dir) {
+            println!("{} has finished; nothing to resume", run_dir.display());
+            return Ok(ExitCode::SUCCESS);
+        }
+        let (config, prior) = launcher::resume::load(run_dir)?;
+        return finish(&config, None, Some(&prior));
+    }
     let mut config = match &args.config {
         Some(path) => RunConfig::load(path)?,
         None => RunConfig::default(),
@@ -253,13 +267,17 @@ fn train(args: TrainArgs) -> Result<ExitCode, String> {
             prefill: true,
         })
     };
-    finish(&config, feed.as_ref())
+    finish(&config, feed.as_ref(), None)
 }
 
 /// Runs the training and prints its outcome and evaluation table.
-fn finish(config: &RunConfig, feed: Option<&FeedPlan>) -> Result<ExitCode, String> {
+fn finish(
+    config: &RunConfig,
+    feed: Option<&FeedPlan>,
+    resume: Option<&PriorRun>,
+) -> Result<ExitCode, String> {
     let signals = Signals::install().map_err(|e| format!("cannot install signal handler: {e}"))?;
-    let outcome = run_training(config, feed, &signals)?;
+    let outcome = run_training(config, feed, resume, &signals)?;
     println!(
         "run {} {} after {} env steps: {}",
         outcome.prefix,
@@ -352,6 +370,7 @@ fn replay(
             files,
             prefill: false,
         }),
+        None,
     )
 }
 

@@ -2,7 +2,7 @@
 //! periodic plain lines otherwise, and CSV metrics in the run directory.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::fs::File;
+use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, IsTerminal, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -31,6 +31,16 @@ pub struct RunStats {
 }
 
 impl RunStats {
+    /// The counters of a resumed run: its steps and each actor's episodes so far.
+    pub fn resumed(prior: &crate::resume::PriorRun) -> Self {
+        Self {
+            steps_before_restarts: prior.env_steps,
+            episodes: prior.episodes_per_actor.values().sum(),
+            episodes_per_actor: prior.episodes_per_actor.clone(),
+            ..Self::default()
+        }
+    }
+
     pub fn on_episode(&mut self, e: &EpisodeSummary) {
         let entry = self.steps_per_actor.entry(e.actor_id).or_default();
         if e.actor_env_steps < *entry {
@@ -159,9 +169,26 @@ impl RunStats {
     }
 }
 
+/// A CSV opened for appending; a new (or empty) one gets `header` first, on disk at once (a
+/// launcher killed before its first row leaves a file a resumed run can append to). A row cut
+/// off by a killed launcher is ended with a newline, so the next row starts on its own line.
+pub(crate) fn csv_for_append(path: &Path, header: &str) -> std::io::Result<BufWriter<File>> {
+    let existing = std::fs::read(path).unwrap_or_default();
+    let mut file = BufWriter::new(OpenOptions::new().create(true).append(true).open(path)?);
+    if existing.is_empty() {
+        writeln!(file, "{header}")?;
+    } else if existing.last() != Some(&b'\n') {
+        writeln!(file)?;
+    }
+    file.flush()?;
+    Ok(file)
+}
+
 /// Writes `episodes.csv` and `learner.csv` in the run directory.
 pub struct MetricsWriter {
     started: Instant,
+    /// Wall time already on the clock (a resumed run's CSVs go on from their last row), s.
+    wall_offset_s: f64,
     /// The run's world names, indexed by an episode summary's `world`.
     worlds: Vec<String>,
     episodes: BufWriter<File>,
@@ -170,19 +197,20 @@ pub struct MetricsWriter {
 }
 
 impl MetricsWriter {
-    pub fn create(run_dir: &Path, worlds: Vec<String>) -> std::io::Result<Self> {
-        let mut episodes = BufWriter::new(File::create(run_dir.join("episodes.csv"))?);
-        writeln!(
-            episodes,
-            "wall_s,actor_id,episode,source,end,steps,goals,return,mpc_rate,policy_version,expert_fallbacks,expert_latency_p50_us,actor_env_steps,world"
+    /// Opens both CSVs: new ones with their header, or existing ones (a resumed run) to append
+    /// to, with wall times going on from `wall_offset_s`.
+    pub fn open(run_dir: &Path, worlds: Vec<String>, wall_offset_s: f64) -> std::io::Result<Self> {
+        let episodes = csv_for_append(
+            &run_dir.join("episodes.csv"),
+            "wall_s,actor_id,episode,source,end,steps,goals,return,mpc_rate,policy_version,expert_fallbacks,expert_latency_p50_us,actor_env_steps,world",
         )?;
-        let mut learner = BufWriter::new(File::create(run_dir.join("learner.csv"))?);
-        writeln!(
-            learner,
-            "wall_s,updates,transitions_accepted,transitions_rejected,transitions_allowed,buffer_len,policy_version,updates_per_s,alpha,critic_loss,actor_loss"
+        let learner = csv_for_append(
+            &run_dir.join("learner.csv"),
+            "wall_s,updates,transitions_accepted,transitions_rejected,transitions_allowed,buffer_len,policy_version,updates_per_s,alpha,critic_loss,actor_loss",
         )?;
         Ok(Self {
             started: Instant::now(),
+            wall_offset_s,
             worlds,
             episodes,
             learner,
@@ -194,7 +222,7 @@ impl MetricsWriter {
         writeln!(
             self.episodes,
             "{:.3},{},{},{},{},{},{},{},{:.5},{},{},{:.1},{},{}",
-            self.started.elapsed().as_secs_f64(),
+            self.wall_offset_s + self.started.elapsed().as_secs_f64(),
             e.actor_id,
             e.episode,
             e.action_source().map_or("unknown", ActionSource::name),
@@ -228,7 +256,7 @@ impl MetricsWriter {
         writeln!(
             self.learner,
             "{:.3},{},{},{},{},{},{},{:.2},{:.5},{:.5},{:.5}",
-            self.started.elapsed().as_secs_f64(),
+            self.wall_offset_s + self.started.elapsed().as_secs_f64(),
             s.updates,
             s.transitions_accepted,
             s.transitions_rejected,

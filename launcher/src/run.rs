@@ -16,6 +16,7 @@ use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::RunConfig;
 use crate::evaluation;
 use crate::progress::{MetricsWriter, ProgressView, RunStats};
+use crate::resume::{self, PriorRun, RunDirLock};
 use crate::training_eval::{EvalRow, TrainingEvaluator};
 
 /// How a run ended.
@@ -82,10 +83,12 @@ pub struct FeedPlan {
 }
 
 /// Runs a whole training and returns when it ended (budget, signal, or a child that could not
-/// be kept alive). With `feed`, a feeder process replays recorded transitions too.
+/// be kept alive). With `feed`, a feeder process replays recorded transitions too. With
+/// `resume`, the stopped run in `resume.run_dir` goes on (see [`crate::resume`]).
 pub fn run_training(
     config: &RunConfig,
     feed: Option<&FeedPlan>,
+    resume: Option<&PriorRun>,
     signals: &Signals,
 ) -> Result<RunOutcome, String> {
     config.validate()?;
@@ -105,7 +108,12 @@ pub fn run_training(
         Err(e) => tracing::warn!("{e}"),
     }
     let namespace = RunNamespace::unique("run");
-    let run_dir = create_run_dir(config)?;
+    let run_dir = match resume {
+        Some(prior) => prior.run_dir.clone(),
+        None => create_run_dir(config)?,
+    };
+    let _lock = RunDirLock::acquire(&run_dir)?;
+    let wall_offset_s = resume.map_or(0.0, |p| p.wall_s);
     let logs = run_dir.join("logs");
     std::fs::create_dir_all(&logs).map_err(|e| err("cannot create logs")(e.to_string()))?;
     let files = write_child_configs(config, &run_dir)?;
@@ -196,13 +204,19 @@ pub fn run_training(
         learner_args.extend(record_args.clone());
         resume_args.extend(record_args);
     }
+    // A resumed run's learner comes back from its checkpoint (and its write-ahead log); one
+    // that never wrote a checkpoint starts as it did and takes the log alone.
+    let checkpoints = learner_dir.join("checkpoints");
+    if resume.is_some() && checkpoints.exists() {
+        learner_args = resume_args.clone();
+    }
     start(
         &mut supervisor,
         ChildSpec {
             role: Role::Learner,
             program: bins.join("learner"),
             args: learner_args,
-            restart_args: Some((learner_dir.join("checkpoints"), resume_args)),
+            restart_args: Some((checkpoints, resume_args)),
             log: logs.join("learner.log"),
             restartable: true,
         },
@@ -245,18 +259,26 @@ pub fn run_training(
             },
         )?;
     }
-    let actor_args = |id: u32| {
-        common(&[
+    // An actor continues the run's episode count (n = N k + i) instead of starting the
+    // MPC-rate schedule over at eps_0: after its own restart, and when the run resumes.
+    let actor_args = |id: u32, episodes_done: u64| {
+        let mut args = common(&[
             "--id",
             &id.to_string(),
             "--config",
             &files.actor.display().to_string(),
             "--actors",
             &l.actors.to_string(),
-        ])
+        ]);
+        if episodes_done > 0 {
+            let done = episodes_done * u64::from(l.actors);
+            args.extend(["--start-run-episode".to_string(), done.to_string()]);
+        }
+        args
     };
+    let mut stats = resume.map_or_else(RunStats::default, RunStats::resumed);
     for id in 0..l.actors {
-        let args = actor_args(id);
+        let args = actor_args(id, stats.episodes_of(id));
         start(
             &mut supervisor,
             ChildSpec {
@@ -283,6 +305,7 @@ pub fn run_training(
                 eval_scenarios.clone(),
                 l.eval_seed,
                 l.eval_every_env_steps,
+                stats.env_steps(),
                 &run_dir,
             )
             .map_err(|e| err("cannot write evals.csv")(e.to_string()))?,
@@ -291,6 +314,14 @@ pub fn run_training(
         None
     };
     let started = Instant::now();
+    let wall_s = || wall_offset_s + started.elapsed().as_secs_f64();
+    if let Some(prior) = resume {
+        println!(
+            "resuming {} after {} env steps",
+            run_dir.display(),
+            prior.env_steps
+        );
+    }
     println!("run {prefix}");
     println!("  directory: {}", run_dir.display());
     if l.actors > 0 {
@@ -304,9 +335,8 @@ pub fn run_training(
         .into_iter()
         .map(|s| s.name)
         .collect();
-    let mut metrics =
-        MetricsWriter::create(&run_dir, world_names).map_err(|e| err("metrics")(e.to_string()))?;
-    let mut stats = RunStats::default();
+    let mut metrics = MetricsWriter::open(&run_dir, world_names, wall_offset_s)
+        .map_err(|e| err("metrics")(e.to_string()))?;
     let mut view = ProgressView::new(l.env_steps, Duration::from_secs_f64(l.progress_interval_s));
     let mut interrupted = false;
     let mut failed: Option<String> = None;
@@ -345,20 +375,15 @@ pub fn run_training(
         while let Ok(Some(sample)) = episodes.receive() {
             stats.on_episode(&sample);
             let _ = metrics.episode(&sample);
-            // Should this actor die, its replacement continues the run's episode count
-            // (n = N k + i) instead of starting the MPC-rate schedule over at eps_0.
             let id = sample.actor_id;
-            let mut args = actor_args(id);
-            let done = stats.episodes_of(id) * u64::from(l.actors);
-            args.extend(["--start-run-episode".to_string(), done.to_string()]);
-            supervisor.set_args(Role::Actor(id), args);
+            supervisor.set_args(Role::Actor(id), actor_args(id, stats.episodes_of(id)));
         }
         while let Ok(Some(sample)) = status.receive() {
             stats.learner = Some(*sample);
             let _ = metrics.learner(&sample);
         }
         if let Some(evaluator) = &mut evaluator {
-            match evaluator.poll(stats.env_steps(), started.elapsed().as_secs_f64()) {
+            match evaluator.poll(stats.env_steps(), wall_s()) {
                 Ok(rows) if !rows.is_empty() => {
                     stats.eval = crate::training_eval::summary(&rows);
                 }
@@ -448,7 +473,7 @@ pub fn run_training(
             let report = evaluation::evaluate_network(&file, &policy, scenario, l.eval_seed)?;
             rows.push(EvalRow {
                 env_steps: outcome.env_steps,
-                wall_s: started.elapsed().as_secs_f64(),
+                wall_s: wall_s(),
                 policy_version: file.version,
                 world: scenario.name.clone(),
                 report: report.clone(),
@@ -464,6 +489,9 @@ pub fn run_training(
         {
             tracing::warn!("cannot append to evals.csv: {e}");
         }
+    }
+    if !interrupted {
+        resume::mark_finished(&run_dir, outcome.env_steps, wall_s())?;
     }
     Ok(outcome)
 }

@@ -7,7 +7,7 @@
 //! thread at a lower scheduling priority: the actors and the learner never wait for it. If an
 //! evaluation is still running when the next one is due, the next one queues.
 
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 use std::sync::mpsc::{Receiver, Sender, channel};
@@ -60,12 +60,7 @@ pub struct EvalsCsv(BufWriter<File>);
 
 impl EvalsCsv {
     pub fn open(run_dir: &Path) -> std::io::Result<Self> {
-        let path = run_dir.join("evals.csv");
-        let new = !path.exists();
-        let mut file = BufWriter::new(OpenOptions::new().create(true).append(true).open(path)?);
-        if new {
-            writeln!(file, "{EVALS_CSV_HEADER}")?;
-        }
+        let file = crate::progress::csv_for_append(&run_dir.join("evals.csv"), EVALS_CSV_HEADER)?;
         Ok(Self(file))
     }
 
@@ -97,12 +92,14 @@ pub struct TrainingEvaluator {
 }
 
 impl TrainingEvaluator {
-    /// Evaluates on `scenarios` with goal sequence `seed`, every `every_env_steps` (> 0).
+    /// Evaluates on `scenarios` with goal sequence `seed`, every `every_env_steps` (> 0),
+    /// from the first multiple of it above `done_env_steps` (a resumed run's steps so far).
     pub fn new(
         weights: Subscriber<ipc::Service, [f32], WeightsHeader>,
         scenarios: Vec<Scenario>,
         seed: u64,
         every_env_steps: u64,
+        done_env_steps: u64,
         run_dir: &Path,
     ) -> std::io::Result<Self> {
         assert!(
@@ -128,7 +125,7 @@ impl TrainingEvaluator {
             // Before the first broadcast the actors run zero weights; so does the evaluation.
             newest: (0, ActorNetwork::zeros()),
             every_env_steps,
-            next_at: every_env_steps,
+            next_at: (done_env_steps / every_env_steps + 1) * every_env_steps,
             jobs: Some(jobs),
             results,
             worker: Some(worker),

@@ -80,6 +80,24 @@ fn a_plan_runs_resumes_after_kill_9_skips_finished_runs_and_reports() {
     wait_until(Duration::from_secs(300), "the first run to finish", || {
         first_result.is_file()
     });
+    // ... and the second has trained a while, so that there is something to resume.
+    let second_learning = || {
+        let Ok(scratches) = std::fs::read_dir(out.join("runs")) else {
+            return false;
+        };
+        scratches
+            .flatten()
+            .filter(|s| s.file_name() != "mpc-seed-1")
+            .filter_map(|s| std::fs::read_dir(s.path()).ok())
+            .flatten()
+            .flatten()
+            .any(|run| read_csv(&run.path().join("learner.csv")).len() >= 2)
+    };
+    wait_until(
+        Duration::from_secs(120),
+        "the second run to learn",
+        second_learning,
+    );
     kill9(first.child.id());
     let _ = first.wait_exit(Duration::from_secs(10));
     // Its launcher and that launcher's children get SIGTERM from the kernel and stop.
@@ -89,7 +107,8 @@ fn a_plan_runs_resumes_after_kill_9_skips_finished_runs_and_reports() {
         || pids_with_args(&[&out_s]).is_empty(),
     );
 
-    // Second call: the finished run is kept, the interrupted and the missing ones run.
+    // Second call: the finished run is kept, the interrupted one goes on where it stopped and
+    // the missing ones run.
     let mut second = experiment(&plan, &out, &[]);
     second.wait_line("4 runs, 1 done, 3 to run", Duration::from_secs(30));
     let code = second.wait_exit(Duration::from_secs(600));
@@ -136,6 +155,16 @@ fn a_plan_runs_resumes_after_kill_9_skips_finished_runs_and_reports() {
             assert!((success - reported).abs() < 1e-4, "{success} vs {reported}");
         }
     }
+    let resumed: Vec<String> = ["mpc/seed-1", "mpc/seed-2", "rl/seed-1", "rl/seed-2"]
+        .into_iter()
+        .filter(|run| {
+            std::fs::read_to_string(out.join(run).join("launcher.log"))
+                .unwrap()
+                .contains("resuming")
+        })
+        .map(String::from)
+        .collect();
+    assert_eq!(resumed.len(), 1, "resumed runs: {resumed:?}");
     // The seed reaches every process: the two seeds of a cell ran different episodes.
     let e1 = std::fs::read_to_string(out.join("rl/seed-1/episodes.csv")).unwrap();
     let e2 = std::fs::read_to_string(out.join("rl/seed-2/episodes.csv")).unwrap();
@@ -155,7 +184,22 @@ fn a_plan_runs_resumes_after_kill_9_skips_finished_runs_and_reports() {
         report.contains("Every cell x seed of the plan has finished."),
         "{report}"
     );
-    for png in ["curve-tiny.png", "returns-tiny.png"] {
+    // The return curve needs an episode that ended before its run did; with 600 steps per
+    // actor and 1,000-step episodes that takes a collision, which is likely but not certain.
+    let ended = ["mpc", "rl"].iter().any(|cell| {
+        [1, 2].iter().any(|seed| {
+            read_csv(&out.join(format!("{cell}/seed-{seed}/episodes.csv")))
+                .iter()
+                .any(|e| e["end"] != "interrupted")
+        })
+    });
+    let mut pictures = vec!["curve-tiny.png"];
+    if ended {
+        pictures.push("returns-tiny.png");
+    } else {
+        assert!(report.contains("No training return curve"), "{report}");
+    }
+    for png in pictures {
         let bytes = std::fs::read(out.join(png)).expect(png);
         assert_eq!(&bytes[1..4], b"PNG");
     }

@@ -201,3 +201,93 @@ fn a_learner_killed_while_recording_comes_back_and_records_on_in_a_new_segment()
     );
     assert_no_files_left(&prefix);
 }
+
+#[test]
+fn a_run_whose_launcher_was_killed_resumes_once_and_finishes_its_own_budget() {
+    let _serial = serial();
+    let scratch = Scratch::new("resume");
+    let run_file = write_run_file(&scratch.0, 2500, 1, 1, 0.5);
+    let mut first = Launcher::start(&run_file, &["--no-eval"]);
+    let prefix = first.prefix();
+    let run_dir = first.run_dir();
+    let accepted = |dir: &std::path::Path| -> u64 {
+        read_csv(&dir.join("learner.csv"))
+            .last()
+            .map_or(0, |r| r["transitions_accepted"].parse().unwrap())
+    };
+    wait_until(
+        Duration::from_secs(200),
+        "1,000 accepted transitions",
+        || accepted(&run_dir) >= 1000,
+    );
+    let resume = |dir: &std::path::Path| {
+        Command::new(bin_dir().join("launcher"))
+            .arg("--resume")
+            .arg(dir)
+            .env("MPCNAV_BIN_DIR", bin_dir())
+            .output()
+            .expect("run launcher --resume")
+    };
+    // A live run is not resumed a second time.
+    let busy = resume(&run_dir);
+    let said = String::from_utf8_lossy(&busy.stderr);
+    assert_eq!(busy.status.code(), Some(2), "{said}");
+    assert!(said.contains("in use"), "{said}");
+
+    kill9(first.child.id());
+    let _ = first.child.wait();
+    wait_until(
+        Duration::from_secs(10),
+        "the killed run's children to exit",
+        || pids_with_args(&["learner", &prefix]).is_empty(),
+    );
+    let before = accepted(&run_dir);
+    let evals_before = read_csv(&run_dir.join("evals.csv")).len();
+
+    let mut second = Launcher::start_with(&["--resume", run_dir.to_str().unwrap()]);
+    second.wait_line("resuming", Duration::from_secs(30));
+    let prefix2 = second.prefix();
+    assert_eq!(
+        second.run_dir(),
+        run_dir,
+        "a resumed run keeps its directory"
+    );
+    // The actor goes on with the run's episode count (its MPC-rate schedule), not from 0.
+    wait_until(Duration::from_secs(60), "a resumed actor", || {
+        !pids_with_args(&["actor", &prefix2]).is_empty()
+    });
+    assert!(
+        !pids_with_args(&["actor", &prefix2, "--start-run-episode"]).is_empty(),
+        "the resumed actor starts the MPC-rate schedule over"
+    );
+    assert_eq!(second.wait_exit(Duration::from_secs(300)), Some(0));
+
+    // The budget counted on: the learner ends at the run's 2,500, not 2,500 more.
+    let learner = read_csv(&run_dir.join("learner.csv"));
+    let after = accepted(&run_dir);
+    assert!(before >= 1000 && after == 2500, "{before} then {after}");
+    let walls: Vec<f64> = learner
+        .iter()
+        .map(|r| r["wall_s"].parse().unwrap())
+        .collect();
+    assert!(
+        walls.windows(2).all(|w| w[1] >= w[0] - 1.0),
+        "the appended CSV's clock went back: {walls:?}"
+    );
+    // One evaluation per 1,000 steps over both parts, none repeated at the resume.
+    let evals: Vec<u64> = read_csv(&run_dir.join("evals.csv"))
+        .iter()
+        .map(|r| r["env_steps"].parse::<u64>().unwrap() / 1000)
+        .collect();
+    assert!(evals.len() > evals_before, "{evals:?}");
+    let mut marks = evals.clone();
+    marks.dedup();
+    assert_eq!(marks, evals, "an evaluation mark ran twice: {evals:?}");
+
+    // The same command again trains nothing.
+    let again = resume(&run_dir);
+    assert_eq!(again.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&again.stdout).contains("nothing to resume"));
+    assert_eq!(read_csv(&run_dir.join("learner.csv")).len(), learner.len());
+    assert_no_files_left(&prefix2);
+}

@@ -226,6 +226,11 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf, Strin
                     .first()
                     .map_or(0, |c| c.cell.env_steps / RETURN_BINS)
             );
+        } else {
+            let _ = writeln!(
+                md,
+                "No training return curve: no episode of this group ended within its budget (every one was still running when the run stopped).\n"
+            );
         }
     }
 

@@ -12,8 +12,10 @@
 //! | `report.md`, `*.png` | the report |
 //!
 //! A cell x seed is done when its `result.json` exists and its `config.toml` holds the same
-//! settings (as TOML values) as the effective run file the plan gives now; anything else (never run, interrupted, killed,
-//! changed in the plan) runs again from the start, so the same command continues a plan.
+//! settings (as TOML values) as the effective run file the plan gives now. A run that was
+//! interrupted or killed with those same settings continues from where it stopped
+//! (`launcher --resume` on its scratch run directory); anything else (never run, changed in
+//! the plan) runs from the start, so the same command continues a plan.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -323,25 +325,39 @@ fn run_job(
     let scratch = out
         .join("runs")
         .join(format!("{}-seed-{}", job.cell.name, job.seed));
-    if scratch.exists() {
-        std::fs::remove_dir_all(&scratch)
-            .map_err(|e| format!("cannot clear {}: {e}", scratch.display()))?;
-    }
-    std::fs::create_dir_all(&scratch)
-        .map_err(|e| format!("cannot create {}: {e}", scratch.display()))?;
     let run_file = scratch.join("plan-run.toml");
-    std::fs::write(&run_file, &job.config_text)
-        .map_err(|e| format!("cannot write {}: {e}", run_file.display()))?;
     let log_path = scratch.join("launcher.log");
-    let log = std::fs::File::create(&log_path)
-        .map_err(|e| format!("cannot create {}: {e}", log_path.display()))?;
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let mut command = Command::new(exe);
+    // A run of the same settings that an end of session (or a kill) cut short goes on where it
+    // stopped (`launcher --resume`); anything else starts over in a clean scratch directory.
+    let resumable = std::fs::read_to_string(&run_file).is_ok_and(|t| t == job.config_text)
+        && only_run_dir(&scratch).is_ok_and(|d| !crate::resume::finished(&d));
+    let log = if resumable {
+        let run_dir = only_run_dir(&scratch)?;
+        command.arg("--resume").arg(&run_dir);
+        std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(&log_path)
+    } else {
+        if scratch.exists() {
+            std::fs::remove_dir_all(&scratch)
+                .map_err(|e| format!("cannot clear {}: {e}", scratch.display()))?;
+        }
+        std::fs::create_dir_all(&scratch)
+            .map_err(|e| format!("cannot create {}: {e}", scratch.display()))?;
+        std::fs::write(&run_file, &job.config_text)
+            .map_err(|e| format!("cannot write {}: {e}", run_file.display()))?;
+        command
+            .arg("--config")
+            .arg(&run_file)
+            .arg("--runs-root")
+            .arg(&scratch);
+        std::fs::File::create(&log_path)
+    }
+    .map_err(|e| format!("cannot open {}: {e}", log_path.display()))?;
     command
-        .arg("--config")
-        .arg(&run_file)
-        .arg("--runs-root")
-        .arg(&scratch)
         .stdin(Stdio::null())
         .stdout(log.try_clone().map_err(|e| e.to_string())?)
         .stderr(log);
@@ -352,7 +368,7 @@ fn run_job(
         .spawn()
         .map_err(|e| format!("cannot start a launcher: {e}"))?;
     let status = wait(&mut child, signals)?;
-    let wall_s = started.elapsed().as_secs_f64();
+    let mut wall_s = started.elapsed().as_secs_f64();
     if signals.count() > 0 || status.code() == Some(130) {
         return Ok(None);
     }
@@ -361,6 +377,10 @@ fn run_job(
         return Err(format!("{status}; log {}: {tail}", log_path.display()));
     }
     let run_dir = only_run_dir(&scratch)?;
+    // The run's own clock covers every part of a resumed run.
+    if let Some(run_wall_s) = finished_wall_s(&run_dir) {
+        wall_s = run_wall_s;
+    }
     std::fs::create_dir_all(&job.dir)
         .map_err(|e| format!("cannot create {}: {e}", job.dir.display()))?;
     for name in ["evals.csv", "episodes.csv", "learner.csv", "eval.json"] {
@@ -411,6 +431,12 @@ fn wait(child: &mut Child, signals: &Signals) -> Result<std::process::ExitStatus
         }
         std::thread::sleep(Duration::from_millis(200));
     }
+}
+
+/// The wall time the launcher recorded when the run finished, over all its parts.
+fn finished_wall_s(run_dir: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(run_dir.join(crate::resume::FINISHED_FILE)).ok()?;
+    serde_json::from_str::<serde_json::Value>(&text).ok()?["wall_s"].as_f64()
 }
 
 fn only_run_dir(scratch: &Path) -> Result<PathBuf, String> {
