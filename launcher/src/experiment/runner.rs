@@ -93,11 +93,29 @@ fn effective_text(config: &RunConfig) -> Result<String, String> {
     toml::to_string_pretty(config).map_err(|e| e.to_string())
 }
 
-fn same_config(a: &str, b: &str) -> bool {
-    match (a.parse::<toml::Table>(), b.parse::<toml::Table>()) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => false,
+/// Keys the run file gained after plans had recorded results, each with the value that does
+/// what builds without the key did. A stored `config.toml` without such a key is read with
+/// that value: a plan that pins it keeps its finished runs, one that takes the new default
+/// runs them again.
+const ADDED_KEYS: [(&str, &str, i64); 1] = [
+    // Before it, the first late or unusable expert answer handed the episode to the policy.
+    ("actor", "expert_max_consecutive_failures", 1),
+];
+
+/// Whether the stored run file `stored` has the settings of `current` (as TOML values).
+fn same_config(stored: &str, current: &str) -> bool {
+    let (Ok(mut stored), Ok(current)) = (
+        stored.parse::<toml::Table>(),
+        current.parse::<toml::Table>(),
+    ) else {
+        return false;
+    };
+    for (table, key, value) in ADDED_KEYS {
+        if let Some(toml::Value::Table(t)) = stored.get_mut(table) {
+            t.entry(key).or_insert(toml::Value::Integer(value));
+        }
     }
+    stored == current
 }
 
 /// Every cell x seed of the plan, in plan order (cell by cell).
@@ -510,6 +528,23 @@ mod tests {
         eps0 = 0.0
         world = "static"
     "#;
+
+    #[test]
+    fn a_stored_config_without_a_later_key_means_the_old_behaviour() {
+        let old = "[actor]\neps0 = 0.25\n";
+        assert!(same_config(
+            old,
+            "[actor]\neps0 = 0.25\nexpert_max_consecutive_failures = 1\n"
+        ));
+        assert!(!same_config(
+            old,
+            "[actor]\neps0 = 0.25\nexpert_max_consecutive_failures = 3\n"
+        ));
+        assert!(!same_config(
+            old,
+            "[actor]\neps0 = 0.5\nexpert_max_consecutive_failures = 1\n"
+        ));
+    }
 
     #[test]
     fn schedules_select_cells_order_by_seed_and_leave_out_finished_runs() {
