@@ -49,6 +49,11 @@ pub struct IngestCounters {
     pub episodes_finished: u64,
     /// Per actor id: highest episode number seen + 1 (the actors' own episode counters).
     pub episodes_seen: Vec<u64>,
+    /// Valid transitions that arrived after `max_transitions` were accepted, and were dropped:
+    /// at the end of a run each actor may spend the last of its fair share of the allowance
+    /// at once, so up to one fewer than the actors (see `rate_limit::fair_share`).
+    #[serde(default)]
+    pub past_budget: u64,
 }
 
 impl IngestCounters {

@@ -133,6 +133,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         updates = summary.updates,
         accepted = summary.accepted,
         rejected = summary.rejected,
+        past_budget = summary.past_budget,
         checkpoint = %summary.final_checkpoint.display(),
         "learner finished"
     );

@@ -41,6 +41,8 @@ pub struct RunSummary {
     pub updates: u64,
     pub accepted: u64,
     pub rejected: u64,
+    /// Valid transitions dropped because the budget was full (see `IngestCounters`).
+    pub past_budget: u64,
     pub final_checkpoint: PathBuf,
 }
 
@@ -264,6 +266,7 @@ pub fn run(
         updates: trainer.updates,
         accepted: c.accepted,
         rejected: c.rejected(),
+        past_budget: c.past_budget,
         final_checkpoint,
     })
 }

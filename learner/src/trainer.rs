@@ -110,9 +110,10 @@ impl Trainer {
     }
 
     /// Validates and stores one transition. Transitions past `max_transitions` are dropped
-    /// (not counted as rejected).
+    /// (counted as `past_budget`, not as rejected).
     pub fn offer(&mut self, t: &Transition) -> Result<bool, Rejection> {
         if !self.accepting() {
+            self.ingest.counters.past_budget += 1;
             return Ok(false);
         }
         self.ingest.offer(t, &mut self.replay).map(|()| true)

@@ -291,3 +291,76 @@ fn a_run_whose_launcher_was_killed_resumes_once_and_finishes_its_own_budget() {
     assert_eq!(read_csv(&run_dir.join("learner.csv")).len(), learner.len());
     assert_no_files_left(&prefix2);
 }
+
+/// The number after `key` (`key: N` or `key=N`) on the last line of `log` that has `event`.
+fn logged_number(log: &str, event: &str, key: &str) -> Option<u64> {
+    let line = log.lines().rev().find(|l| l.contains(event))?;
+    let at = line.find(key)? + key.len();
+    let rest = line[at..].trim_start_matches([':', '=', ' ']);
+    rest.split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+#[test]
+fn eight_actors_and_two_experts_on_two_cores_lose_no_transition() {
+    let _serial = serial();
+    let scratch = Scratch::new("soak");
+    let run_file = write_run_file(&scratch.0, 6000, 8, 2, 0.25);
+    let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
+    let prefix = launcher.prefix();
+    let run_dir = launcher.run_dir();
+    assert_eq!(launcher.wait_exit(Duration::from_secs(400)), Some(0));
+
+    // Every transition an actor published reached the learner: accepted + rejected + those
+    // past the budget = sent, and at most one per actor but one came past the budget.
+    let mut sent = 0;
+    for id in 0..8 {
+        let log = std::fs::read_to_string(run_dir.join(format!("logs/actor-{id}.log"))).unwrap();
+        sent += logged_number(&log, "actor stopped", "transitions_published")
+            .unwrap_or_else(|| panic!("actor {id} logged no report: {log}"));
+    }
+    let learner = read_csv(&run_dir.join("learner.csv"));
+    let last = learner.last().unwrap();
+    let accepted: u64 = last["transitions_accepted"].parse().unwrap();
+    let rejected: u64 = last["transitions_rejected"].parse().unwrap();
+    let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
+    let past_budget = logged_number(&log, "learner finished", "past_budget")
+        .unwrap_or_else(|| panic!("the learner logged no summary: {log}"));
+    assert_eq!(
+        accepted + rejected + past_budget,
+        sent,
+        "sent {sent}: accepted {accepted}, rejected {rejected}, past the budget {past_budget}"
+    );
+    assert_eq!((accepted, rejected), (6000, 0));
+    assert!(past_budget < 8, "{past_budget} transitions past the budget");
+
+    // The actors act with fresh weights: an episode's policy version is at most a few
+    // broadcasts (50 updates each) behind the learner's newest at that moment.
+    let versions: Vec<(f64, u64)> = learner
+        .iter()
+        .map(|r| {
+            (
+                r["wall_s"].parse().unwrap(),
+                r["policy_version"].parse().unwrap(),
+            )
+        })
+        .collect();
+    let mut worst = 0;
+    for e in read_csv(&run_dir.join("episodes.csv")) {
+        let at: f64 = e["wall_s"].parse().unwrap();
+        let used: u64 = e["policy_version"].parse().unwrap();
+        let newest = versions
+            .iter()
+            .take_while(|(t, _)| *t <= at)
+            .last()
+            .map_or(0, |v| v.1);
+        worst = worst.max(newest.saturating_sub(used));
+    }
+    assert!(
+        worst <= 10,
+        "an episode ran {worst} versions behind the learner"
+    );
+    assert_no_files_left(&prefix);
+}
