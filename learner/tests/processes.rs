@@ -320,11 +320,24 @@ fn feed_and_kill_9(run_dir: &Path, config: &Path, args: &[&str], actor_id: u32, 
 /// returns how many transitions that checkpoint's buffer holds.
 fn restart_and_count(run_dir: &Path, config: &Path, args: &[&str]) -> (u64, u64) {
     let ns = RunNamespace::unique("lrnwal");
+    let node = ns.node("test-observer").unwrap();
+    let status = ns
+        .learner_status(&node)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
     let mut learner = spawn_learner(&ns, run_dir, config, args);
-    // Long enough to start and take what the log holds (it does so before its first status).
-    std::thread::sleep(Duration::from_millis(1500));
+    // The first status comes after the learner took what the log holds (and after it can
+    // take a signal): a slow start on a loaded machine must not meet SIGTERM half-way.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while status.receive().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "the learner published no status");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     sigterm(&learner);
     assert!(wait(&mut learner, Duration::from_secs(60), "learner").success());
+    drop((status, node));
     ns.remove_files().unwrap();
     let newest = checkpoint::locate(run_dir).unwrap();
     let state = checkpoint::read_state(&newest).unwrap();
