@@ -103,8 +103,12 @@ pub fn write(trainer: &Trainer, run_dir: &Path) -> anyhow::Result<PathBuf> {
     fs::rename(&tmp, &dst).map_err(|e| {
         anyhow::anyhow!("cannot rename {} to {}: {e}", tmp.display(), dst.display())
     })?;
-    File::open(&root)?.sync_all()?;
-    prune(&root, trainer.cfg.checkpoints_kept)?;
+    // Every error names its path: a full disk or a vanished directory must say where.
+    File::open(&root)
+        .and_then(|dir| dir.sync_all())
+        .map_err(|e| anyhow::anyhow!("cannot sync {}: {e}", root.display()))?;
+    prune(&root, trainer.cfg.checkpoints_kept)
+        .map_err(|e| anyhow::anyhow!("cannot prune old checkpoints in {}: {e}", root.display()))?;
     Ok(dst)
 }
 

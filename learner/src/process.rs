@@ -324,8 +324,9 @@ fn save(trainer: &Trainer, run_dir: &Path) -> anyhow::Result<PathBuf> {
     let dir = checkpoint::write(trainer, run_dir)?;
     let csv = run_dir.join("curves.csv");
     let tmp = run_dir.join("curves.csv.partial");
-    std::fs::write(&tmp, trainer.curves_csv())?;
-    std::fs::rename(&tmp, &csv)?;
+    std::fs::write(&tmp, trainer.curves_csv())
+        .and_then(|()| std::fs::rename(&tmp, &csv))
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", csv.display()))?;
     tracing::info!(
         checkpoint = %dir.display(),
         seconds = format!("{:.2}", started.elapsed().as_secs_f64()),

@@ -267,12 +267,31 @@ fn a_checkpoint_that_cannot_be_written_costs_that_checkpoint_not_the_run() {
     std::fs::write(&checkpoints, b"not a directory").unwrap();
     let mut actor = spawn_actor(&ns, 1, 300, 0);
     assert!(wait(&mut actor, Duration::from_secs(60), "second fake actor").success());
-    std::thread::sleep(Duration::from_millis(1500));
+    // A timed checkpoint comes every 0.5 s while there is progress: wait for its error, then
+    // as long again, and the learner must still be running.
+    let stderr = dir.path().join("learner.stderr");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !std::fs::read_to_string(&stderr)
+        .unwrap()
+        .contains("checkpoint failed")
+    {
+        assert!(
+            learner.try_wait().unwrap().is_none(),
+            "the learner stopped when a checkpoint failed: {}",
+            std::fs::read_to_string(&stderr).unwrap()
+        );
+        assert!(
+            Instant::now() < deadline,
+            "no error for the failed checkpoint"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(1000));
     assert!(
         learner.try_wait().unwrap().is_none(),
         "the learner stopped when a checkpoint failed"
     );
-    let log = std::fs::read_to_string(dir.path().join("learner.stderr")).unwrap();
+    let log = std::fs::read_to_string(&stderr).unwrap();
     let failures: Vec<&str> = log
         .lines()
         .filter(|l| l.contains("checkpoint failed"))

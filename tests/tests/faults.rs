@@ -118,8 +118,9 @@ fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
     let ended_before_stop = read_csv(&episodes).len();
     // Episodes go on: each one that starts now fails twice in a row (one warm, one cold
     // request), then the policy finishes it.
+    // (The episode in progress may run 1,000 steps first, at the learner's pace.)
     wait_until(
-        Duration::from_secs(60),
+        Duration::from_secs(150),
         "an MPC episode handed to the policy after 2 failures",
         || {
             read_csv(&episodes)[ended_before_stop..]
