@@ -29,7 +29,7 @@ fn write_config(dir: &Path, extra: &str) -> std::path::PathBuf {
 
 /// A learner on `run_dir`; with `--resume` among `args` it takes its config from the
 /// checkpoint (the learner refuses `--config` then), else from `config`.
-fn spawn_learner(ns: &RunNamespace, run_dir: &Path, config: &Path, args: &[&str]) -> Child {
+fn spawn_learner(ns: &RunNamespace, run_dir: &Path, config: &Path, args: &[&str]) -> Proc {
     let mut command = Command::new(env!("CARGO_BIN_EXE_learner"));
     command
         .args(["--run", ns.prefix(), "--run-dir"])
@@ -46,10 +46,11 @@ fn spawn_learner(ns: &RunNamespace, run_dir: &Path, config: &Path, args: &[&str]
         .stdin(Stdio::null())
         .stderr(std::fs::File::create(run_dir.join("learner.stderr")).unwrap())
         .spawn()
+        .map(Proc)
         .expect("spawn learner")
 }
 
-fn spawn_actor(ns: &RunNamespace, id: u32, transitions: u64, bad_every: u64) -> Child {
+fn spawn_actor(ns: &RunNamespace, id: u32, transitions: u64, bad_every: u64) -> Proc {
     Command::new(env!("CARGO_BIN_EXE_learner-test-helper"))
         .args(["actor", "--run", ns.prefix()])
         .args([
@@ -61,7 +62,34 @@ fn spawn_actor(ns: &RunNamespace, id: u32, transitions: u64, bad_every: u64) -> 
         .args(["--bad-every", &bad_every.to_string()])
         .stdin(Stdio::null())
         .spawn()
+        .map(Proc)
         .expect("spawn fake actor")
+}
+
+/// A child process that a failing test does not leave behind: killed when dropped (an
+/// orphan would keep the test harness's output pipe open and hang `cargo test`).
+struct Proc(Child);
+
+impl std::ops::Deref for Proc {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Proc {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
 }
 
 fn sigterm(child: &Child) {
@@ -101,7 +129,7 @@ fn ratio_run(
     let total_updates = valid - LEARNING_STARTS;
     let config = write_config(dir.path(), &format!("total_updates = {total_updates}\n"));
     let mut learner = spawn_learner(&ns, dir.path(), &config, &[]);
-    let mut children: Vec<Child> = (0..actors)
+    let mut children: Vec<Proc> = (0..actors)
         .map(|id| spawn_actor(&ns, id, per_actor, bad_every))
         .collect();
     let status = wait(&mut learner, Duration::from_secs(240), "learner");
