@@ -107,6 +107,9 @@ enum Command {
         mcap: Vec<PathBuf>,
         #[arg(long)]
         prefill: bool,
+        /// Also write the per-file lines to this file (the launcher prints them at the end).
+        #[arg(long, value_name = "FILE")]
+        summary: Option<PathBuf>,
     },
     /// Run an experiment plan (cells x seeds, resumable) and write its report.
     Experiment {
@@ -170,7 +173,12 @@ fn main() -> ExitCode {
             runs_root,
             no_eval,
         }) => replay(mcap, config, algo, world, runs_root, no_eval),
-        Some(Command::Feed { run, mcap, prefill }) => feed(&run, &mcap, prefill),
+        Some(Command::Feed {
+            run,
+            mcap,
+            prefill,
+            summary,
+        }) => feed(&run, &mcap, prefill, summary.as_deref()),
         Some(Command::Experiment {
             plan,
             out,
@@ -290,6 +298,13 @@ fn finish(
         outcome.stats_line
     );
     println!("run directory: {}", outcome.run_dir.display());
+    // What the feeder made of each recording: published, cut short, refused by the learner.
+    if feed.is_some()
+        && let Ok(text) =
+            std::fs::read_to_string(outcome.run_dir.join(launcher::run::REPLAY_SUMMARY_FILE))
+    {
+        print!("{text}");
+    }
     if !outcome.evaluation.is_empty() {
         let label = config.policy_label(feed.is_some_and(|f| !f.prefill));
         let rows: Vec<_> = outcome
@@ -374,7 +389,12 @@ fn replay(
     )
 }
 
-fn feed(prefix: &str, files: &[PathBuf], prefill: bool) -> Result<ExitCode, String> {
+fn feed(
+    prefix: &str,
+    files: &[PathBuf],
+    prefill: bool,
+    summary: Option<&std::path::Path>,
+) -> Result<ExitCode, String> {
     use transition_log::ReplayStop;
     let namespace = RunNamespace::new(prefix).map_err(|e| e.to_string())?;
     let options = transition_log::ReplayOptions {
@@ -383,14 +403,25 @@ fn feed(prefix: &str, files: &[PathBuf], prefill: bool) -> Result<ExitCode, Stri
     };
     let report =
         transition_log::replay_into_run(&namespace, files, &options).map_err(|e| e.to_string())?;
+    let mut lines = Vec::new();
     for f in &report.files {
         let cut = if f.read.recovered_from_truncated {
             " (file was cut short: recovered up to its last complete chunk)"
         } else {
             ""
         };
-        eprintln!(
-            "{}: published {} of {} transitions{cut}{}",
+        let refused = match &f.refused {
+            Some(by_reason) => match by_reason.iter().sum::<u64>() {
+                0 => "; the learner refused none".to_string(),
+                total => format!(
+                    "; the learner refused {total} ({})",
+                    shm_types::Rejection::breakdown(by_reason)
+                ),
+            },
+            None => String::new(),
+        };
+        lines.push(format!(
+            "{}: published {} of {} transitions{cut}{refused}{}",
             f.path.display(),
             f.published,
             f.read.messages,
@@ -398,7 +429,15 @@ fn feed(prefix: &str, files: &[PathBuf], prefill: bool) -> Result<ExitCode, Stri
                 .as_ref()
                 .map(|e| format!("; {e}"))
                 .unwrap_or_default()
-        );
+        ));
+    }
+    for line in &lines {
+        eprintln!("{line}");
+    }
+    if let Some(path) = summary {
+        let mut text = lines.join("\n");
+        text.push('\n');
+        std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     }
     eprintln!(
         "replay: {:?} after {} transitions ({:.0}/s)",

@@ -130,15 +130,10 @@ impl RunStats {
         let Some(s) = self.learner.filter(|s| s.transitions_rejected > 0) else {
             return String::new();
         };
-        let reasons: Vec<String> = Rejection::ALL
-            .iter()
-            .filter(|r| s.rejected_by_reason[r.index()] > 0)
-            .map(|r| format!("{} {}", r.label(), s.rejected_by_reason[r.index()]))
-            .collect();
         format!(
             " | rejected {} ({})",
             s.transitions_rejected,
-            reasons.join(", ")
+            Rejection::breakdown(&s.rejected_by_reason)
         )
     }
 

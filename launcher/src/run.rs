@@ -73,6 +73,9 @@ fn err(context: &str) -> impl FnOnce(String) -> String + '_ {
     move |e| format!("{context}: {e}")
 }
 
+/// The feeder's per-file lines (published, cut short, refused), in the run directory.
+pub const REPLAY_SUMMARY_FILE: &str = "replay.txt";
+
 /// Recorded transitions to feed into the run's learner, by a feeder process that publishes
 /// them exactly as an actor does.
 #[derive(Debug, Clone)]
@@ -230,6 +233,10 @@ pub fn run_training(
         for f in &plan.files {
             args.extend(["--mcap".to_string(), f.display().to_string()]);
         }
+        args.extend([
+            "--summary".to_string(),
+            run_dir.join(REPLAY_SUMMARY_FILE).display().to_string(),
+        ]);
         start(
             &mut supervisor,
             ChildSpec {

@@ -243,6 +243,17 @@ impl Rejection {
             Self::BadFlag => "bad flag",
         }
     }
+
+    /// `reason n, reason n` for the reasons with a count (in the order of [`Self::ALL`]), as
+    /// progress lines and summaries print them.
+    pub fn breakdown(by_reason: &[u64; REJECTION_REASONS]) -> String {
+        Self::ALL
+            .iter()
+            .filter(|r| by_reason[r.index()] > 0)
+            .map(|r| format!("{} {}", r.label(), by_reason[r.index()]))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
 }
 
 /// Number of [`Rejection`] reasons.

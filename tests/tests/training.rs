@@ -5,6 +5,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use tests::*;
+use transition_log::{RunMetadata, TranscriptReader, TranscriptWriter};
 
 #[test]
 fn a_short_run_trains_with_both_actors_and_sources_and_ends_with_an_evaluation() {
@@ -314,6 +315,46 @@ fn a_recorded_run_replays_into_a_fresh_learner_and_bad_files_are_refused() {
     assert_eq!(
         replayed, recorded,
         "the learner did not receive every recorded transition"
+    );
+
+    // A recording with bad transitions (every 10th observation NaN) beside a good one: the
+    // learner refuses exactly those, and the replay says so per file.
+    let bad = scratch.0.join("bad.mcap");
+    {
+        let (good, _) = TranscriptReader::read_all(&recording).unwrap();
+        let meta = RunMetadata::new("static", 1, "sac", 0.5);
+        let mut writer = TranscriptWriter::create(&bad, &meta).unwrap();
+        for (i, t) in good.iter().enumerate() {
+            let mut t = *t;
+            if i % 10 == 0 {
+                t.observation[0] = f32::NAN;
+            }
+            writer.write(&t).unwrap();
+        }
+        writer.finish().unwrap();
+    }
+    let mut replay = Launcher::start_with(&[
+        "replay",
+        "--mcap",
+        recording.to_str().unwrap(),
+        "--mcap",
+        bad.to_str().unwrap(),
+        "--runs-root",
+        scratch.0.join("replays").to_str().unwrap(),
+        "--no-eval",
+    ]);
+    let code = replay.wait_exit(Duration::from_secs(300));
+    assert_eq!(code, Some(0), "stdout: {:#?}", replay.stdout);
+    let said = replay.stdout.join("\n");
+    assert!(
+        said.contains("rec.mcap: published 1500 of 1500 transitions; the learner refused none"),
+        "{said}"
+    );
+    assert!(
+        said.contains(
+            "bad.mcap: published 1500 of 1500 transitions; the learner refused 150 (non-finite 150)"
+        ),
+        "{said}"
     );
 
     // A file that is not MCAP: one line naming it, exit code 2, nothing started.

@@ -14,7 +14,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shm_types::{LearnerStatus, RunNamespace};
+use shm_types::{LearnerStatus, REJECTION_REASONS, RunNamespace};
 
 use crate::config::ReplayOptions;
 use crate::error::ReadError;
@@ -52,6 +52,11 @@ pub struct FileReplay {
     pub read: ReadReport,
     /// A read error that ended this file early (the replay went on with the next file).
     pub error: Option<String>,
+    /// What the learner refused of this file's transitions, by reason (in the order of
+    /// `shm_types::Rejection::ALL`), learned by waiting at the end of the file until the
+    /// learner had taken all of it. `None` when that cannot be told apart: other publishers
+    /// (live actors) feed the learner too, it stopped first, or the replay ended mid-file.
+    pub refused: Option<[u64; REJECTION_REASONS]>,
 }
 
 /// The outcome of [`replay_into_run`].
@@ -113,6 +118,8 @@ struct Gate {
     /// (accepted + rejected) at that status.
     sent_since_first: u64,
     drained_at_first: u64,
+    /// The learner's refusals by reason at its first status (a resumed learner counts on).
+    rejected_at_first: [u64; REJECTION_REASONS],
 }
 
 impl Gate {
@@ -124,6 +131,7 @@ impl Gate {
         }
         if self.status.is_none() {
             self.drained_at_first = status.transitions_accepted + status.transitions_rejected;
+            self.rejected_at_first = status.rejected_by_reason;
         }
         self.status = Some(status);
         self.last_status_at = Some(Instant::now());
@@ -141,6 +149,20 @@ impl Gate {
         } else {
             s.transitions_accepted + self.sends_since_status < s.transitions_allowed
         }
+    }
+
+    /// Transitions the learner has taken (accepted or refused) since its first status.
+    fn drained(&self) -> Option<u64> {
+        let s = self.status.as_ref()?;
+        Some(
+            (s.transitions_accepted + s.transitions_rejected).saturating_sub(self.drained_at_first),
+        )
+    }
+
+    fn rejected_by_reason(&self) -> [u64; REJECTION_REASONS] {
+        self.status
+            .as_ref()
+            .map_or([0; REJECTION_REASONS], |s| s.rejected_by_reason)
     }
 
     fn sent(&mut self) {
@@ -260,12 +282,14 @@ pub fn replay_into_run(
     let mut unnotified = 0u32;
     let batch = options.notify_batch.max(1);
 
+    let mut refused_before: Option<[u64; REJECTION_REASONS]> = None;
     'files: for reader in &mut readers {
         let mut file = FileReplay {
             path: reader.path().to_path_buf(),
             published: 0,
             read: ReadReport::default(),
             error: None,
+            refused: None,
         };
         while let Some(item) = reader.next() {
             let mut t = match item {
@@ -327,6 +351,15 @@ pub fn replay_into_run(
             }
         }
         file.read = reader.report().clone();
+        if unnotified > 0 {
+            ports.notify();
+            unnotified = 0;
+        }
+        // The refusals so far were the earlier files': this file's are what is added now.
+        let before = refused_before.unwrap_or(gate.rejected_at_first);
+        file.refused = settle(&ports, &waitset, &mut gate, timeout)
+            .map(|now| std::array::from_fn(|i| now[i].saturating_sub(before[i])));
+        refused_before = Some(gate.rejected_by_reason());
         report.files.push(file);
     }
     if unnotified > 0 {
@@ -340,6 +373,30 @@ pub fn replay_into_run(
         "replay ended"
     );
     Ok(report)
+}
+
+/// Waits (at most `timeout`) until the learner has taken every transition sent so far, and
+/// returns its refusals by reason then; `None` when it took more than was sent (others
+/// publish too, so the refusals are not all ours) or did not catch up in time.
+fn settle(
+    ports: &Ports,
+    waitset: &WaitSet<ipc::Service>,
+    gate: &mut Gate,
+    timeout: Duration,
+) -> Option<[u64; REJECTION_REASONS]> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        ports.drain_status(gate, timeout);
+        let drained = gate.drained()?;
+        if drained >= gate.sent_since_first {
+            return (drained == gate.sent_since_first).then(|| gate.rejected_by_reason());
+        }
+        if Instant::now() >= deadline || gate.status.is_some_and(|s| s.finished != 0) {
+            return None;
+        }
+        let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, POLL);
+        let _ = ports.status_event.try_wait(|_| {});
+    }
 }
 
 /// Blocks until the gate lets one transition through; `Some(reason)` when the replay must stop.
