@@ -8,6 +8,7 @@
 
 pub mod plan;
 pub mod plot;
+pub mod provenance;
 pub mod report;
 pub mod runner;
 pub mod stats;

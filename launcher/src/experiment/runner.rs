@@ -26,6 +26,7 @@ use std::time::{Duration, Instant, SystemTime};
 use serde::{Deserialize, Serialize};
 
 use super::plan::{Cell, Plan};
+use super::provenance::Provenance;
 use crate::config::RunConfig;
 use crate::run::Signals;
 
@@ -270,67 +271,6 @@ pub fn run_plan(
     }
     outcome.interrupted |= signals.count() > 0;
     Ok(outcome)
-}
-
-/// Where and from what code a plan runs.
-#[derive(Debug, Clone)]
-struct Provenance {
-    commit: String,
-    machine: String,
-    command: String,
-}
-
-impl Provenance {
-    fn here(plan: &Plan, out: &Path) -> Self {
-        Self {
-            commit: commit_id(),
-            machine: machine_description(),
-            command: format!(
-                "launcher experiment {} --out {}",
-                plan.path.display(),
-                out.display()
-            ),
-        }
-    }
-}
-
-/// The commit the launcher was built from (`-dirty`: with changes to tracked files).
-pub fn commit_id() -> String {
-    env!("MPCNAV_BUILD_COMMIT").to_string()
-}
-
-/// CPU model, cores and memory, from /proc.
-pub fn machine_description() -> String {
-    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let model = cpuinfo
-        .lines()
-        .find_map(|l| {
-            l.strip_prefix("model name")
-                .and_then(|r| r.split(':').nth(1))
-        })
-        .map(str::trim)
-        .unwrap_or("unknown CPU");
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    let mem_gib = std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|m| {
-            m.lines()
-                .find_map(|l| l.strip_prefix("MemTotal:"))
-                .and_then(|r| r.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        })
-        .map_or(0.0, |kib| kib / (1024.0 * 1024.0));
-    // The learner's speed depends on these more than on the model name.
-    let flags = cpuinfo
-        .lines()
-        .find_map(|l| l.strip_prefix("flags"))
-        .unwrap_or_default();
-    let has = |f: &str| flags.split_whitespace().any(|x| x == f);
-    let isa = match (has("avx512f"), has("amx_bf16")) {
-        (_, true) => "AVX-512 + AMX-BF16",
-        (true, false) => "AVX-512, no AMX",
-        (false, false) => "no AVX-512",
-    };
-    format!("{model} ({isa}), {cores} cores, {mem_gib:.0} GiB")
 }
 
 /// Runs one cell x seed; Ok(None) when a signal interrupted it.

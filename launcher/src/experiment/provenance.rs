@@ -1,0 +1,67 @@
+//! Where and from what code a plan's runs were made: the commit, the machine and the command
+//! that reproduces them, recorded in every run's `result.json`.
+
+use std::path::Path;
+
+use super::plan::Plan;
+
+/// Where and from what code a plan runs.
+#[derive(Debug, Clone)]
+pub(super) struct Provenance {
+    pub commit: String,
+    pub machine: String,
+    pub command: String,
+}
+
+impl Provenance {
+    pub fn here(plan: &Plan, out: &Path) -> Self {
+        Self {
+            commit: commit_id(),
+            machine: machine_description(),
+            command: format!(
+                "launcher experiment {} --out {}",
+                plan.path.display(),
+                out.display()
+            ),
+        }
+    }
+}
+
+/// The commit the launcher was built from (`-dirty`: with changes to tracked files).
+pub fn commit_id() -> String {
+    env!("MPCNAV_BUILD_COMMIT").to_string()
+}
+
+/// CPU model, cores and memory, from /proc.
+pub fn machine_description() -> String {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = cpuinfo
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("model name")
+                .and_then(|r| r.split(':').nth(1))
+        })
+        .map(str::trim)
+        .unwrap_or("unknown CPU");
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let mem_gib = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            m.lines()
+                .find_map(|l| l.strip_prefix("MemTotal:"))
+                .and_then(|r| r.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        })
+        .map_or(0.0, |kib| kib / (1024.0 * 1024.0));
+    // The learner's speed depends on these more than on the model name.
+    let flags = cpuinfo
+        .lines()
+        .find_map(|l| l.strip_prefix("flags"))
+        .unwrap_or_default();
+    let has = |f: &str| flags.split_whitespace().any(|x| x == f);
+    let isa = match (has("avx512f"), has("amx_bf16")) {
+        (_, true) => "AVX-512 + AMX-BF16",
+        (true, false) => "AVX-512, no AMX",
+        (false, false) => "no AVX-512",
+    };
+    format!("{model} ({isa}), {cores} cores, {mem_gib:.0} GiB")
+}
