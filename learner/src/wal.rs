@@ -96,10 +96,24 @@ pub fn recover(
             );
             break;
         }
-        let mut reader = TranscriptReader::open(&segment.path)?;
+        // A crash can leave a segment unreadable (cut off inside its header) or with a broken
+        // last chunk: take what it holds and go on; the gap check above keeps the stream whole.
+        let mut reader = match TranscriptReader::open(&segment.path) {
+            Ok(reader) => reader,
+            Err(e) => {
+                tracing::warn!("write-ahead log segment skipped: {e}");
+                continue;
+            }
+        };
         recovery.segments += 1;
         for (index, t) in (segment.first_index..).zip(reader.by_ref()) {
-            let t = t?;
+            let t = match t {
+                Ok(t) => t,
+                Err(e) => {
+                    tracing::warn!("write-ahead log segment read up to an error: {e}");
+                    break;
+                }
+            };
             if index == next {
                 if !offer(&t) {
                     return Ok(recovery);
@@ -195,5 +209,73 @@ impl Wal {
                 .map_err(|e| anyhow::anyhow!("cannot remove {}: {e}", segment.path.display()))?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_types::{ActionSource, OBS_DIM};
+
+    fn transition(step: u32) -> Transition {
+        Transition::new(
+            0,
+            0,
+            step,
+            [0.0; OBS_DIM],
+            [0.0, 0.0],
+            0.0,
+            [0.0; OBS_DIM],
+            false,
+            false,
+            ActionSource::Policy,
+            0,
+        )
+    }
+
+    /// The steps of what `recover` offers from `from` on.
+    fn recovered(dir: &Path, from: u64) -> Vec<u32> {
+        let mut steps = Vec::new();
+        recover(dir, from, |t| {
+            steps.push(t.step);
+            true
+        })
+        .unwrap();
+        steps
+    }
+
+    #[test]
+    fn recovery_continues_the_stream_across_segments_and_skips_what_a_crash_broke() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut wal = Wal::open(dir.path(), 0, Duration::ZERO).unwrap();
+        for step in 0..5 {
+            wal.append(&transition(step)).unwrap();
+        }
+        // A checkpoint holds those 5: the log goes on from 5 in a new segment, the old one
+        // is gone.
+        wal.checkpointed(5).unwrap();
+        for step in 5..8 {
+            wal.append(&transition(step)).unwrap();
+        }
+        drop(wal);
+        assert_eq!(segments(dir.path()).unwrap().len(), 1);
+        assert_eq!(recovered(dir.path(), 5), [5, 6, 7]);
+        assert_eq!(recovered(dir.path(), 6), [6, 7]);
+        // A segment cut off inside its header (a crash right after it was created) holds
+        // nothing: skipped, and the next learner's segment from the same index goes on.
+        std::fs::write(dir.path().join("wal-000000000008-1.mcap"), b"\x89MCAP0\r").unwrap();
+        let mut next = Wal::open(dir.path(), 8, Duration::ZERO).unwrap();
+        next.append(&transition(8)).unwrap();
+        drop(next);
+        assert_eq!(recovered(dir.path(), 5), [5, 6, 7, 8]);
+        // A segment that would leave a gap (9 and 10 missing) ends the recovery before it.
+        let mut later = Wal::open(dir.path(), 11, Duration::ZERO).unwrap();
+        later.append(&transition(11)).unwrap();
+        drop(later);
+        assert_eq!(recovered(dir.path(), 5), [5, 6, 7, 8]);
+        // A name that is not a segment's is refused, with the file named.
+        std::fs::write(dir.path().join("wal-notes.mcap"), b"").unwrap();
+        let err = recover(dir.path(), 0, |_| true).unwrap_err().to_string();
+        assert!(err.contains("wal-notes.mcap"), "{err}");
     }
 }
