@@ -11,6 +11,9 @@
 //!   service with an incompatible-type error instead of reading garbage;
 //! - the run namespace ([`RunNamespace`]): one iceoryx2 `global.prefix` per run, the service
 //!   names inside it, the QoS every opener must agree on, and the removal of the run's files;
+//! - the typed endpoints ([`endpoints`]): one type per service and role, owning its port and
+//!   wake event (the table of services, payloads, publishers and subscribers is there), and the
+//!   one client of the learner's rate limiter every producer uses ([`AllowanceGate`]);
 //! - the settings more than one process reads ([`Algorithm`]), defined once;
 //! - the flat layout of the actor network ([`policy::ActorLayout`]) and a libtorch-free forward
 //!   pass over it ([`policy::ActorNetwork`]), so actors run the policy without linking libtorch.
@@ -18,8 +21,10 @@
 //! Data enters as plain Rust values, leaves as shared-memory samples, and is read back in place
 //! by the receiving process; nothing here allocates on the hot path.
 
+mod allowance;
 pub mod cleanup;
 pub mod cli;
+pub mod endpoints;
 mod expert;
 mod messages;
 pub mod policy;
@@ -27,6 +32,7 @@ pub mod policy_file;
 mod services;
 mod settings;
 
+pub use allowance::{Allowance, AllowanceGate, Limit};
 pub use expert::*;
 pub use messages::*;
 pub use services::*;

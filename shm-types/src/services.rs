@@ -34,6 +34,13 @@ const MAX_NODES: usize = 2 * (MAX_ACTORS + MAX_EXPERTS) + 16;
 pub const LAUNCHER_NODE: &str = "launcher";
 /// Service-name root inside a prefix.
 const ROOT: &str = "mpcnav";
+/// The kinds of the run's services (`mpcnav/<kind>`); each data service's wake event has the
+/// same kind. Private: processes open them through [`crate::endpoints`].
+pub(crate) const TRANSITIONS: &str = "transitions";
+pub(crate) const WEIGHTS: &str = "weights";
+pub(crate) const LEARNER_STATUS: &str = "learner-status";
+pub(crate) const EPISODES: &str = "episodes";
+pub(crate) const CONTROL: &str = "control";
 
 /// Publish-subscribe service of payload `T` (and user header `H`) inside a run.
 pub type PubSubService<T, H = ()> = publish_subscribe::PortFactory<ipc::Service, T, H>;
@@ -154,7 +161,7 @@ impl RunNamespace {
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<PubSubService<Transition>, NamespaceError> {
-        let name = Self::service_name("transitions");
+        let name = Self::service_name(TRANSITIONS);
         node.service_builder(&service_name(&name)?)
             .publish_subscribe::<Transition>()
             .max_publishers(MAX_ACTORS + EXTRA_PUBLISHERS)
@@ -171,7 +178,7 @@ impl RunNamespace {
     /// Policy weights from the learner to the actors. History 1: an actor that starts late
     /// receives the latest weights at once.
     pub fn weights(&self, node: &Node<ipc::Service>) -> Result<WeightsService, NamespaceError> {
-        let name = Self::service_name("weights");
+        let name = Self::service_name(WEIGHTS);
         node.service_builder(&service_name(&name)?)
             .publish_subscribe::<[f32]>()
             .user_header::<WeightsHeader>()
@@ -191,7 +198,7 @@ impl RunNamespace {
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<PubSubService<LearnerStatus>, NamespaceError> {
-        self.small_pubsub("learner-status", 2, MAX_ACTORS + EXTRA_PUBLISHERS, 4)
+        self.small_pubsub(LEARNER_STATUS, 2, MAX_ACTORS + EXTRA_PUBLISHERS, 4)
             .open(node)
     }
 
@@ -200,7 +207,7 @@ impl RunNamespace {
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<PubSubService<EpisodeSummary>, NamespaceError> {
-        self.small_pubsub("episodes", MAX_ACTORS + EXTRA_PUBLISHERS, 4, 512)
+        self.small_pubsub(EPISODES, MAX_ACTORS + EXTRA_PUBLISHERS, 4, 512)
             .open(node)
     }
 
@@ -209,12 +216,12 @@ impl RunNamespace {
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<PubSubService<ControlMessage>, NamespaceError> {
-        self.small_pubsub("control", 4, 2 * (MAX_ACTORS + MAX_EXPERTS), 4)
+        self.small_pubsub(CONTROL, 4, 2 * (MAX_ACTORS + MAX_EXPERTS), 4)
             .open(node)
     }
 
     /// The wake-up event that goes with a data service of the same kind (`"transitions"`,
-    /// `"weights"`, `"learner-status"`, `"episodes"`, `"control"`): publish, then notify.
+    /// `"weights"`, `"learner-status"`, `"control"`, `"expert/<id>"`): publish, then notify.
     pub fn event(
         &self,
         node: &Node<ipc::Service>,

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 use shm_types::cleanup::{RunFilesGuard, leftover_files};
+use shm_types::endpoints::*;
 use shm_types::policy::ActorLayout;
 use shm_types::*;
 
@@ -18,7 +19,6 @@ struct Samples {
     transition: Transition,
     status: LearnerStatus,
     episode: EpisodeSummary,
-    control: ControlMessage,
     weights_header: WeightsHeader,
     weights: Vec<f32>,
     request: ExpertRequest,
@@ -97,7 +97,6 @@ fn samples() -> Samples {
         transition,
         status,
         episode,
-        control: ControlMessage::new(1, ControlCommand::Stop),
         weights_header: WeightsHeader::new(5, 5000, &layout),
         weights,
         request,
@@ -117,102 +116,51 @@ fn answer(request: &ExpertRequest) -> ExpertResponse {
     )
 }
 
-/// Subscribers for every pub-sub payload, created before anything is sent.
+/// A receiver for every pub-sub payload (the typed endpoints), created before anything is sent.
 struct Receivers {
-    transitions: iceoryx2::port::subscriber::Subscriber<ipc::Service, Transition, ()>,
-    status: iceoryx2::port::subscriber::Subscriber<ipc::Service, LearnerStatus, ()>,
-    episodes: iceoryx2::port::subscriber::Subscriber<ipc::Service, EpisodeSummary, ()>,
-    control: iceoryx2::port::subscriber::Subscriber<ipc::Service, ControlMessage, ()>,
-    weights: iceoryx2::port::subscriber::Subscriber<ipc::Service, [f32], WeightsHeader>,
+    transitions: TransitionReceiver,
+    status: StatusReceiver,
+    episodes: EpisodeReceiver,
+    control: ControlReceiver,
+    weights: WeightsReceiver,
 }
 
 fn receivers(ns: &RunNamespace, node: &Node<ipc::Service>) -> Receivers {
     Receivers {
-        transitions: ns
-            .transitions(node)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap(),
-        status: ns
-            .learner_status(node)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap(),
-        episodes: ns
-            .episodes(node)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap(),
-        control: ns
-            .control(node)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap(),
-        weights: ns
-            .weights(node)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap(),
+        transitions: TransitionReceiver::open(ns, node).unwrap(),
+        status: StatusReceiver::open(ns, node).unwrap(),
+        episodes: EpisodeReceiver::open(ns, node).unwrap(),
+        control: ControlReceiver::open(ns, node).unwrap(),
+        weights: WeightsReceiver::open(ns, node).unwrap(),
     }
 }
 
-/// Publishers of every pub-sub payload. A subscriber reads samples out of the publisher's data
-/// segment, so publishers must outlive the reception of what they sent.
-type Publishers = (
-    iceoryx2::port::publisher::Publisher<ipc::Service, Transition, ()>,
-    iceoryx2::port::publisher::Publisher<ipc::Service, LearnerStatus, ()>,
-    iceoryx2::port::publisher::Publisher<ipc::Service, EpisodeSummary, ()>,
-    iceoryx2::port::publisher::Publisher<ipc::Service, ControlMessage, ()>,
-    iceoryx2::port::publisher::Publisher<ipc::Service, [f32], WeightsHeader>,
+/// The senders of every pub-sub payload. A subscriber reads samples out of the publisher's data
+/// segment, so senders must outlive the reception of what they sent.
+type Senders = (
+    TransitionSender,
+    StatusPublisher,
+    EpisodePublisher,
+    ControlPublisher,
+    WeightsPublisher,
 );
 
-/// Publishes one sample of every pub-sub payload.
-fn publish_all(ns: &RunNamespace, node: &Node<ipc::Service>, s: &Samples) -> Publishers {
-    let send = |n: usize| assert!(n >= 1, "no subscriber received the sample");
-    let p1 = ns
-        .transitions(node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    send(p1.send_copy(s.transition).unwrap());
-    let p2 = ns
-        .learner_status(node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    send(p2.send_copy(s.status).unwrap());
-    let p3 = ns
-        .episodes(node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    send(p3.send_copy(s.episode).unwrap());
-    let p4 = ns
-        .control(node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    send(p4.send_copy(s.control).unwrap());
-    let p5 = ns
-        .weights(node)
-        .unwrap()
-        .publisher_builder()
-        .initial_max_slice_len(weights_slice_len())
-        .create()
-        .unwrap();
-    let mut sample = p5.loan_slice_uninit(s.weights.len()).unwrap();
-    *sample.user_header_mut() = s.weights_header;
-    send(sample.write_from_slice(&s.weights).send().unwrap());
-    (p1, p2, p3, p4, p5)
+/// Sends one sample of every pub-sub payload.
+fn publish_all(ns: &RunNamespace, node: &Node<ipc::Service>, s: &Samples) -> Senders {
+    let transitions = TransitionSender::open(ns, node).unwrap();
+    let reached = transitions.send(s.transition).unwrap();
+    assert!(reached >= 1, "no subscriber received the transition");
+    transitions.wake();
+    let status = StatusPublisher::open(ns, node).unwrap();
+    status.publish(&s.status).unwrap();
+    let episodes = EpisodePublisher::open(ns, node).unwrap();
+    episodes.send(s.episode).unwrap();
+    let mut control = ControlPublisher::open(ns, node).unwrap();
+    control.send(ControlCommand::Stop).unwrap();
+    let weights = WeightsPublisher::open(ns, node).unwrap();
+    let h = s.weights_header;
+    weights.publish(h.version, h.updates, &s.weights).unwrap();
+    (transitions, status, episodes, control, weights)
 }
 
 fn receive_within<T>(mut poll: impl FnMut() -> Option<T>, what: &str) -> T {
@@ -226,7 +174,7 @@ fn receive_within<T>(mut poll: impl FnMut() -> Option<T>, what: &str) -> T {
     }
 }
 
-fn check_received(r: &Receivers, s: &Samples) {
+fn check_received(r: &mut Receivers, s: &Samples) {
     let t = receive_within(
         || r.transitions.receive().unwrap().map(|x| *x),
         "transition",
@@ -234,13 +182,18 @@ fn check_received(r: &Receivers, s: &Samples) {
     assert_eq!(t, s.transition);
     assert_eq!(t.action_source(), Some(ActionSource::Mpc));
     assert!(t.is_truncated() && !t.is_terminal());
-    let st = receive_within(|| r.status.receive().unwrap().map(|x| *x), "status");
+    let st = receive_within(|| r.status.receive().unwrap(), "status");
     assert_eq!(st, s.status);
-    let e = receive_within(|| r.episodes.receive().unwrap().map(|x| *x), "episode");
+    let e = receive_within(|| r.episodes.receive().unwrap(), "episode");
     assert_eq!(e, s.episode);
     assert_eq!(e.episode_end(), Some(EpisodeEnd::Collision));
-    let c = receive_within(|| r.control.receive().unwrap().map(|x| *x), "control");
-    assert_eq!(c.control_command(), Some(ControlCommand::Stop));
+    let c = receive_within(
+        || Some(r.control.receive().unwrap()).filter(|c| c.stop),
+        "control",
+    );
+    assert_eq!((c.checkpoint, c.unknown.len()), (false, 0));
+    // The same message again (history to a late subscriber) is not a second command.
+    assert_eq!(r.control.receive().unwrap(), ControlCommands::default());
     let (header, weights) = receive_within(
         || {
             r.weights
@@ -256,12 +209,7 @@ fn check_received(r: &Receivers, s: &Samples) {
 
 /// Serves one expert request with [`answer`]; returns once it has answered.
 fn serve_one(ns: &RunNamespace, node: &Node<ipc::Service>) {
-    let server = ns
-        .expert(node, 0)
-        .unwrap()
-        .server_builder()
-        .create()
-        .unwrap();
+    let server = ExpertServer::claim(ns, node, Some(0)).unwrap();
     let request = receive_within(|| server.receive().unwrap(), "expert request");
     request.send_copy(answer(request.payload())).unwrap();
     // Keep the server alive until the client has read the response.
@@ -269,17 +217,11 @@ fn serve_one(ns: &RunNamespace, node: &Node<ipc::Service>) {
 }
 
 fn ask_one(ns: &RunNamespace, node: &Node<ipc::Service>, s: &Samples) {
-    let client = ns
-        .expert(node, 0)
-        .unwrap()
-        .client_builder()
-        .create()
-        .unwrap();
+    let client = ExpertClient::open(ns, node, 0).unwrap();
     let start = Instant::now();
     // The server may not be up yet: resend until one is connected.
     let pending = loop {
-        let pending = client.send_copy(s.request).unwrap();
-        if pending.number_of_server_connections() > 0 {
+        if let Some(pending) = client.send(&s.request).unwrap() {
             break pending;
         }
         assert!(start.elapsed() < DEADLINE, "no expert server appeared");
@@ -297,23 +239,21 @@ fn every_payload_round_trips_inside_one_process() {
     let s = samples();
     {
         let node = ns.node("roundtrip").unwrap();
-        let r = receivers(ns, &node);
-        let _publishers = publish_all(ns, &node, &s);
-        check_received(&r, &s);
-        let server = ns
-            .expert(&node, 0)
+        let mut r = receivers(ns, &node);
+        let _senders = publish_all(ns, &node, &s);
+        check_received(&mut r, &s);
+        let server = ExpertServer::claim(ns, &node, None).unwrap();
+        assert_eq!(server.id(), 0);
+        // A second expert asking for the same id is refused; one asking for any gets the next.
+        assert!(matches!(
+            ExpertServer::claim(ns, &node, Some(0)),
+            Err(ClaimError::Taken { id: 0, .. })
+        ));
+        let client = ExpertClient::open(ns, &node, 0).unwrap();
+        let pending = client
+            .send(&s.request)
             .unwrap()
-            .server_builder()
-            .create()
-            .unwrap();
-        let client = ns
-            .expert(&node, 0)
-            .unwrap()
-            .client_builder()
-            .create()
-            .unwrap();
-        let pending = client.send_copy(s.request).unwrap();
-        assert_eq!(pending.number_of_server_connections(), 1);
+            .expect("a server is connected");
         let request = receive_within(|| server.receive().unwrap(), "request");
         assert_eq!(*request.payload(), s.request);
         request.send_copy(answer(request.payload())).unwrap();
@@ -333,13 +273,13 @@ fn every_payload_round_trips_between_two_processes() {
     let s = samples();
     {
         let node = ns.node("roundtrip-parent").unwrap();
-        let r = receivers(&ns, &node);
+        let mut r = receivers(&ns, &node);
         let mut peer = Command::new(std::env::current_exe().unwrap())
             .args(["--exact", "peer_process", "--ignored", "--nocapture"])
             .env(PEER_ENV, ns.prefix())
             .spawn()
             .expect("spawn the peer process");
-        check_received(&r, &s);
+        check_received(&mut r, &s);
         ask_one(&ns, &node, &s);
         let status = peer.wait().unwrap();
         assert!(status.success(), "peer failed: {status}");
@@ -358,6 +298,6 @@ fn peer_process() {
     };
     let ns = RunNamespace::new(&prefix).unwrap();
     let node = ns.node("roundtrip-peer").unwrap();
-    let _publishers = publish_all(&ns, &node, &samples());
+    let _senders = publish_all(&ns, &node, &samples());
     serve_one(&ns, &node);
 }

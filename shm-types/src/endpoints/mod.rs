@@ -1,0 +1,94 @@
+//! Typed endpoints: one type per service and role, through which every process of a run talks.
+//!
+//! Each type owns its iceoryx2 port and, where the service has one, its wake event: a sender
+//! publishes, then notifies; a receiver hands its listener to a WaitSet or sleeps on it. The
+//! event names and the QoS are private to this crate ([`RunNamespace`] opens the services), so
+//! two processes cannot disagree on them, and every failure is one [`PortError`] that names
+//! the service.
+//!
+//! | service | payload | publishers | subscribers | wake event |
+//! |---|---|---|---|---|
+//! | `transitions` | [`Transition`](crate::Transition) | actors, replay feeder, test actors ([`TransitionSender`]) | learner ([`TransitionReceiver`]) | `transitions`, after each send or batch |
+//! | `learner-status` | [`LearnerStatus`](crate::LearnerStatus) | learner ([`StatusPublisher`]) | every producer ([`AllowanceGate`](crate::AllowanceGate)), launcher ([`StatusReceiver`]) | `learner-status`, after each status |
+//! | `weights` | `[f32]` + [`WeightsHeader`](crate::WeightsHeader) | learner ([`WeightsPublisher`]) | actors, launcher's evaluator ([`WeightsReceiver`]) | `weights`, after each version (no one sleeps on it: receivers poll between steps) |
+//! | `control` | [`ControlMessage`](crate::ControlMessage) | launcher, tests ([`ControlPublisher`]) | learner, actors, experts ([`ControlReceiver`]) | `control`, after each command |
+//! | `episodes` | [`EpisodeSummary`](crate::EpisodeSummary) | actors ([`EpisodePublisher`]) | launcher ([`EpisodeReceiver`]) | none: the launcher reads them on its supervision tick |
+//! | `expert/<id>` | [`ExpertRequest`](crate::ExpertRequest) → [`ExpertResponse`](crate::ExpertResponse) | actors ([`ExpertClient`]) | expert `<id>` ([`ExpertServer`]) | `expert/<id>`, after each request |
+//!
+//! Lifetimes: an endpoint borrows nothing; it lives as long as the process keeps it, and the
+//! node it was opened on must outlive it (iceoryx2 ties ports to their node's process).
+
+mod control;
+mod expert;
+mod learner;
+mod transitions;
+
+pub use control::{
+    ControlCommands, ControlPublisher, ControlReceiver, EpisodePublisher, EpisodeReceiver,
+};
+pub use expert::{
+    ActiveExpertRequest, ClaimError, ExpertClient, ExpertServer, PendingExpertResponse,
+};
+pub use learner::{
+    StatusPublisher, StatusReceiver, WeightsPublisher, WeightsReceiver, WeightsSample,
+};
+pub use transitions::{TransitionReceiver, TransitionSample, TransitionSender};
+
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+
+use crate::NamespaceError;
+
+/// Why an endpoint could not be opened or used.
+#[derive(Debug, thiserror::Error)]
+pub enum PortError {
+    #[error(transparent)]
+    Namespace(#[from] NamespaceError),
+    #[error("service {service:?}: cannot create the {port}: {reason}")]
+    Create {
+        service: String,
+        port: &'static str,
+        reason: String,
+    },
+    #[error("service {service:?}: {action} failed: {reason}")]
+    Io {
+        service: String,
+        action: &'static str,
+        reason: String,
+    },
+}
+
+/// Maps an iceoryx2 port-creation error of `service` to a [`PortError`].
+fn create_err<E: std::fmt::Debug>(
+    service: &str,
+    port: &'static str,
+) -> impl FnOnce(E) -> PortError {
+    let service = service.to_string();
+    move |e| PortError::Create {
+        service,
+        port,
+        reason: format!("{e:?}"),
+    }
+}
+
+/// Maps an iceoryx2 send/receive error of `service` to a [`PortError`].
+fn io_err<E: std::fmt::Debug>(service: &str, action: &'static str) -> impl FnOnce(E) -> PortError {
+    let service = service.to_string();
+    move |e| PortError::Io {
+        service,
+        action,
+        reason: format!("{e:?}"),
+    }
+}
+
+/// A failed wake-up is never fatal: every receiver also wakes on its own timeout.
+fn notify(notifier: &Notifier<ipc::Service>, event: &str) {
+    if let Err(e) = notifier.notify() {
+        tracing::debug!(event, "notify failed: {e:?}");
+    }
+}
+
+/// Resets a wake event after a wake-up (its content is irrelevant: the data is in the port).
+fn clear(listener: &iceoryx2::port::listener::Listener<ipc::Service>) {
+    let _ = listener.try_wait(|_| {});
+}
