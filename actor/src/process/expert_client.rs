@@ -8,10 +8,9 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::client::Client;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
-use shm_types::{ExpertRequest, ExpertResponse, ExpertService, ExpertStatus, RunNamespace};
+use shm_types::endpoints::ExpertClient;
+use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, RunNamespace};
 
 /// Why no expert action came back.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -29,18 +28,10 @@ pub enum ExpertError {
     Ipc(String),
 }
 
-struct ExpertHandle {
-    // The client keeps the service alive; the factory is kept for symmetry of lifetimes.
-    _service: ExpertService,
-    client: Client<ipc::Service, ExpertRequest, (), ExpertResponse, ()>,
-    /// Wakes the expert's WaitSet at once instead of at its next polling tick.
-    wake: Notifier<ipc::Service>,
-}
-
 /// Clients for every expert of the run.
 pub struct ExpertPool {
     namespace: RunNamespace,
-    experts: BTreeMap<u32, ExpertHandle>,
+    experts: BTreeMap<u32, ExpertClient>,
     next: usize,
     last_scan: Option<Instant>,
     rescan_every: Duration,
@@ -82,35 +73,14 @@ impl ExpertPool {
             if self.experts.contains_key(&id) {
                 continue;
             }
-            let opened = self.open(node, id);
-            match opened {
-                Ok(handle) => {
+            match ExpertClient::open(&self.namespace, node, id) {
+                Ok(client) => {
                     tracing::info!(expert = id, "expert discovered");
-                    self.experts.insert(id, handle);
+                    self.experts.insert(id, client);
                 }
                 Err(e) => tracing::debug!(expert = id, "expert not usable yet: {e}"),
             }
         }
-    }
-
-    fn open(&self, node: &Node<ipc::Service>, id: u32) -> Result<ExpertHandle, String> {
-        let service = self.namespace.expert(node, id).map_err(|e| e.to_string())?;
-        let client = service
-            .client_builder()
-            .create()
-            .map_err(|e| format!("client: {e:?}"))?;
-        let wake = self
-            .namespace
-            .event(node, &format!("expert/{id}"))
-            .map_err(|e| e.to_string())?
-            .notifier_builder()
-            .create()
-            .map_err(|e| format!("notifier: {e:?}"))?;
-        Ok(ExpertHandle {
-            _service: service,
-            client,
-            wake,
-        })
     }
 
     /// Experts with a client open (some may have no live server).
@@ -127,15 +97,13 @@ impl ExpertPool {
         }
         for attempt in 0..ids.len() {
             let id = ids[(self.next + attempt) % ids.len()];
-            let handle = &self.experts[&id];
-            let pending = handle
-                .client
-                .send_copy(*request)
-                .map_err(|e| ExpertError::Ipc(format!("{e:?}")))?;
-            if pending.number_of_server_connections() == 0 {
+            let sent = self.experts[&id]
+                .send(request)
+                .map_err(|e| ExpertError::Ipc(e.to_string()))?;
+            // No server: the expert is gone (or not up yet); try the next one at once.
+            let Some(pending) = sent else {
                 continue;
-            }
-            let _ = handle.wake.notify();
+            };
             self.next = (self.next + attempt + 1) % ids.len();
             let timeout = if request.reset_warm_start != 0 {
                 self.cold_timeout

@@ -1,17 +1,16 @@
 //! The policy as the actor runs it: the latest broadcast weights, evaluated without libtorch.
 
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::*;
 use rand::Rng;
 use rand_distr::StandardNormal;
+use shm_types::endpoints::WeightsReceiver;
 use shm_types::policy::ActorNetwork;
-use shm_types::{ACT_DIM, OBS_DIM, WeightsHeader};
+use shm_types::{ACT_DIM, OBS_DIM};
 
 use super::config::Algorithm;
 
 /// The actor's copy of the policy, refreshed from the weights service without ever blocking.
 pub struct PolicyRunner {
-    subscriber: Subscriber<ipc::Service, [f32], WeightsHeader>,
+    weights: WeightsReceiver,
     network: ActorNetwork,
     version: u64,
     algorithm: Algorithm,
@@ -20,13 +19,9 @@ pub struct PolicyRunner {
 }
 
 impl PolicyRunner {
-    pub fn new(
-        subscriber: Subscriber<ipc::Service, [f32], WeightsHeader>,
-        algorithm: Algorithm,
-        exploration_noise: f32,
-    ) -> Self {
+    pub fn new(weights: WeightsReceiver, algorithm: Algorithm, exploration_noise: f32) -> Self {
         Self {
-            subscriber,
+            weights,
             // Until the first broadcast: zero weights, i.e. SAC's N(0, 1) before tanh, a
             // uniform-ish random policy, which is what off-policy RL starts from anyway.
             network: ActorNetwork::zeros(),
@@ -41,7 +36,7 @@ impl PolicyRunner {
     pub fn refresh(&mut self) -> bool {
         let mut newest = None;
         // Drain: only the last broadcast matters.
-        while let Ok(Some(sample)) = self.subscriber.receive() {
+        while let Ok(Some(sample)) = self.weights.receive() {
             let header = *sample.user_header();
             if header.version > self.version {
                 newest = Some((

@@ -1,17 +1,19 @@
-//! The actor's half of the learner's rate limiter (contract in [`shm_types::LearnerStatus`]).
+//! The actor's policy on top of the learner's rate limiter ([`shm_types::AllowanceGate`]).
 //!
-//! The learner publishes how many transitions it accepts so far; the actor publishes only while
-//! that allowance is not used up and otherwise sleeps on the status event (no spinning). When
-//! the learner stops publishing for longer than the timeout it is considered gone, and the
-//! actor goes on instead of waiting forever (its samples are then lost until a new learner
-//! takes over, which the launcher's supervision provides).
+//! The actor publishes only while the allowance is not used up and otherwise sleeps on the
+//! status event (no spinning). When the learner stops publishing for longer than the timeout
+//! it is considered gone, and the actor goes on unthrottled instead of waiting forever (its
+//! samples are then lost until a new learner takes over, which the launcher's supervision
+//! provides); the first status of a new learner throttles it again.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shm_types::LearnerStatus;
+use shm_types::{Allowance, AllowanceGate, LearnerStatus};
+
+/// Longest sleep between two looks at the allowance, so that a signal or a dead learner is
+/// noticed while the allowance is spent.
+const WAIT: Duration = Duration::from_millis(50);
 
 /// Why the actor should stop instead of publishing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -22,94 +24,57 @@ pub enum StopReason {
     LearnerFinished,
 }
 
-/// Tracks the learner's latest allowance.
+/// The allowance gate and whether the actor is running unthrottled.
 pub struct Throttle {
-    subscriber: Subscriber<ipc::Service, LearnerStatus, ()>,
-    listener: Listener<ipc::Service>,
-    latest: Option<LearnerStatus>,
-    latest_at: Instant,
-    sent_since_status: u64,
-    timeout: Duration,
+    gate: AllowanceGate,
     learner_gone: bool,
 }
 
 impl Throttle {
-    pub fn new(
-        subscriber: Subscriber<ipc::Service, LearnerStatus, ()>,
-        listener: Listener<ipc::Service>,
-        timeout: Duration,
-    ) -> Self {
+    pub fn new(gate: AllowanceGate) -> Self {
         Self {
-            subscriber,
-            listener,
-            latest: None,
-            // Give a learner that is still starting the full timeout.
-            latest_at: Instant::now(),
-            sent_since_status: 0,
-            timeout,
+            gate,
             learner_gone: false,
         }
     }
 
     /// The newest status seen, if any.
     pub fn latest(&self) -> Option<&LearnerStatus> {
-        self.latest.as_ref()
+        self.gate.latest()
     }
 
     /// Counts one published transition against the allowance.
     pub fn record_send(&mut self) {
-        self.sent_since_status += 1;
-    }
-
-    fn refresh(&mut self) {
-        while let Ok(Some(sample)) = self.subscriber.receive() {
-            let status = *sample;
-            let newer = self
-                .latest
-                .is_none_or(|s| status.published_unix_ns >= s.published_unix_ns);
-            if newer {
-                self.latest = Some(status);
-                self.latest_at = Instant::now();
-                self.sent_since_status = 0;
-                if self.learner_gone {
-                    tracing::info!("learner is back");
-                    self.learner_gone = false;
-                }
-            }
-        }
-    }
-
-    fn allowed(&self) -> bool {
-        self.latest.is_some_and(|s| {
-            s.transitions_accepted + self.sent_since_status < s.transitions_allowed
-        })
+        self.gate.sent();
     }
 
     /// Returns once the actor may publish one transition, or why it must stop.
     pub fn wait_for_allowance(&mut self, node: &Node<ipc::Service>) -> Result<(), StopReason> {
         loop {
-            self.refresh();
-            if self.latest.is_some_and(|s| s.finished != 0) {
-                return Err(StopReason::LearnerFinished);
+            let allowance = self.gate.check();
+            if allowance != Allowance::LearnerSilent && self.learner_gone {
+                tracing::info!("learner is back");
+                self.learner_gone = false;
             }
-            if self.allowed() {
-                return Ok(());
-            }
-            if self.latest_at.elapsed() > self.timeout {
-                if !self.learner_gone {
-                    tracing::warn!(
-                        timeout_s = self.timeout.as_secs_f64(),
-                        "no learner status within the timeout: going on without rate limiting"
-                    );
-                    self.learner_gone = true;
+            match allowance {
+                Allowance::Granted => return Ok(()),
+                Allowance::LearnerFinished => return Err(StopReason::LearnerFinished),
+                Allowance::LearnerSilent => {
+                    if !self.learner_gone {
+                        tracing::warn!(
+                            silent_s = self.gate.silent_for().as_secs_f64(),
+                            "no learner status within the timeout: going on without rate limiting"
+                        );
+                        self.learner_gone = true;
+                    }
+                    return Ok(());
                 }
-                return Ok(());
-            }
-            // Sleep until the learner announces a new status (or a short timeout, to notice
-            // signals and a dead learner).
-            let _ = self.listener.timed_wait(|_| {}, Duration::from_millis(50));
-            if node.wait(Duration::ZERO).is_err() {
-                return Err(StopReason::Signal);
+                Allowance::Exhausted => {
+                    self.gate.wait(WAIT);
+                    if node.wait(Duration::ZERO).is_err() {
+                        return Err(StopReason::Signal);
+                    }
+                }
             }
         }
     }
