@@ -7,7 +7,7 @@
 //! gradient updates of the configured algorithm ([`sac`], [`td3`], [`gps`]) only as fast as the
 //! [`rate_limit`] allows, and data leaves as
 //! - the actor's flat weights (`shm_types::policy::ActorLayout::v1()`) broadcast every K
-//!   updates with a version ([`broadcast`]),
+//!   updates with a version (`shm_types::endpoints::WeightsPublisher`),
 //! - a `LearnerStatus` heartbeat that carries the actors' publishing allowance,
 //! - checkpoints and `curves.csv` in the run directory ([`checkpoint`]), with every accepted
 //!   transition in a write-ahead log between them ([`wal`]).
@@ -19,7 +19,6 @@
 
 pub mod adam;
 pub mod agent;
-pub mod broadcast;
 pub mod checkpoint;
 pub mod config;
 pub mod cpu;

@@ -11,9 +11,11 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shm_types::{ControlCommand, RunNamespace, TRANSITION_BUFFER};
+use shm_types::RunNamespace;
+use shm_types::endpoints::{
+    ControlCommands, ControlReceiver, StatusPublisher, TransitionReceiver, WeightsPublisher,
+};
 
-use crate::broadcast::{StatusPublisher, WeightsBroadcaster};
 use crate::checkpoint;
 use crate::rate_limit::fair_share;
 use crate::trainer::Trainer;
@@ -46,6 +48,29 @@ pub struct RunSummary {
     pub final_checkpoint: PathBuf,
 }
 
+/// The learner's ports on the run's services.
+struct Ports {
+    /// Every port lives in this node; it must outlive them.
+    _node: Node<ipc::Service>,
+    transitions: TransitionReceiver,
+    control: ControlReceiver,
+    status: StatusPublisher,
+    weights: WeightsPublisher,
+}
+
+impl Ports {
+    fn open(ns: &RunNamespace) -> anyhow::Result<Self> {
+        let node = ns.node("learner")?;
+        Ok(Self {
+            transitions: TransitionReceiver::open(ns, &node)?,
+            control: ControlReceiver::open(ns, &node)?,
+            status: StatusPublisher::open(ns, &node)?,
+            weights: WeightsPublisher::open(ns, &node)?,
+            _node: node,
+        })
+    }
+}
+
 /// Runs the learner in the namespace `ns` until it stops; checkpoints go under `run_dir`.
 ///
 /// With `recorder`, every transition the learner accepts is also written to that MCAP
@@ -54,46 +79,21 @@ pub fn run(
     mut trainer: Trainer,
     ns: &RunNamespace,
     run_dir: &Path,
-    mut recorder: Option<transition_log::TranscriptWriter>,
+    recorder: Option<transition_log::TranscriptWriter>,
 ) -> anyhow::Result<RunSummary> {
     std::fs::create_dir_all(run_dir)
         .map_err(|e| anyhow::anyhow!("cannot create run dir {}: {e}", run_dir.display()))?;
-    let node = ns.node("learner")?;
-    let transitions_service = ns.transitions(&node)?;
-    let transitions = transitions_service
-        .subscriber_builder()
-        .buffer_size(TRANSITION_BUFFER)
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe to transitions: {e:?}"))?;
-    let transitions_event = ns
-        .event(&node, "transitions")?
-        .listener_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot listen to the transitions event: {e:?}"))?;
-    let control = ns
-        .control(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe to control: {e:?}"))?;
-    let control_event = ns
-        .event(&node, "control")?
-        .listener_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot listen to the control event: {e:?}"))?;
-    let status = StatusPublisher::open(ns, &node)?;
-    let weights = WeightsBroadcaster::open(ns, &node)?;
+    let ports = Ports::open(ns)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("cannot create a WaitSet: {e:?}"))?;
     let _transitions_guard = waitset
-        .attach_notification(&transitions_event)
+        .attach_notification(ports.transitions.wake_event())
         .map_err(|e| anyhow::anyhow!("cannot attach the transitions event: {e:?}"))?;
     let _control_guard = waitset
-        .attach_notification(&control_event)
+        .attach_notification(ports.control.wake_event())
         .map_err(|e| anyhow::anyhow!("cannot attach the control event: {e:?}"))?;
-
-    let mut wal = start_wal(&mut trainer, run_dir)?;
-
+    let wal = start_wal(&mut trainer, run_dir)?;
     tracing::info!(
         run = ns.prefix(),
         algo = trainer.cfg.algo.name(),
@@ -103,33 +103,14 @@ pub fn run(
         accepted = trainer.ingest.counters.accepted,
         "learner started"
     );
-    broadcast(&mut trainer, &weights)?;
-    // One actor's share of the headroom (see `rate_limit`).
-    let allowance = |trainer: &Trainer| {
-        let accepted = trainer.ingest.counters.accepted;
-        let shares = if accepted < trainer.cfg.learning_starts {
-            trainer.cfg.max_actors as usize
-        } else {
-            transitions_service.dynamic_config().number_of_publishers() + 1
-        };
-        fair_share(trainer.transitions_allowed(), accepted, shares)
-    };
-    let mut last_allowed = allowance(&trainer);
-    let mut last_status = publish_status(&mut trainer, &status, last_allowed, false)?;
-    let mut last_control_seq = None;
-    // When the newest checkpoint was written and what it holds (a timed checkpoint with
-    // nothing new is skipped).
-    let progress = |t: &Trainer| (t.ingest.counters.accepted, t.updates);
-    let (mut saved_at, mut saved_progress) = (Instant::now(), progress(&trainer));
+    let mut learner = Learner::start(trainer, &ports, run_dir, wal, recorder)?;
 
     let reason = loop {
-        let timeout = if trainer.may_update() {
-            Duration::ZERO
-        } else {
-            STATUS_PERIOD.saturating_sub(last_status.elapsed())
-        };
         let woke = waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                learner.wait_timeout(),
+            )
             .map_err(|e| anyhow::anyhow!("WaitSet failed: {e:?}"))?;
         if matches!(
             woke,
@@ -137,138 +118,229 @@ pub fn run(
         ) {
             break StopReason::Signal;
         }
-        // Reset the events (their content is irrelevant: the data is in the subscribers).
-        let _ = transitions_event.try_wait(|_| {});
-        let _ = control_event.try_wait(|_| {});
-
-        let mut stop = false;
-        let mut checkpoint_now = false;
-        while let Some(sample) = control
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receiving control: {e:?}"))?
-        {
-            if last_control_seq == Some(sample.sequence) {
-                continue;
-            }
-            last_control_seq = Some(sample.sequence);
-            match sample.control_command() {
-                Some(ControlCommand::Stop) => stop = true,
-                Some(ControlCommand::Checkpoint) => checkpoint_now = true,
-                None => tracing::warn!(code = sample.command, "ignoring unknown control command"),
-            }
-        }
-        if stop {
+        ports.transitions.clear_wake();
+        ports.control.clear_wake();
+        let commands = learner.commands()?;
+        if commands.stop {
             break StopReason::ControlStop;
         }
-
-        while let Some(sample) = transitions
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receiving transitions: {e:?}"))?
-        {
-            if let Ok(true) = trainer.offer(&sample) {
-                if let Some(log) = wal.as_mut()
-                    && let Err(e) = log.append(&sample)
-                {
-                    tracing::error!("write-ahead log stopped, training goes on: {e:#}");
-                    wal = None;
-                }
-                if let Some(writer) = recorder.as_mut()
-                    && let Err(e) = writer.write(&sample)
-                {
-                    tracing::error!("recording stopped, training goes on: {e}");
-                    recorder = None;
-                }
-            }
+        learner.ingest()?;
+        let checkpoint_due = learner.update_burst()?;
+        if commands.checkpoint || checkpoint_due || learner.timed_checkpoint_due() {
+            learner.checkpoint();
         }
-        if let Some(log) = wal.as_mut()
-            && let Err(e) = log.tick()
-        {
-            tracing::error!("write-ahead log stopped, training goes on: {e:#}");
-            wal = None;
-        }
-
-        let burst = Instant::now();
-        while trainer.may_update() && burst.elapsed() < BURST {
-            trainer.update();
-            if trainer
-                .updates
-                .is_multiple_of(trainer.cfg.broadcast_every_updates)
-            {
-                broadcast(&mut trainer, &weights)?;
-            }
-            let every = trainer.cfg.checkpoint_every_updates;
-            if every > 0 && trainer.updates.is_multiple_of(every) {
-                checkpoint_now = true;
-            }
-        }
-        let every_s = trainer.cfg.checkpoint_every_s;
-        if every_s > 0.0
-            && saved_at.elapsed().as_secs_f64() >= every_s
-            && progress(&trainer) != saved_progress
-        {
-            checkpoint_now = true;
-        }
-        if checkpoint_now {
-            // A failed checkpoint (full disk, a directory gone read-only) leaves the previous
-            // one whole (checkpoints are renamed into place) and costs only the window since
-            // then: training goes on and the next trigger tries again. Only the final one,
-            // below, ends the learner with the error.
-            match save(&trainer, run_dir) {
-                Ok(_) => {
-                    (saved_at, saved_progress) = (Instant::now(), progress(&trainer));
-                    if let Some(log) = wal.as_mut()
-                        && let Err(e) = log.checkpointed(trainer.ingest.counters.accepted)
-                    {
-                        tracing::error!("write-ahead log stopped, training goes on: {e:#}");
-                        wal = None;
-                    }
-                }
-                Err(e) => {
-                    tracing::error!("checkpoint failed, training goes on without it: {e:#}");
-                    saved_at = Instant::now();
-                }
-            }
-        }
-
-        let allowed = allowance(&trainer);
-        if allowed != last_allowed || last_status.elapsed() >= STATUS_PERIOD {
-            last_status = publish_status(&mut trainer, &status, allowed, false)?;
-            last_allowed = allowed;
-        }
-        if trainer.finished() {
+        learner.publish_status_if_due()?;
+        if learner.trainer.finished() {
             break StopReason::Finished;
         }
     };
+    learner.finish(reason)
+}
 
-    tracing::info!(?reason, updates = trainer.updates, "learner stopping");
-    broadcast(&mut trainer, &weights)?;
-    let final_checkpoint = save(&trainer, run_dir)?;
-    if let Some(log) = wal
-        && let Err(e) = log.close_covered()
-    {
-        tracing::warn!("write-ahead log not cleaned up (the final checkpoint covers it): {e:#}");
+/// The trainer wired to the run: what it has saved, logged and told the producers.
+struct Learner<'a> {
+    trainer: Trainer,
+    ports: &'a Ports,
+    run_dir: &'a Path,
+    wal: Option<Wal>,
+    recorder: Option<transition_log::TranscriptWriter>,
+    last_allowed: u64,
+    last_status: Instant,
+    /// When the newest checkpoint was written and what it holds (accepted, updates): a timed
+    /// checkpoint with nothing new is skipped.
+    saved_at: Instant,
+    saved_progress: (u64, u64),
+}
+
+impl<'a> Learner<'a> {
+    /// Broadcasts the starting weights and the first status (the producers' first allowance).
+    fn start(
+        mut trainer: Trainer,
+        ports: &'a Ports,
+        run_dir: &'a Path,
+        wal: Option<Wal>,
+        recorder: Option<transition_log::TranscriptWriter>,
+    ) -> anyhow::Result<Self> {
+        broadcast(&mut trainer, &ports.weights)?;
+        let allowed = allowance(&trainer, &ports.transitions);
+        let last_status = publish_status(&mut trainer, &ports.status, allowed, false)?;
+        let saved_progress = progress(&trainer);
+        Ok(Self {
+            trainer,
+            ports,
+            run_dir,
+            wal,
+            recorder,
+            last_allowed: allowed,
+            last_status,
+            saved_at: Instant::now(),
+            saved_progress,
+        })
     }
-    if let Some(writer) = recorder {
-        match writer.finish() {
-            Ok(done) => tracing::info!(
-                path = %done.path.display(),
-                transitions = done.messages,
-                "recording finished"
-            ),
-            Err(e) => tracing::error!("recording could not be finished: {e}"),
+
+    /// How long to sleep on the events: not at all while updates are allowed, else until the
+    /// next status is due.
+    fn wait_timeout(&self) -> Duration {
+        if self.trainer.may_update() {
+            Duration::ZERO
+        } else {
+            STATUS_PERIOD.saturating_sub(self.last_status.elapsed())
         }
     }
-    let allowed = trainer.ingest.counters.accepted;
-    publish_status(&mut trainer, &status, allowed, true)?;
-    let c = &trainer.ingest.counters;
-    Ok(RunSummary {
-        reason,
-        updates: trainer.updates,
-        accepted: c.accepted,
-        rejected: c.rejected(),
-        past_budget: c.past_budget,
-        final_checkpoint,
-    })
+
+    fn commands(&self) -> anyhow::Result<ControlCommands> {
+        let commands = self.ports.control.receive()?;
+        for code in &commands.unknown {
+            tracing::warn!(code, "ignoring unknown control command");
+        }
+        Ok(commands)
+    }
+
+    /// Offers every waiting transition; the accepted ones also go to the write-ahead log and
+    /// the recording.
+    fn ingest(&mut self) -> anyhow::Result<()> {
+        while let Some(sample) = self.ports.transitions.receive()? {
+            if let Ok(true) = self.trainer.offer(&sample) {
+                if let Some(log) = self.wal.as_mut()
+                    && let Err(e) = log.append(&sample)
+                {
+                    tracing::error!("write-ahead log stopped, training goes on: {e:#}");
+                    self.wal = None;
+                }
+                if let Some(writer) = self.recorder.as_mut()
+                    && let Err(e) = writer.write(&sample)
+                {
+                    tracing::error!("recording stopped, training goes on: {e}");
+                    self.recorder = None;
+                }
+            }
+        }
+        if let Some(log) = self.wal.as_mut()
+            && let Err(e) = log.tick()
+        {
+            tracing::error!("write-ahead log stopped, training goes on: {e:#}");
+            self.wal = None;
+        }
+        Ok(())
+    }
+
+    /// Updates while allowed, for at most [`BURST`], broadcasting on schedule; returns whether
+    /// an update-count checkpoint fell due.
+    fn update_burst(&mut self) -> anyhow::Result<bool> {
+        let mut checkpoint_due = false;
+        let burst = Instant::now();
+        while self.trainer.may_update() && burst.elapsed() < BURST {
+            self.trainer.update();
+            if self
+                .trainer
+                .updates
+                .is_multiple_of(self.trainer.cfg.broadcast_every_updates)
+            {
+                broadcast(&mut self.trainer, &self.ports.weights)?;
+            }
+            let every = self.trainer.cfg.checkpoint_every_updates;
+            if every > 0 && self.trainer.updates.is_multiple_of(every) {
+                checkpoint_due = true;
+            }
+        }
+        Ok(checkpoint_due)
+    }
+
+    fn timed_checkpoint_due(&self) -> bool {
+        let every_s = self.trainer.cfg.checkpoint_every_s;
+        every_s > 0.0
+            && self.saved_at.elapsed().as_secs_f64() >= every_s
+            && progress(&self.trainer) != self.saved_progress
+    }
+
+    /// A failed checkpoint (full disk, a directory gone read-only) leaves the previous one
+    /// whole (checkpoints are renamed into place) and costs only the window since then:
+    /// training goes on and the next trigger tries again. Only the final one, in
+    /// [`finish`](Self::finish), ends the learner with the error.
+    fn checkpoint(&mut self) {
+        match save(&self.trainer, self.run_dir) {
+            Ok(_) => {
+                (self.saved_at, self.saved_progress) = (Instant::now(), progress(&self.trainer));
+                if let Some(log) = self.wal.as_mut()
+                    && let Err(e) = log.checkpointed(self.trainer.ingest.counters.accepted)
+                {
+                    tracing::error!("write-ahead log stopped, training goes on: {e:#}");
+                    self.wal = None;
+                }
+            }
+            Err(e) => {
+                tracing::error!("checkpoint failed, training goes on without it: {e:#}");
+                self.saved_at = Instant::now();
+            }
+        }
+    }
+
+    /// A new status when the allowance changed, and at least every [`STATUS_PERIOD`] as the
+    /// heartbeat.
+    fn publish_status_if_due(&mut self) -> anyhow::Result<()> {
+        let allowed = allowance(&self.trainer, &self.ports.transitions);
+        if allowed != self.last_allowed || self.last_status.elapsed() >= STATUS_PERIOD {
+            self.last_status =
+                publish_status(&mut self.trainer, &self.ports.status, allowed, false)?;
+            self.last_allowed = allowed;
+        }
+        Ok(())
+    }
+
+    /// The last broadcast, the final checkpoint, the log and recording closed, and the
+    /// `finished` status that stops the producers.
+    fn finish(mut self, reason: StopReason) -> anyhow::Result<RunSummary> {
+        let trainer = &mut self.trainer;
+        tracing::info!(?reason, updates = trainer.updates, "learner stopping");
+        broadcast(trainer, &self.ports.weights)?;
+        let final_checkpoint = save(trainer, self.run_dir)?;
+        if let Some(log) = self.wal
+            && let Err(e) = log.close_covered()
+        {
+            tracing::warn!(
+                "write-ahead log not cleaned up (the final checkpoint covers it): {e:#}"
+            );
+        }
+        if let Some(writer) = self.recorder {
+            match writer.finish() {
+                Ok(done) => tracing::info!(
+                    path = %done.path.display(),
+                    transitions = done.messages,
+                    "recording finished"
+                ),
+                Err(e) => tracing::error!("recording could not be finished: {e}"),
+            }
+        }
+        let allowed = trainer.ingest.counters.accepted;
+        publish_status(trainer, &self.ports.status, allowed, true)?;
+        let c = &trainer.ingest.counters;
+        Ok(RunSummary {
+            reason,
+            updates: trainer.updates,
+            accepted: c.accepted,
+            rejected: c.rejected(),
+            past_budget: c.past_budget,
+            final_checkpoint,
+        })
+    }
+}
+
+/// What a checkpoint holds: (accepted transitions, updates).
+fn progress(trainer: &Trainer) -> (u64, u64) {
+    (trainer.ingest.counters.accepted, trainer.updates)
+}
+
+/// One producer's share of the headroom (see `rate_limit`): before learning starts the
+/// configured maximum of actors share it, then the producers connected now (+1 for one that
+/// is about to connect).
+fn allowance(trainer: &Trainer, transitions: &TransitionReceiver) -> u64 {
+    let accepted = trainer.ingest.counters.accepted;
+    let shares = if accepted < trainer.cfg.learning_starts {
+        trainer.cfg.max_actors as usize
+    } else {
+        transitions.producers() + 1
+    };
+    fair_share(trainer.transitions_allowed(), accepted, shares)
 }
 
 /// Re-offers what the write-ahead log holds beyond the trainer's own state (a learner that
@@ -299,9 +371,9 @@ fn start_wal(trainer: &mut Trainer, run_dir: &Path) -> anyhow::Result<Option<Wal
     )?))
 }
 
-fn broadcast(trainer: &mut Trainer, weights: &WeightsBroadcaster) -> anyhow::Result<()> {
+fn broadcast(trainer: &mut Trainer, weights: &WeightsPublisher) -> anyhow::Result<()> {
     let (version, flat) = trainer.next_weights();
-    weights.publish(version, trainer.updates, &flat)
+    Ok(weights.publish(version, trainer.updates, &flat)?)
 }
 
 fn publish_status(

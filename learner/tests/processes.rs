@@ -8,7 +8,8 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use learner::checkpoint::{self, ResumeOverrides};
-use shm_types::{ControlCommand, ControlMessage, RunNamespace};
+use shm_types::endpoints::ControlPublisher;
+use shm_types::{ControlCommand, RunNamespace};
 
 const LEARNING_STARTS: u64 = 200;
 const LEAD: u64 = 16;
@@ -201,28 +202,14 @@ fn sigterm_and_stop_command_end_the_run_with_a_checkpoint() {
         // The launcher side lives until the learner exits: a dropped publisher takes its
         // undelivered samples with it.
         let node = ns.node("test-launcher").unwrap();
-        let publisher = ns
-            .control(&node)
-            .unwrap()
-            .publisher_builder()
-            .create()
-            .unwrap();
-        let notifier = ns
-            .event(&node, "control")
-            .unwrap()
-            .notifier_builder()
-            .create()
-            .unwrap();
+        let mut control = ControlPublisher::open(&ns, &node).unwrap();
         if how == "sigterm" {
             sigterm(&learner);
         } else {
-            publisher
-                .send_copy(ControlMessage::new(1, ControlCommand::Stop))
-                .unwrap();
-            notifier.notify().unwrap();
+            control.send(ControlCommand::Stop).unwrap();
         }
         let status = wait(&mut learner, Duration::from_secs(60), "learner");
-        drop((publisher, notifier, node));
+        drop((control, node));
         ns.remove_files().unwrap();
         assert!(status.success(), "{how}: learner exited with {status}");
         let state = checkpoint::read_state(&checkpoint::locate(dir.path()).unwrap()).unwrap();

@@ -1,18 +1,21 @@
 //! Helper processes for the learner's integration tests (not used in a real run):
-//! - `actor`: a fake actor that publishes synthetic transitions through the shm-types openers
-//!   while obeying the learner's allowance, as real actors must;
+//! - `actor`: a fake actor that publishes synthetic transitions through the shm-types endpoints
+//!   while obeying the learner's allowance (`AllowanceGate`), as real actors must;
 //! - `checkpoint-loop`: fills a replay buffer and writes checkpoints back to back, so a test
 //!   can `kill -9` it in the middle of a write.
 
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shm_types::{ACT_DIM, ActionSource, LearnerStatus, OBS_DIM, RunNamespace, Transition};
+use shm_types::endpoints::TransitionSender;
+use shm_types::{
+    ACT_DIM, ActionSource, Allowance, AllowanceGate, Limit, OBS_DIM, RunNamespace, Transition,
+};
 
 #[derive(Debug, Parser)]
 struct Cli {
@@ -92,53 +95,26 @@ fn actor(
 ) -> anyhow::Result<ExitCode> {
     let ns = RunNamespace::new(prefix)?;
     let node = ns.node(&format!("fake-actor-{id}"))?;
-    let publisher = ns
-        .transitions(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let wake_learner = ns
-        .event(&node, "transitions")?
-        .notifier_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let status = ns
-        .learner_status(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let status_event = ns
-        .event(&node, "learner-status")?
-        .listener_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let transitions = TransitionSender::open(&ns, &node)?;
     let timeout = Duration::from_millis(timeout_ms);
+    let mut gate = AllowanceGate::open(&ns, &node, Limit::Allowance, timeout)?;
     let mut rng = ChaCha8Rng::seed_from_u64(u64::from(id));
-    let (mut latest, mut seen_at): (Option<LearnerStatus>, Instant) = (None, Instant::now());
-    let mut own_since_status = 0u64;
     let mut sent = 0u64;
     while sent < n {
-        while let Some(s) = status.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
-            latest = Some(*s);
-            seen_at = Instant::now();
-            own_since_status = 0;
-        }
-        if seen_at.elapsed() > timeout {
-            eprintln!("fake actor {id}: learner heartbeat lost after {sent} transitions");
-            return Ok(ExitCode::from(3));
-        }
-        let Some(st) = latest else {
-            let _ = status_event.timed_wait(|_| {}, Duration::from_millis(50));
-            continue;
-        };
-        if st.finished != 0 {
-            break;
-        }
-        if st.transitions_accepted + own_since_status >= st.transitions_allowed {
+        match gate.check() {
+            Allowance::Granted => {}
+            Allowance::LearnerFinished => break,
+            Allowance::LearnerSilent => {
+                eprintln!("fake actor {id}: learner heartbeat lost after {sent} transitions");
+                return Ok(ExitCode::from(3));
+            }
             // Blocked by the rate limiter: sleep on the learner's status event.
-            let _ = status_event.timed_wait(|_| {}, Duration::from_millis(100));
-            continue;
+            Allowance::Exhausted => {
+                gate.wait(Duration::from_millis(100));
+                continue;
+            }
         }
+        let policy_version = gate.latest().map_or(0, |s| s.policy_version);
         let episode = sent / u64::from(episode_len);
         let step = (sent % u64::from(episode_len)) as u32;
         let source = if episode.is_multiple_of(2) {
@@ -161,17 +137,15 @@ fn actor(
             false,
             last,
             source,
-            st.policy_version,
+            policy_version,
         );
         sent += 1;
         if bad_every > 0 && sent.is_multiple_of(bad_every) {
             t.reward = f32::NAN;
         }
-        publisher
-            .send_copy(t)
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let _ = wake_learner.notify();
-        own_since_status += 1;
+        transitions.send(t)?;
+        transitions.wake();
+        gate.sent();
     }
     Ok(ExitCode::SUCCESS)
 }
