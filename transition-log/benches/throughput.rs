@@ -9,9 +9,8 @@
 use std::time::{Duration, Instant};
 
 use shm_types::cleanup::RunFilesGuard;
-use shm_types::{
-    ACT_DIM, ActionSource, LearnerStatus, OBS_DIM, RunNamespace, TRANSITION_BUFFER, Transition,
-};
+use shm_types::endpoints::{StatusPublisher, TransitionReceiver};
+use shm_types::{ACT_DIM, ActionSource, LearnerStatus, OBS_DIM, RunNamespace, Transition};
 use transition_log::{
     ChunkCompression, RecordOptions, ReplayOptions, RunMetadata, TranscriptReader,
     TranscriptWriter, cdr, replay_into_run,
@@ -150,35 +149,14 @@ fn replay_end_to_end(path: &std::path::Path) -> (u64, u64, Duration) {
     let drain_ns = ns.clone();
     let drain = std::thread::spawn(move || {
         let node = drain_ns.node("bench-learner").unwrap();
-        let sub = drain_ns
-            .transitions(&node)
-            .unwrap()
-            .subscriber_builder()
-            .buffer_size(TRANSITION_BUFFER)
-            .create()
-            .unwrap();
-        let listener = drain_ns
-            .event(&node, "transitions")
-            .unwrap()
-            .listener_builder()
-            .create()
-            .unwrap();
-        let status = drain_ns
-            .learner_status(&node)
-            .unwrap()
-            .publisher_builder()
-            .create()
-            .unwrap();
-        let status_event = drain_ns
-            .event(&node, "learner-status")
-            .unwrap()
-            .notifier_builder()
-            .create()
-            .unwrap();
+        let sub = TransitionReceiver::open(&drain_ns, &node).unwrap();
+        let status = StatusPublisher::open(&drain_ns, &node).unwrap();
         ready_tx.send(()).unwrap();
         let mut received = 0u64;
         while stop_rx.try_recv().is_err() {
-            let _ = listener.timed_wait(|_| {}, Duration::from_millis(1));
+            let _ = sub
+                .wake_event()
+                .timed_wait(|_| {}, Duration::from_millis(1));
             while let Some(sample) = sub.receive().unwrap() {
                 std::hint::black_box(&*sample);
                 received += 1;
@@ -186,8 +164,7 @@ fn replay_end_to_end(path: &std::path::Path) -> (u64, u64, Duration) {
             let mut s = LearnerStatus::default();
             s.published_unix_ns = transition_log::unix_now_ns();
             s.transitions_accepted = received;
-            status.send_copy(s).unwrap();
-            let _ = status_event.notify();
+            status.publish(&s).unwrap();
         }
         received
     });

@@ -1,24 +1,22 @@
 //! Replay: recorded transitions fed into a running learner exactly as a live actor feeds it.
 //!
-//! The feeder is one more publisher on the run's transition service: it publishes each decoded
-//! transition (recorded source code and policy version kept), notifies the `transitions` event,
-//! and obeys the learner's rate limiter from `LearnerStatus` (see its doc comment): it publishes
-//! while `transitions_accepted + own sends since that status < transitions_allowed`, and sleeps
-//! on the `learner-status` event otherwise. No status for `learner_timeout_ms` means the learner
-//! is gone: the feeder stops and reports instead of publishing into the void.
+//! The feeder is one more producer on the run's transition service: it publishes each decoded
+//! transition (recorded source code and policy version kept), wakes the learner every
+//! `notify_batch`, and obeys the learner's rate limiter through the same
+//! [`AllowanceGate`](shm_types::AllowanceGate) as every actor (or, with `ignore_allowance`, keeps
+//! at most `max_in_flight` transitions the learner has not taken yet). No status for
+//! `learner_timeout_ms` means the learner is gone: the feeder stops and reports instead of
+//! publishing into the void.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
-use shm_types::{LearnerStatus, REJECTION_REASONS, RunNamespace};
+use shm_types::endpoints::TransitionSender;
+use shm_types::{Allowance, AllowanceGate, Limit, REJECTION_REASONS, RunNamespace, Transition};
 
 use crate::config::ReplayOptions;
 use crate::error::ReadError;
-use crate::metadata::unix_now_ns;
 use crate::reader::{ReadReport, TranscriptReader};
 
 /// Longest sleep between two looks at the learner status while the allowance is spent (the
@@ -87,155 +85,119 @@ pub enum ReplayError {
     Read(#[from] ReadError),
     #[error("replay: no recordings given")]
     NoFiles,
-    #[error("replay into run {run}: {what}: {detail}")]
-    Ipc {
-        run: String,
-        what: &'static str,
-        detail: String,
-    },
+    #[error("replay into run {run}: {detail}")]
+    Ipc { run: String, detail: String },
 }
 
-/// Maps an iceoryx2 error to a [`ReplayError`] naming the run and the step that failed.
-fn ipc_err<E: std::fmt::Debug>(
-    ns: &RunNamespace,
-    what: &'static str,
-) -> impl FnOnce(E) -> ReplayError {
-    let run = ns.prefix().to_string();
-    move |e| ReplayError::Ipc {
-        run,
-        what,
-        detail: format!("{e:?}"),
-    }
-}
-
-/// The feeder's view of the learner's rate limiter.
-#[derive(Debug, Default)]
-struct Gate {
-    status: Option<LearnerStatus>,
-    last_status_at: Option<Instant>,
-    sends_since_status: u64,
-    /// Prefill accounting: our sends since the first status, and what the learner had drained
-    /// (accepted + rejected) at that status.
-    sent_since_first: u64,
-    drained_at_first: u64,
-    /// The learner's refusals by reason at its first status (a resumed learner counts on).
-    rejected_at_first: [u64; REJECTION_REASONS],
-}
-
-impl Gate {
-    fn observe(&mut self, status: LearnerStatus, timeout: Duration) {
-        // A status from a learner that died long ago (history of the service) is no heartbeat.
-        let age_ns = unix_now_ns().saturating_sub(status.published_unix_ns);
-        if status.published_unix_ns != 0 && age_ns > timeout.as_nanos() as u64 {
-            return;
-        }
-        if self.status.is_none() {
-            self.drained_at_first = status.transitions_accepted + status.transitions_rejected;
-            self.rejected_at_first = status.rejected_by_reason;
-        }
-        self.status = Some(status);
-        self.last_status_at = Some(Instant::now());
-        self.sends_since_status = 0;
-    }
-
-    fn may_send(&self, options: &ReplayOptions) -> bool {
-        let Some(s) = &self.status else {
-            return false;
-        };
-        if options.ignore_allowance {
-            let drained = (s.transitions_accepted + s.transitions_rejected)
-                .saturating_sub(self.drained_at_first);
-            self.sent_since_first.saturating_sub(drained) < options.max_in_flight
-        } else {
-            s.transitions_accepted + self.sends_since_status < s.transitions_allowed
-        }
-    }
-
-    /// Transitions the learner has taken (accepted or refused) since its first status.
-    fn drained(&self) -> Option<u64> {
-        let s = self.status.as_ref()?;
-        Some(
-            (s.transitions_accepted + s.transitions_rejected).saturating_sub(self.drained_at_first),
-        )
-    }
-
-    fn rejected_by_reason(&self) -> [u64; REJECTION_REASONS] {
-        self.status
-            .as_ref()
-            .map_or([0; REJECTION_REASONS], |s| s.rejected_by_reason)
-    }
-
-    fn sent(&mut self) {
-        self.sends_since_status += 1;
-        self.sent_since_first += 1;
-    }
-}
-
-/// The iceoryx2 ports of the feeder.
-struct Ports {
+/// The feeder: one more producer on the run's transition service, behind the learner's
+/// allowance like any actor.
+struct Feeder<'a> {
+    options: &'a ReplayOptions,
     node: Node<ipc::Service>,
-    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, shm_types::Transition, ()>,
-    notifier: Notifier<ipc::Service>,
-    status: Subscriber<ipc::Service, LearnerStatus, ()>,
-    status_event: iceoryx2::port::listener::Listener<ipc::Service>,
+    sender: TransitionSender,
+    gate: AllowanceGate,
+    /// Sent since the last wake-up of the learner (it is woken every `notify_batch`).
+    unwoken: u32,
 }
 
-impl Ports {
-    fn open(ns: &RunNamespace, options: &ReplayOptions) -> Result<Self, ReplayError> {
+impl<'a> Feeder<'a> {
+    fn open(ns: &RunNamespace, options: &'a ReplayOptions) -> Result<Self, ReplayError> {
+        let ipc = |e: shm_types::endpoints::PortError| ReplayError::Ipc {
+            run: ns.prefix().to_string(),
+            detail: e.to_string(),
+        };
         let node = ns
             .node(&options.node_name)
-            .map_err(ipc_err(ns, "cannot create the feeder node"))?;
-        let publisher = ns
-            .transitions(&node)
-            .map_err(ipc_err(ns, "cannot open the transition service"))?
-            .publisher_builder()
-            .create()
-            .map_err(ipc_err(ns, "cannot create a transition publisher"))?;
-        let notifier = ns
-            .event(&node, "transitions")
-            .map_err(ipc_err(ns, "cannot open the transitions event"))?
-            .notifier_builder()
-            .create()
-            .map_err(ipc_err(ns, "cannot create the transitions notifier"))?;
-        let status = ns
-            .learner_status(&node)
-            .map_err(ipc_err(ns, "cannot open the learner-status service"))?
-            .subscriber_builder()
-            .create()
-            .map_err(ipc_err(ns, "cannot subscribe to the learner status"))?;
-        let status_event = ns
-            .event(&node, "learner-status")
-            .map_err(ipc_err(ns, "cannot open the learner-status event"))?
-            .listener_builder()
-            .create()
-            .map_err(ipc_err(ns, "cannot listen to the learner-status event"))?;
+            .map_err(|e| ipc(shm_types::endpoints::PortError::from(e)))?;
+        let limit = if options.ignore_allowance {
+            Limit::InFlight(options.max_in_flight)
+        } else {
+            Limit::Allowance
+        };
+        let timeout = Duration::from_millis(options.learner_timeout_ms);
         Ok(Self {
+            sender: TransitionSender::open(ns, &node).map_err(ipc)?,
+            gate: AllowanceGate::open(ns, &node, limit, timeout).map_err(ipc)?,
             node,
-            publisher,
-            notifier,
-            status,
-            status_event,
+            options,
+            unwoken: 0,
         })
     }
 
-    fn drain_status(&self, gate: &mut Gate, timeout: Duration) {
+    /// Blocks until the gate lets one transition through; `Some(reason)` when the replay must
+    /// stop.
+    fn wait_for_allowance(&mut self) -> Option<ReplayStop> {
         loop {
-            match self.status.receive() {
-                Ok(Some(sample)) => gate.observe(*sample, timeout),
-                Ok(None) => return,
-                Err(e) => {
-                    tracing::warn!("receiving the learner status failed: {e:?}");
-                    return;
+            match self.gate.check() {
+                Allowance::Granted => return None,
+                Allowance::LearnerFinished => return Some(ReplayStop::LearnerFinished),
+                Allowance::LearnerSilent => {
+                    tracing::warn!(
+                        timeout_ms = self.options.learner_timeout_ms,
+                        "no learner status: stopping the replay"
+                    );
+                    return Some(ReplayStop::LearnerTimeout);
+                }
+                Allowance::Exhausted => {
+                    // Hand over what is already published before sleeping.
+                    self.wake();
+                    self.gate.wait(POLL);
+                    if self.interrupted() {
+                        return Some(ReplayStop::Interrupted);
+                    }
                 }
             }
         }
     }
 
-    /// A failed wake-up is not fatal: the learner also wakes on its own status deadline.
-    fn notify(&self) {
-        if let Err(e) = self.notifier.notify() {
-            tracing::debug!("transitions notify failed: {e:?}");
+    /// Publishes one transition (counted against the allowance); returns whether a learner
+    /// received it.
+    fn send(&mut self, t: Transition) -> Result<bool, shm_types::endpoints::PortError> {
+        let reached = self.sender.send(t)?;
+        self.gate.sent();
+        self.unwoken += 1;
+        if self.unwoken >= self.options.notify_batch.max(1) {
+            self.wake();
         }
+        Ok(reached > 0)
+    }
+
+    fn wake(&mut self) {
+        if self.unwoken > 0 {
+            self.sender.wake();
+            self.unwoken = 0;
+        }
+    }
+
+    fn interrupted(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_err()
+    }
+
+    /// Waits (at most the learner timeout) until the learner has taken every transition sent
+    /// so far, and returns its refusals by reason then; `None` when it took more than was sent
+    /// (others publish too, so the refusals are not all ours) or did not catch up in time.
+    fn settle(&mut self) -> Option<[u64; REJECTION_REASONS]> {
+        self.wake();
+        let deadline = Instant::now() + Duration::from_millis(self.options.learner_timeout_ms);
+        loop {
+            let allowance = self.gate.check();
+            let taken = self.gate.taken_since_first()?;
+            let sent = self.gate.sent_since_first();
+            if taken >= sent {
+                return (taken == sent).then(|| self.rejected_by_reason());
+            }
+            if Instant::now() >= deadline || allowance == Allowance::LearnerFinished {
+                return None;
+            }
+            self.gate.wait(POLL);
+        }
+    }
+
+    /// The learner's refusals by reason at its newest status.
+    fn rejected_by_reason(&self) -> [u64; REJECTION_REASONS] {
+        self.gate
+            .latest()
+            .map_or([0; REJECTION_REASONS], |s| s.rejected_by_reason)
     }
 }
 
@@ -254,23 +216,14 @@ pub fn replay_into_run(
         .iter()
         .map(TranscriptReader::open)
         .collect::<Result<Vec<_>, _>>()?;
-    let ports = Ports::open(ns, options)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(ipc_err(ns, "cannot create a WaitSet"))?;
-    let _guard = waitset
-        .attach_notification(&ports.status_event)
-        .map_err(ipc_err(ns, "cannot attach the learner-status event"))?;
-    let timeout = Duration::from_millis(options.learner_timeout_ms);
+    let mut feeder = Feeder::open(ns, options)?;
     tracing::info!(
         run = ns.prefix(),
         files = readers.len(),
         ignore_allowance = options.ignore_allowance,
         "replay started"
     );
-
     let started = Instant::now();
-    let mut gate = Gate::default();
     let mut report = ReplayReport {
         stop: ReplayStop::Completed,
         published: 0,
@@ -279,92 +232,28 @@ pub fn replay_into_run(
         elapsed: Duration::ZERO,
         waited: Duration::ZERO,
     };
-    let mut unnotified = 0u32;
-    let batch = options.notify_batch.max(1);
-
+    // The refusals before each file (the first file's: those at the learner's first status).
     let mut refused_before: Option<[u64; REJECTION_REASONS]> = None;
-    'files: for reader in &mut readers {
-        let mut file = FileReplay {
-            path: reader.path().to_path_buf(),
-            published: 0,
-            read: ReadReport::default(),
-            error: None,
-            refused: None,
-        };
-        while let Some(item) = reader.next() {
-            let mut t = match item {
-                Ok(t) => t,
-                Err(e) => {
-                    tracing::error!("{e}; going on with the next file");
-                    file.error = Some(e.to_string());
-                    break;
-                }
-            };
-            if options
-                .max_transitions
-                .is_some_and(|max| report.published >= max)
-            {
-                report.stop = ReplayStop::MaxTransitions;
-                file.read = reader.report().clone();
-                report.files.push(file);
-                break 'files;
-            }
-            let wait_start = Instant::now();
-            if let Some(stop) = wait_for_allowance(
-                &ports,
-                &waitset,
-                &mut gate,
-                options,
-                timeout,
-                started,
-                &mut unnotified,
-            ) {
-                report.stop = stop;
-                file.read = reader.report().clone();
-                report.files.push(file);
-                break 'files;
-            }
-            report.waited += wait_start.elapsed();
-            if let Some(id) = options.actor_id {
-                t.actor_id = id;
-            }
-            match ports.publisher.send_copy(t) {
-                Ok(0) => report.undelivered += 1,
-                Ok(_) => {}
-                Err(e) => return Err(ipc_err(ns, "publishing a transition failed")(e)),
-            }
-            gate.sent();
-            file.published += 1;
-            report.published += 1;
-            unnotified += 1;
-            if unnotified >= batch {
-                ports.notify();
-                unnotified = 0;
-            }
-            if report.published.is_multiple_of(SIGNAL_CHECK_EVERY)
-                && ports.node.wait(Duration::ZERO).is_err()
-            {
-                report.stop = ReplayStop::Interrupted;
-                file.read = reader.report().clone();
-                report.files.push(file);
-                break 'files;
-            }
-        }
-        file.read = reader.report().clone();
-        if unnotified > 0 {
-            ports.notify();
-            unnotified = 0;
+    for reader in &mut readers {
+        let (mut file, stop) =
+            replay_file(reader, &mut feeder, &mut report).map_err(|e| ReplayError::Ipc {
+                run: ns.prefix().to_string(),
+                detail: e.to_string(),
+            })?;
+        if let Some(stop) = stop {
+            report.stop = stop;
+            report.files.push(file);
+            break;
         }
         // The refusals so far were the earlier files': this file's are what is added now.
-        let before = refused_before.unwrap_or(gate.rejected_at_first);
-        file.refused = settle(&ports, &waitset, &mut gate, timeout)
+        let before = refused_before.unwrap_or(feeder.gate.rejected_at_first());
+        file.refused = feeder
+            .settle()
             .map(|now| std::array::from_fn(|i| now[i].saturating_sub(before[i])));
-        refused_before = Some(gate.rejected_by_reason());
+        refused_before = Some(feeder.rejected_by_reason());
         report.files.push(file);
     }
-    if unnotified > 0 {
-        ports.notify();
-    }
+    feeder.wake();
     report.elapsed = started.elapsed();
     tracing::info!(
         published = report.published,
@@ -375,75 +264,57 @@ pub fn replay_into_run(
     Ok(report)
 }
 
-/// Waits (at most `timeout`) until the learner has taken every transition sent so far, and
-/// returns its refusals by reason then; `None` when it took more than was sent (others
-/// publish too, so the refusals are not all ours) or did not catch up in time.
-fn settle(
-    ports: &Ports,
-    waitset: &WaitSet<ipc::Service>,
-    gate: &mut Gate,
-    timeout: Duration,
-) -> Option<[u64; REJECTION_REASONS]> {
-    let deadline = Instant::now() + timeout;
-    loop {
-        ports.drain_status(gate, timeout);
-        let drained = gate.drained()?;
-        if drained >= gate.sent_since_first {
-            return (drained == gate.sent_since_first).then(|| gate.rejected_by_reason());
-        }
-        if Instant::now() >= deadline || gate.status.is_some_and(|s| s.finished != 0) {
-            return None;
-        }
-        let _ = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, POLL);
-        let _ = ports.status_event.try_wait(|_| {});
-    }
-}
-
-/// Blocks until the gate lets one transition through; `Some(reason)` when the replay must stop.
-fn wait_for_allowance(
-    ports: &Ports,
-    waitset: &WaitSet<ipc::Service>,
-    gate: &mut Gate,
-    options: &ReplayOptions,
-    timeout: Duration,
-    started: Instant,
-    unnotified: &mut u32,
-) -> Option<ReplayStop> {
-    loop {
-        if gate.may_send(options) {
-            return None;
-        }
-        ports.drain_status(gate, timeout);
-        if gate.status.is_some_and(|s| s.finished != 0) {
-            return Some(ReplayStop::LearnerFinished);
-        }
-        if gate.may_send(options) {
-            return None;
-        }
-        // Hand over what is already published before sleeping.
-        if *unnotified > 0 {
-            ports.notify();
-            *unnotified = 0;
-        }
-        let heard = gate.last_status_at.unwrap_or(started);
-        if heard.elapsed() > timeout {
-            tracing::warn!(
-                timeout_ms = options.learner_timeout_ms,
-                "no learner status: stopping the replay"
-            );
-            return Some(ReplayStop::LearnerTimeout);
-        }
-        match waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, POLL) {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
-                return Some(ReplayStop::Interrupted);
-            }
-            Ok(_) => {}
+/// Publishes one file's transitions; `Some(stop)` when the replay must end within it. A read
+/// error ends the file (recorded in it), not the replay.
+fn replay_file(
+    reader: &mut TranscriptReader,
+    feeder: &mut Feeder,
+    report: &mut ReplayReport,
+) -> Result<(FileReplay, Option<ReplayStop>), shm_types::endpoints::PortError> {
+    let options = feeder.options;
+    let mut file = FileReplay {
+        path: reader.path().to_path_buf(),
+        published: 0,
+        read: ReadReport::default(),
+        error: None,
+        refused: None,
+    };
+    let mut stop = None;
+    for item in reader.by_ref() {
+        let mut t = match item {
+            Ok(t) => t,
             Err(e) => {
-                // Fall back to sleeping: the timeout above still ends the wait.
-                tracing::debug!("WaitSet failed: {e:?}");
-                std::thread::sleep(POLL);
+                tracing::error!("{e}; going on with the next file");
+                file.error = Some(e.to_string());
+                break;
             }
+        };
+        if options
+            .max_transitions
+            .is_some_and(|max| report.published >= max)
+        {
+            stop = Some(ReplayStop::MaxTransitions);
+            break;
         }
-        let _ = ports.status_event.try_wait(|_| {});
+        let wait_start = Instant::now();
+        if let Some(why) = feeder.wait_for_allowance() {
+            stop = Some(why);
+            break;
+        }
+        report.waited += wait_start.elapsed();
+        if let Some(id) = options.actor_id {
+            t.actor_id = id;
+        }
+        if !feeder.send(t)? {
+            report.undelivered += 1;
+        }
+        file.published += 1;
+        report.published += 1;
+        if report.published.is_multiple_of(SIGNAL_CHECK_EVERY) && feeder.interrupted() {
+            stop = Some(ReplayStop::Interrupted);
+            break;
+        }
     }
+    file.read = reader.report().clone();
+    Ok((file, stop))
 }

@@ -5,7 +5,8 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use shm_types::{LearnerStatus, RunNamespace, TRANSITION_BUFFER, Transition};
+use shm_types::endpoints::{StatusPublisher, TransitionReceiver};
+use shm_types::{LearnerStatus, RunNamespace, Transition};
 
 /// What the fake learner announces after each look at its subscriber, given how many
 /// transitions it has accepted: `Some((allowed, finished))` publishes a status, `None` stays
@@ -30,38 +31,17 @@ pub fn fake_learner(
     let ns = ns.clone();
     let handle = std::thread::spawn(move || {
         let node = ns.node("fake-learner").unwrap();
-        let subscriber = ns
-            .transitions(&node)
-            .unwrap()
-            .subscriber_builder()
-            .buffer_size(TRANSITION_BUFFER)
-            .create()
-            .unwrap();
-        let listener = ns
-            .event(&node, "transitions")
-            .unwrap()
-            .listener_builder()
-            .create()
-            .unwrap();
-        let status = ns
-            .learner_status(&node)
-            .unwrap()
-            .publisher_builder()
-            .create()
-            .unwrap();
-        let status_event = ns
-            .event(&node, "learner-status")
-            .unwrap()
-            .notifier_builder()
-            .create()
-            .unwrap();
+        let subscriber = TransitionReceiver::open(&ns, &node).unwrap();
+        let status = StatusPublisher::open(&ns, &node).unwrap();
         ready_tx.send(()).unwrap();
         let mut received = Received {
             transitions: Vec::new(),
             max_backlog: 0,
         };
         while stop_rx.try_recv().is_err() {
-            let _ = listener.timed_wait(|_| {}, Duration::from_millis(2));
+            let _ = subscriber
+                .wake_event()
+                .timed_wait(|_| {}, Duration::from_millis(2));
             let mut backlog = 0;
             while let Some(sample) = subscriber.receive().unwrap() {
                 received.transitions.push(*sample);
@@ -82,8 +62,7 @@ pub fn fake_learner(
                 s.transitions_accepted = accepted;
                 s.transitions_allowed = allowed;
                 s.set_finished(finished);
-                status.send_copy(s).unwrap();
-                status_event.notify().unwrap();
+                status.publish(&s).unwrap();
             }
         }
         received
