@@ -24,6 +24,7 @@ use mpc_expert::world::static_world;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::cleanup::RunFilesGuard;
+use shm_types::endpoints::ExpertClient;
 use shm_types::{ExpertObstacle, ExpertRequest, RunNamespace};
 
 struct Case {
@@ -242,18 +243,7 @@ fn ipc_round_trip() {
     let mut rtt = Vec::new();
     {
         let node = ns.node("bench-client").unwrap();
-        let client = ns
-            .expert(&node, 0)
-            .unwrap()
-            .client_builder()
-            .create()
-            .unwrap();
-        let notifier = ns
-            .event(&node, "expert/0")
-            .unwrap()
-            .notifier_builder()
-            .create()
-            .unwrap();
+        let client = ExpertClient::open(&ns, &node, 0).unwrap();
         let p = MpcParams::default();
         let w = static_world();
         let c = &cases(1)[0];
@@ -270,16 +260,14 @@ fn ipc_round_trip() {
             req.set_obstacles(&obs);
             req.reset_warm_start = u8::from(k % 40 == 0);
             let t0 = Instant::now();
-            let pending = client.send_copy(req).unwrap();
-            if pending.number_of_server_connections() == 0 {
+            let Some(pending) = client.send(&req).unwrap() else {
                 assert!(
                     start.elapsed() < Duration::from_secs(30),
                     "no expert appeared"
                 );
                 std::thread::sleep(Duration::from_millis(10));
                 continue;
-            }
-            let _ = notifier.notify();
+            };
             let r = loop {
                 if let Some(r) = pending.receive().unwrap() {
                     break *r;

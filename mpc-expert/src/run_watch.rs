@@ -10,9 +10,9 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeView;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shm_types::{ControlCommand, ControlMessage, LAUNCHER_NODE, RunNamespace};
+use shm_types::endpoints::ControlReceiver;
+use shm_types::{LAUNCHER_NODE, RunNamespace};
 
 /// How often the signs are looked at (a look lists the run's few nodes).
 pub const CHECK_EVERY: Duration = Duration::from_millis(200);
@@ -20,18 +20,14 @@ pub const CHECK_EVERY: Duration = Duration::from_millis(200);
 /// Watches one run for its end.
 pub struct RunWatch {
     config: iceoryx2::config::Config,
-    control: Subscriber<ipc::Service, ControlMessage, ()>,
+    control: ControlReceiver,
     launcher_seen: bool,
     last_check: Instant,
 }
 
 impl RunWatch {
     pub fn new(ns: &RunNamespace, node: &Node<ipc::Service>) -> anyhow::Result<Self> {
-        let control = ns
-            .control(node)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("creating the control subscriber: {e:?}"))?;
+        let control = ControlReceiver::open(ns, node)?;
         Ok(Self {
             config: ns.config().clone(),
             control,
@@ -47,10 +43,8 @@ impl RunWatch {
             return None;
         }
         self.last_check = now;
-        while let Ok(Some(msg)) = self.control.receive() {
-            if msg.control_command() == Some(ControlCommand::Stop) {
-                return Some("the launcher stopped the run");
-            }
+        if self.control.stop_requested() {
+            return Some("the launcher stopped the run");
         }
         let alive = self.launcher_alive()?;
         if alive {

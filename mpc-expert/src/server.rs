@@ -14,7 +14,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, MAX_EXPERTS, RunNamespace};
+use shm_types::endpoints::ExpertServer;
+use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, RunNamespace};
 
 use crate::config::{MpcParams, Sensing};
 use crate::obstacle::Obstacle;
@@ -167,70 +168,20 @@ impl Default for ServeOptions {
     }
 }
 
-type Server = iceoryx2::port::server::Server<ipc::Service, ExpertRequest, (), ExpertResponse, ()>;
-
-/// Claims an expert id: the requested one (an error if another server has it) or the lowest
-/// with no server connected.
-fn claim(
-    ns: &RunNamespace,
-    node: &Node<ipc::Service>,
-    id: Option<u32>,
-) -> anyhow::Result<(u32, Server)> {
-    let ids: Vec<u32> = match id {
-        Some(k) => vec![k],
-        None => (0..MAX_EXPERTS as u32).collect(),
-    };
-    for k in ids {
-        let svc = ns
-            .expert(node, k)
-            .with_context(|| format!("opening expert service {k}"))?;
-        if svc.dynamic_config().number_of_servers() > 0 {
-            if id.is_some() {
-                bail!(
-                    "expert id {k} is already served in run {}; omit --id to take a free one",
-                    ns.prefix()
-                );
-            }
-            continue;
-        }
-        let server = svc
-            .server_builder()
-            .create()
-            .with_context(|| format!("creating server for expert {k}"))?;
-        // Two experts starting at once may pick the same id: the later one steps aside.
-        if svc.dynamic_config().number_of_servers() > 1 {
-            drop(server);
-            if id.is_some() {
-                bail!("expert id {k} was claimed concurrently by another process");
-            }
-            continue;
-        }
-        return Ok((k, server));
-    }
-    bail!(
-        "all {MAX_EXPERTS} expert ids of run {} are taken",
-        ns.prefix()
-    )
-}
-
 /// Serves requests until SIGINT/SIGTERM or the end of the run. Returns the number of requests
 /// answered.
 pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyhow::Result<u64> {
     params.validate().map_err(anyhow::Error::msg)?;
     let node = ns.node("mpc-expert")?;
-    let (id, server) = claim(ns, &node, opts.id)?;
+    let server = ExpertServer::claim(ns, &node, opts.id)?;
+    let id = server.id();
     let mut core = ExpertCore::new(id, params).map_err(anyhow::Error::msg)?;
     let mut run = RunWatch::new(ns, &node)?;
-    let event = ns.event(&node, &format!("expert/{id}"))?;
-    let listener = event
-        .listener_builder()
-        .create()
-        .context("creating wake-up listener")?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .context("creating waitset")?;
     let _wake = waitset
-        .attach_notification(&listener)
+        .attach_notification(server.wake_event())
         .context("attaching listener")?;
     let _tick = waitset
         .attach_interval(opts.poll)
@@ -245,7 +196,7 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyho
     let mut failure: Option<anyhow::Error> = None;
     loop {
         let result = waitset.wait_and_process_once(|_| {
-            let _ = listener.try_wait(|_| {});
+            server.clear_wake();
             let mut last = Instant::now();
             loop {
                 match server.receive() {
@@ -262,7 +213,7 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyho
                     Ok(None) if last.elapsed() < opts.spin => std::thread::yield_now(),
                     Ok(None) => break,
                     Err(e) => {
-                        failure = Some(anyhow::anyhow!("receiving requests failed: {e:?}"));
+                        failure = Some(e.into());
                         return CallbackProgression::Stop;
                     }
                 }

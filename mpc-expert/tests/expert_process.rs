@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use mpc_expert::world::static_world;
 use shm_types::cleanup::RunFilesGuard;
+use shm_types::endpoints::ExpertClient;
 use shm_types::{ExpertObstacle, ExpertRequest, ExpertStatus, RunNamespace};
 
 /// Kills the child if the test fails before it is stopped, so no process outlives the test.
@@ -38,32 +39,19 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
     ));
     {
         let node = ns.node("test-client").unwrap();
-        let client = ns
-            .expert(&node, 0)
-            .unwrap()
-            .client_builder()
-            .create()
-            .unwrap();
-        let notifier = ns
-            .event(&node, "expert/0")
-            .unwrap()
-            .notifier_builder()
-            .create()
-            .unwrap();
+        let client = ExpertClient::open(&ns, &node, 0).unwrap();
         let start = Instant::now();
         let mut req = ExpertRequest::new(42, 5, static_world(), [-2.0, 0.0, 0.0], [2.0, 0.0]);
         req.reset_warm_start = 1;
         req.set_obstacles(&[ExpertObstacle::disc(0.0, 0.0, 0.5, 0.0, 0.0)]);
         let ask = |req: ExpertRequest| {
             let pending = loop {
-                let pending = client.send_copy(req).unwrap();
-                if pending.number_of_server_connections() > 0 {
+                if let Some(pending) = client.send(&req).unwrap() {
                     break pending;
                 }
                 assert!(start.elapsed() < DEADLINE, "no expert server appeared");
                 std::thread::sleep(Duration::from_millis(20));
             };
-            let _ = notifier.notify();
             loop {
                 if let Some(r) = pending.receive().unwrap() {
                     break *r;
