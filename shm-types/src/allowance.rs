@@ -9,7 +9,6 @@
 
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 
 use crate::endpoints::{PortError, StatusReceiver};
@@ -99,12 +98,6 @@ impl AllowanceGate {
     /// Sleeps until the learner publishes a status or `at_most` passes.
     pub fn wait(&self, at_most: Duration) {
         self.status.wait(at_most);
-    }
-
-    /// The status event, for a producer that sleeps on a WaitSet (to see signals at once);
-    /// [`check`](Self::check) resets it.
-    pub fn wake_event(&self) -> &Listener<ipc::Service> {
-        self.status.wake_event()
     }
 
     /// The newest status, if any arrived.

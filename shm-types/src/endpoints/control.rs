@@ -1,6 +1,8 @@
 //! What the launcher and the actors exchange outside the training data: launcher commands
 //! (`control`) and finished episodes (`episodes`).
 
+use std::cell::Cell;
+
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -66,7 +68,8 @@ pub struct ControlCommands {
 pub struct ControlReceiver {
     subscriber: Subscriber<ipc::Service, ControlMessage, ()>,
     wake: Listener<ipc::Service>,
-    last_sequence: Option<u64>,
+    /// A cell, so that the receiver can be read while a WaitSet holds its wake event.
+    last_sequence: Cell<Option<u64>>,
 }
 
 impl ControlReceiver {
@@ -85,22 +88,22 @@ impl ControlReceiver {
         Ok(Self {
             subscriber,
             wake,
-            last_sequence: None,
+            last_sequence: Cell::new(None),
         })
     }
 
     /// Every command that arrived since the last call; a repeat of the previous message is
     /// skipped.
-    pub fn receive(&mut self) -> Result<ControlCommands, PortError> {
+    pub fn receive(&self) -> Result<ControlCommands, PortError> {
         let mut commands = ControlCommands::default();
         while let Some(message) = self.subscriber.receive().map_err(io_err(
             &RunNamespace::service_name(CONTROL),
             "receiving commands",
         ))? {
-            if self.last_sequence == Some(message.sequence) {
+            if self.last_sequence.get() == Some(message.sequence) {
                 continue;
             }
-            self.last_sequence = Some(message.sequence);
+            self.last_sequence.set(Some(message.sequence));
             match message.control_command() {
                 Some(ControlCommand::Stop) => commands.stop = true,
                 Some(ControlCommand::Checkpoint) => commands.checkpoint = true,
@@ -112,7 +115,7 @@ impl ControlReceiver {
 
     /// Whether a `Stop` arrived since the last look; a receive error reads as no command (the
     /// process's other stop conditions still hold).
-    pub fn stop_requested(&mut self) -> bool {
+    pub fn stop_requested(&self) -> bool {
         self.receive().is_ok_and(|c| c.stop)
     }
 
