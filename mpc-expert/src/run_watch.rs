@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
-use shm_types::endpoints::ControlReceiver;
+use shm_types::endpoints::{ControlReceiver, PortError};
 use shm_types::{LAUNCHER_NODE, RunNamespace};
 
 /// How often the signs are looked at (a look lists the run's few nodes).
@@ -26,7 +26,7 @@ pub struct RunWatch {
 }
 
 impl RunWatch {
-    pub fn new(ns: &RunNamespace, node: &Node<ipc::Service>) -> anyhow::Result<Self> {
+    pub fn new(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let control = ControlReceiver::open(ns, node)?;
         Ok(Self {
             config: ns.config().clone(),

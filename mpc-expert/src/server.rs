@@ -11,11 +11,10 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shm_types::endpoints::ExpertServer;
-use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, RunNamespace};
+use shm_types::endpoints::{ClaimError, ExpertServer, PortError};
+use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, NamespaceError, RunNamespace};
 
 use crate::config::{MpcParams, Sensing};
 use crate::obstacle::Obstacle;
@@ -168,24 +167,47 @@ impl Default for ServeOptions {
     }
 }
 
+/// Why an expert could not serve (or stopped serving).
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The MPC parameters do not validate (the message names the parameter).
+    #[error("{0}")]
+    Params(String),
+    #[error(transparent)]
+    Namespace(#[from] NamespaceError),
+    #[error(transparent)]
+    Claim(#[from] ClaimError),
+    #[error(transparent)]
+    Port(#[from] PortError),
+    #[error("expert WaitSet: {what}: {reason}")]
+    WaitSet { what: &'static str, reason: String },
+}
+
+fn waitset_err<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> ServeError {
+    move |e| ServeError::WaitSet {
+        what,
+        reason: format!("{e:?}"),
+    }
+}
+
 /// Serves requests until SIGINT/SIGTERM or the end of the run. Returns the number of requests
 /// answered.
-pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyhow::Result<u64> {
-    params.validate().map_err(anyhow::Error::msg)?;
+pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> Result<u64, ServeError> {
+    params.validate().map_err(ServeError::Params)?;
     let node = ns.node("mpc-expert")?;
     let server = ExpertServer::claim(ns, &node, opts.id)?;
     let id = server.id();
-    let mut core = ExpertCore::new(id, params).map_err(anyhow::Error::msg)?;
+    let mut core = ExpertCore::new(id, params).map_err(ServeError::Params)?;
     let mut run = RunWatch::new(ns, &node)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .context("creating waitset")?;
+        .map_err(waitset_err("creating it"))?;
     let _wake = waitset
         .attach_notification(server.wake_event())
-        .context("attaching listener")?;
+        .map_err(waitset_err("attaching the wake-up event"))?;
     let _tick = waitset
         .attach_interval(opts.poll)
-        .context("attaching poll interval")?;
+        .map_err(waitset_err("attaching the poll interval"))?;
     tracing::info!(
         id,
         run = ns.prefix(),
@@ -193,7 +215,7 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyho
         "expert serving"
     );
     let mut answered = 0u64;
-    let mut failure: Option<anyhow::Error> = None;
+    let mut failure: Option<PortError> = None;
     loop {
         let result = waitset.wait_and_process_once(|_| {
             server.clear_wake();
@@ -213,7 +235,7 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyho
                     Ok(None) if last.elapsed() < opts.spin => std::thread::yield_now(),
                     Ok(None) => break,
                     Err(e) => {
-                        failure = Some(e.into());
+                        failure = Some(e);
                         return CallbackProgression::Stop;
                     }
                 }
@@ -221,13 +243,13 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> anyho
             CallbackProgression::Continue
         });
         if let Some(e) = failure.take() {
-            return Err(e);
+            return Err(e.into());
         }
         match result {
             Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
             Ok(WaitSetRunResult::StopRequest) => break,
             Ok(WaitSetRunResult::AllEventsHandled) => {}
-            Err(e) => bail!("waiting for requests failed: {e:?}"),
+            Err(e) => return Err(waitset_err("waiting for requests")(e)),
         }
         if let Some(why) = run.ended() {
             tracing::info!(id, "run {} is over ({why}): stopping", ns.prefix());
