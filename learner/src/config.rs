@@ -9,15 +9,9 @@ use serde::{Deserialize, Serialize};
 
 pub use shm_types::Algorithm;
 
-/// Where the networks live.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum DeviceChoice {
-    Cpu,
-    Cuda,
-    /// CUDA when a GPU is visible, else CPU.
-    Auto,
-}
+pub use shm_types::Device;
+/// The learner's former name of [`Device`], kept while `trainer.rs` and the crate root use it.
+pub use shm_types::Device as DeviceChoice;
 
 /// How float32 matrix products may be computed: PyTorch's
 /// `torch.set_float32_matmul_precision`, with the same names and meaning.
@@ -96,7 +90,7 @@ pub struct LearnerConfig {
     pub flush_denormals: bool,
     /// Precision of float32 matrix products; `medium` trades mantissa bits for speed.
     pub matmul_precision: MatmulPrecision,
-    pub device: DeviceChoice,
+    pub device: Device,
     /// Stop after this many updates (0 = no limit).
     pub total_updates: u64,
     /// Accept at most this many transitions, finish the updates they allow, then stop (0 = no
@@ -132,7 +126,7 @@ impl Default for LearnerConfig {
             threads: 1,
             flush_denormals: true,
             matmul_precision: MatmulPrecision::Highest,
-            device: DeviceChoice::Cpu,
+            device: Device::Cpu,
             total_updates: 0,
             max_transitions: 0,
             curve_every_updates: 1_000,
@@ -304,5 +298,23 @@ mod tests {
         let c: LearnerConfig = toml::from_str("matmul_precision = \"medium\"").unwrap();
         assert_eq!(c.matmul_precision, MatmulPrecision::Medium);
         assert!(toml::from_str::<LearnerConfig>("matmul_precision = \"bf16\"").is_err());
+    }
+
+    #[test]
+    fn configs_written_before_the_shared_device_enum_still_load() {
+        for (text, device) in [
+            ("device = \"cpu\"", Device::Cpu),
+            ("device = \"cuda\"", Device::Cuda),
+            ("device = \"auto\"", Device::Auto),
+        ] {
+            let c: LearnerConfig = toml::from_str(text).unwrap();
+            assert_eq!(c.device, device);
+            // Checkpoints hold the config as JSON: the same spelling round-trips there.
+            let json = serde_json::to_value(&c).unwrap();
+            assert_eq!(json["device"], device.name());
+            assert_eq!(serde_json::from_value::<LearnerConfig>(json).unwrap(), c);
+        }
+        assert!(toml::from_str::<LearnerConfig>("device = \"CPU\"").is_err());
+        assert!(toml::from_str::<LearnerConfig>("device = \"gpu\"").is_err());
     }
 }

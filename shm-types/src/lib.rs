@@ -11,7 +11,7 @@
 //!   service with an incompatible-type error instead of reading garbage;
 //! - the run namespace ([`RunNamespace`]): one iceoryx2 `global.prefix` per run, the service
 //!   names inside it, the QoS every opener must agree on, and the removal of the run's files;
-//! - the settings more than one process reads ([`Algorithm`]), defined once;
+//! - the settings more than one process reads ([`Algorithm`], [`Device`]), defined once;
 //! - the flat layout of the actor network ([`policy::ActorLayout`]) and a libtorch-free forward
 //!   pass over it ([`policy::ActorNetwork`]), so actors run the policy without linking libtorch.
 //!
@@ -30,7 +30,7 @@ mod settings;
 pub use expert::*;
 pub use messages::*;
 pub use services::*;
-pub use settings::Algorithm;
+pub use settings::{Algorithm, Device};
 
 /// Lidar beams per scan, evenly spaced over 360° starting at the robot's heading.
 pub const LIDAR_RAYS: usize = 20;

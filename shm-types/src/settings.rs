@@ -52,6 +52,48 @@ impl std::fmt::Display for Algorithm {
     }
 }
 
+/// Where the learner's networks live. The launcher passes it on to the learner with `--device`;
+/// the learner resolves `auto` against the libtorch it runs on. No `Default`: the learner alone
+/// defaults to `cpu` and the launcher to `auto`, each in its own config.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Device {
+    Cpu,
+    /// The first CUDA GPU; an error where libtorch sees none.
+    Cuda,
+    /// CUDA when a GPU is visible, else CPU.
+    Auto,
+}
+
+impl Device {
+    /// Lower-case name, as in flags, run files, configs and checkpoints.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cpu => "cpu",
+            Self::Cuda => "cuda",
+            Self::Auto => "auto",
+        }
+    }
+}
+
+impl std::str::FromStr for Device {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda),
+            "auto" => Ok(Self::Auto),
+            other => Err(format!("unknown device {other:?}: use cpu, cuda or auto")),
+        }
+    }
+}
+
+impl std::fmt::Display for Device {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -65,5 +107,20 @@ mod tests {
             assert_eq!(Algorithm::deserialize(de), Ok(a));
         }
         assert!("ppo".parse::<Algorithm>().is_err());
+    }
+
+    #[test]
+    fn device_names_parse_back_in_any_case_and_in_serde_and_clap() {
+        use clap::ValueEnum;
+        for d in [Device::Cpu, Device::Cuda, Device::Auto] {
+            assert_eq!(d.name().parse::<Device>(), Ok(d));
+            assert_eq!(d.name().to_uppercase().parse::<Device>(), Ok(d));
+            assert_eq!(d.to_string(), d.name());
+            let de = serde::de::value::StrDeserializer::<serde::de::value::Error>::new(d.name());
+            assert_eq!(Device::deserialize(de), Ok(d));
+            // `--device` spells the values as the configs do.
+            assert_eq!(Device::from_str(d.name(), false), Ok(d));
+        }
+        assert!("gpu".parse::<Device>().is_err());
     }
 }
