@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use actor::process::{ActorConfig, Algorithm, Worlds, run_actor};
+use actor::process::config::ActorOverrides;
+use actor::process::{ActorConfig, run_actor};
 use clap::Parser;
 use shm_types::RunNamespace;
 
@@ -21,27 +22,8 @@ struct Cli {
     /// TOML file with an [`ActorConfig`]; flags below override it.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// World: a built-in name (static, dynamic, train1..train5, unseen) or a TOML path;
-    /// several, comma-separated, taken in shuffled rounds of one episode each.
-    #[arg(long)]
-    world: Option<Worlds>,
-    #[arg(long)]
-    seed: Option<u64>,
-    /// sac, td3 or gps.
-    #[arg(long)]
-    algo: Option<Algorithm>,
-    /// Initial MPC rate eps_0.
-    #[arg(long)]
-    eps0: Option<f64>,
-    /// Number of actors in the run (the MPC-rate schedule counts the run's episodes).
-    #[arg(long)]
-    actors: Option<u32>,
-    /// Run episodes done before this actor started (resume).
-    #[arg(long)]
-    start_run_episode: Option<u64>,
-    /// Stop after this many environment steps.
-    #[arg(long)]
-    max_steps: Option<u64>,
+    #[command(flatten)]
+    overrides: ActorOverrides,
 }
 
 fn main() -> ExitCode {
@@ -68,27 +50,7 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         None => ActorConfig::default(),
     };
-    if let Some(v) = cli.world {
-        config.world = v;
-    }
-    if let Some(v) = cli.seed {
-        config.seed = v;
-    }
-    if let Some(v) = cli.algo {
-        config.algorithm = v;
-    }
-    if let Some(v) = cli.eps0 {
-        config.eps0 = v;
-    }
-    if let Some(v) = cli.actors {
-        config.run_actors = v;
-    }
-    if let Some(v) = cli.start_run_episode {
-        config.start_run_episode = v;
-    }
-    if cli.max_steps.is_some() {
-        config.max_env_steps = cli.max_steps;
-    }
+    cli.overrides.apply(&mut config);
     let namespace = RunNamespace::new(&cli.run).map_err(|e| e.to_string())?;
     run_actor(&namespace, cli.id, &config).map_err(|e| e.to_string())?;
     Ok(())

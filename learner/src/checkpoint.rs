@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use shm_types::policy::ActorLayout;
 use tch::{Device, Tensor};
 
+pub use crate::config::ResumeOverrides;
 use crate::config::{Algorithm, LearnerConfig};
 use crate::ingest::IngestCounters;
 use crate::replay::ReplayBuffer;
@@ -231,40 +232,12 @@ pub fn read_state(dir: &Path) -> anyhow::Result<CheckpointState> {
     serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
-/// Settings a resumed run may change (they do not alter what is learned).
-#[derive(Debug, Clone, Default)]
-pub struct ResumeOverrides {
-    pub total_updates: Option<u64>,
-    pub max_transitions: Option<u64>,
-    pub threads: Option<usize>,
-    pub matmul_precision: Option<crate::config::MatmulPrecision>,
-    pub device: Option<crate::config::DeviceChoice>,
-    pub checkpoint_every_updates: Option<u64>,
-}
-
 /// Rebuilds a trainer from the checkpoint in `dir` (see [`locate`]).
 pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> anyhow::Result<Trainer> {
     let dir = locate(dir)?;
     let state = read_state(&dir)?;
     let mut cfg = state.config.clone();
-    if let Some(v) = overrides.total_updates {
-        cfg.total_updates = v;
-    }
-    if let Some(v) = overrides.max_transitions {
-        cfg.max_transitions = v;
-    }
-    if let Some(v) = overrides.threads {
-        cfg.threads = v;
-    }
-    if let Some(v) = overrides.matmul_precision {
-        cfg.matmul_precision = v;
-    }
-    if let Some(v) = overrides.device {
-        cfg.device = v;
-    }
-    if let Some(v) = overrides.checkpoint_every_updates {
-        cfg.checkpoint_every_updates = v;
-    }
+    overrides.apply(&mut cfg);
     let mut trainer = Trainer::new(cfg)?;
 
     let agent_path = dir.join(AGENT);

@@ -280,6 +280,90 @@ impl LearnerConfig {
     }
 }
 
+/// The learner's flags that change settings without changing what is learned: a resumed run
+/// takes these over its checkpoint's configuration, and nothing else.
+#[derive(Debug, Clone, Copy, Default, PartialEq, clap::Args)]
+pub struct ResumeOverrides {
+    #[arg(long, value_enum, help = format!(
+        "Where the networks live; cuda is an error without a GPU (default {})",
+        LearnerConfig::default().device
+    ))]
+    pub device: Option<Device>,
+    #[arg(long, help = format!(
+        "Torch intra-op threads (default {}: fastest while actors share the CPU)",
+        LearnerConfig::default().threads
+    ))]
+    pub threads: Option<usize>,
+    #[arg(long, value_enum, help = format!(
+        "Float32 matrix-product precision: highest (IEEE float32), high or medium (bfloat16 \
+         inputs, float32 sums: ~1.5x faster SAC updates on CPUs with AMX); as in PyTorch \
+         (default {})",
+        LearnerConfig::default().matmul_precision.name()
+    ))]
+    pub matmul_precision: Option<MatmulPrecision>,
+    /// Stop after this many updates in total (0 = no limit).
+    #[arg(long)]
+    pub total_updates: Option<u64>,
+    /// Accept at most this many transitions in total, finish their updates, stop (0 = no limit).
+    #[arg(long)]
+    pub max_transitions: Option<u64>,
+    /// Checkpoint every N updates (0 = only at shutdown and on request).
+    #[arg(long = "checkpoint-every", value_name = "CHECKPOINT_EVERY")]
+    pub checkpoint_every_updates: Option<u64>,
+}
+
+impl ResumeOverrides {
+    /// Sets every field that was given; the others keep what `cfg` has.
+    pub fn apply(self, cfg: &mut LearnerConfig) {
+        let Self {
+            device,
+            threads,
+            matmul_precision,
+            total_updates,
+            max_transitions,
+            checkpoint_every_updates,
+        } = self;
+        set(&mut cfg.device, device);
+        set(&mut cfg.threads, threads);
+        set(&mut cfg.matmul_precision, matmul_precision);
+        set(&mut cfg.total_updates, total_updates);
+        set(&mut cfg.max_transitions, max_transitions);
+        set(&mut cfg.checkpoint_every_updates, checkpoint_every_updates);
+    }
+}
+
+/// Every flag of the learner that overrides its configuration: what a resumed run may change,
+/// plus the settings that shape what is learned (a resume refuses those).
+#[derive(Debug, Clone, Copy, Default, PartialEq, clap::Args)]
+pub struct LearnerOverrides {
+    #[arg(long, value_enum)]
+    pub algo: Option<Algorithm>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[command(flatten)]
+    pub resumable: ResumeOverrides,
+}
+
+impl LearnerOverrides {
+    /// Sets every field that was given; the others keep what `cfg` has.
+    pub fn apply(self, cfg: &mut LearnerConfig) {
+        let Self {
+            algo,
+            seed,
+            resumable,
+        } = self;
+        set(&mut cfg.algo, algo);
+        set(&mut cfg.seed, seed);
+        resumable.apply(cfg);
+    }
+}
+
+fn set<T>(field: &mut T, value: Option<T>) {
+    if let Some(value) = value {
+        *field = value;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -316,5 +400,94 @@ mod tests {
         }
         assert!(toml::from_str::<LearnerConfig>("device = \"CPU\"").is_err());
         assert!(toml::from_str::<LearnerConfig>("device = \"gpu\"").is_err());
+    }
+
+    #[derive(clap::Parser)]
+    struct Flags {
+        #[command(flatten)]
+        overrides: LearnerOverrides,
+    }
+
+    fn overridden(args: &[&str]) -> LearnerConfig {
+        use clap::Parser;
+        let flags = Flags::try_parse_from(std::iter::once("learner").chain(args.iter().copied()))
+            .unwrap_or_else(|e| panic!("{args:?}: {e}"));
+        let mut cfg = LearnerConfig::default();
+        flags.overrides.apply(&mut cfg);
+        cfg
+    }
+
+    #[test]
+    fn each_override_flag_sets_its_own_field_and_nothing_else() {
+        use clap::{CommandFactory, Parser};
+        let d = LearnerConfig::default;
+        let cases: Vec<(&[&str], LearnerConfig)> = vec![
+            (
+                &["--algo", "td3"],
+                LearnerConfig {
+                    algo: Algorithm::Td3,
+                    ..d()
+                },
+            ),
+            (&["--seed", "7"], LearnerConfig { seed: 7, ..d() }),
+            (
+                &["--device", "auto"],
+                LearnerConfig {
+                    device: Device::Auto,
+                    ..d()
+                },
+            ),
+            (&["--threads", "3"], LearnerConfig { threads: 3, ..d() }),
+            (
+                &["--matmul-precision", "medium"],
+                LearnerConfig {
+                    matmul_precision: MatmulPrecision::Medium,
+                    ..d()
+                },
+            ),
+            (
+                &["--total-updates", "11"],
+                LearnerConfig {
+                    total_updates: 11,
+                    ..d()
+                },
+            ),
+            (
+                &["--max-transitions", "12"],
+                LearnerConfig {
+                    max_transitions: 12,
+                    ..d()
+                },
+            ),
+            (
+                &["--checkpoint-every", "13"],
+                LearnerConfig {
+                    checkpoint_every_updates: 13,
+                    ..d()
+                },
+            ),
+        ];
+        for (args, want) in &cases {
+            assert_ne!(
+                *want,
+                d(),
+                "{args:?} must set a value other than the default"
+            );
+            assert_eq!(overridden(args), *want, "{args:?}");
+        }
+        assert_eq!(overridden(&[]), d());
+        // A new override flag needs a case here.
+        let flags = Flags::command()
+            .get_arguments()
+            .filter(|a| !matches!(a.get_id().as_str(), "help" | "version"))
+            .count();
+        assert_eq!(flags, cases.len());
+        // A resume takes only what does not change what is learned.
+        let flags =
+            Flags::try_parse_from(["learner", "--algo", "td3", "--seed", "7", "--threads", "3"])
+                .unwrap();
+        let mut cfg = d();
+        flags.overrides.resumable.apply(&mut cfg);
+        assert_eq!(cfg, LearnerConfig { threads: 3, ..d() });
     }
 }

@@ -4,8 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use learner::checkpoint::{self, ResumeOverrides};
-use learner::{Algorithm, DeviceChoice, LearnerConfig, MatmulPrecision, Trainer};
+use learner::checkpoint;
+use learner::config::LearnerOverrides;
+use learner::{LearnerConfig, Trainer};
 use shm_types::RunNamespace;
 
 #[derive(Debug, Parser)]
@@ -24,31 +25,12 @@ struct Cli {
     #[arg(long, value_name = "FILE.toml", conflicts_with = "resume")]
     config: Option<PathBuf>,
     /// Resume from a checkpoint directory or a run directory (its newest checkpoint); the run
-    /// keeps the checkpoint's configuration except the flags below.
-    #[arg(long, value_name = "DIR")]
+    /// keeps the checkpoint's configuration except the device, thread, precision, budget and
+    /// checkpoint flags.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["algo", "seed"])]
     resume: Option<PathBuf>,
-    #[arg(long, value_enum, conflicts_with = "resume")]
-    algo: Option<Algorithm>,
-    #[arg(long, value_enum)]
-    device: Option<DeviceChoice>,
-    /// Torch intra-op threads (default 1: fastest while actors share the CPU).
-    #[arg(long)]
-    threads: Option<usize>,
-    /// Float32 matrix-product precision: highest (IEEE float32, default) or medium (bfloat16
-    /// inputs, float32 sums: ~1.5x faster SAC updates on CPUs with AMX); as in PyTorch.
-    #[arg(long, value_enum)]
-    matmul_precision: Option<MatmulPrecision>,
-    #[arg(long, conflicts_with = "resume")]
-    seed: Option<u64>,
-    /// Stop after this many updates in total (0 = no limit).
-    #[arg(long)]
-    total_updates: Option<u64>,
-    /// Accept at most this many transitions in total, finish their updates, stop (0 = no limit).
-    #[arg(long)]
-    max_transitions: Option<u64>,
-    /// Checkpoint every N updates (0 = only at shutdown and on request).
-    #[arg(long)]
-    checkpoint_every: Option<u64>,
+    #[command(flatten)]
+    overrides: LearnerOverrides,
     /// Record every accepted transition to this MCAP file (if it exists, to the first free
     /// `<stem>.<n>.mcap`: a restarted learner records on in the next segment).
     #[arg(long, value_name = "FILE.mcap")]
@@ -75,46 +57,13 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     let ns = RunNamespace::new(&cli.prefix)?;
     let trainer = match &cli.resume {
-        Some(dir) => checkpoint::resume(
-            dir,
-            &ResumeOverrides {
-                total_updates: cli.total_updates,
-                max_transitions: cli.max_transitions,
-                threads: cli.threads,
-                matmul_precision: cli.matmul_precision,
-                device: cli.device,
-                checkpoint_every_updates: cli.checkpoint_every,
-            },
-        )?,
+        Some(dir) => checkpoint::resume(dir, &cli.overrides.resumable)?,
         None => {
             let mut cfg = match &cli.config {
                 Some(path) => LearnerConfig::from_toml_file(path)?,
                 None => LearnerConfig::default(),
             };
-            if let Some(v) = cli.algo {
-                cfg.algo = v;
-            }
-            if let Some(v) = cli.device {
-                cfg.device = v;
-            }
-            if let Some(v) = cli.threads {
-                cfg.threads = v;
-            }
-            if let Some(v) = cli.matmul_precision {
-                cfg.matmul_precision = v;
-            }
-            if let Some(v) = cli.seed {
-                cfg.seed = v;
-            }
-            if let Some(v) = cli.total_updates {
-                cfg.total_updates = v;
-            }
-            if let Some(v) = cli.max_transitions {
-                cfg.max_transitions = v;
-            }
-            if let Some(v) = cli.checkpoint_every {
-                cfg.checkpoint_every_updates = v;
-            }
+            cli.overrides.apply(&mut cfg);
             Trainer::new(cfg)?
         }
     };
@@ -175,4 +124,28 @@ fn open_recording(
     let path = transition_log::next_free_segment(path);
     tracing::info!(path = %path.display(), "recording accepted transitions");
     transition_log::TranscriptWriter::create(&path, &metadata).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn flags_are_consistent_and_a_resume_refuses_what_changes_learning() {
+        Cli::command().debug_assert();
+        let base = ["learner", "--run", "p", "--run-dir", "d", "--resume", "r"];
+        for extra in [["--seed", "1"], ["--algo", "td3"], ["--config", "c.toml"]] {
+            let args = base.iter().chain(extra.iter());
+            assert!(
+                Cli::try_parse_from(args).is_err(),
+                "{extra:?} with --resume"
+            );
+        }
+        let args = base
+            .iter()
+            .chain(["--device", "auto", "--threads", "2"].iter());
+        let cli = Cli::try_parse_from(args).unwrap();
+        assert_eq!(cli.overrides.resumable.threads, Some(2));
+    }
 }

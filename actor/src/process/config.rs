@@ -134,6 +134,64 @@ impl ActorConfig {
     }
 }
 
+/// The actor's flags that override its configuration (file or defaults); each is `None` when
+/// not given.
+#[derive(Debug, Clone, Default, PartialEq, clap::Args)]
+pub struct ActorOverrides {
+    /// World: a built-in name (static, dynamic, train1..train5, unseen) or a TOML path;
+    /// several, comma-separated, taken in shuffled rounds of one episode each.
+    #[arg(long)]
+    pub world: Option<Worlds>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// sac, td3 or gps.
+    #[arg(long = "algo", value_name = "ALGO")]
+    pub algorithm: Option<Algorithm>,
+    /// Initial MPC rate eps_0.
+    #[arg(long)]
+    pub eps0: Option<f64>,
+    /// Number of actors in the run (the MPC-rate schedule counts the run's episodes).
+    #[arg(long = "actors", value_name = "ACTORS")]
+    pub run_actors: Option<u32>,
+    /// Run episodes done before this actor started (resume).
+    #[arg(long)]
+    pub start_run_episode: Option<u64>,
+    /// Stop after this many environment steps.
+    #[arg(long = "max-steps", value_name = "MAX_STEPS")]
+    pub max_env_steps: Option<u64>,
+}
+
+impl ActorOverrides {
+    /// Sets every field that was given; the others keep what `config` has. The algorithm is
+    /// set as given: a GPS schedule must come with it (`validate` says so), not be implied.
+    pub fn apply(self, config: &mut ActorConfig) {
+        let Self {
+            world,
+            seed,
+            algorithm,
+            eps0,
+            run_actors,
+            start_run_episode,
+            max_env_steps,
+        } = self;
+        set(&mut config.world, world);
+        set(&mut config.seed, seed);
+        set(&mut config.algorithm, algorithm);
+        set(&mut config.eps0, eps0);
+        set(&mut config.run_actors, run_actors);
+        set(&mut config.start_run_episode, start_run_episode);
+        if max_env_steps.is_some() {
+            config.max_env_steps = max_env_steps;
+        }
+    }
+}
+
+fn set<T>(field: &mut T, value: Option<T>) {
+    if let Some(value) = value {
+        *field = value;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -175,5 +233,81 @@ mod tests {
         assert_eq!(gps.mpc_rate(100_000), 1.0);
         assert_eq!("TD3".parse::<Algorithm>(), Ok(Algorithm::Td3));
         assert!("ppo".parse::<Algorithm>().is_err());
+    }
+
+    #[derive(clap::Parser)]
+    struct Flags {
+        #[command(flatten)]
+        overrides: ActorOverrides,
+    }
+
+    fn overridden(args: &[&str]) -> ActorConfig {
+        use clap::Parser;
+        let flags = Flags::try_parse_from(std::iter::once("actor").chain(args.iter().copied()))
+            .unwrap_or_else(|e| panic!("{args:?}: {e}"));
+        let mut config = ActorConfig::default();
+        flags.overrides.apply(&mut config);
+        config
+    }
+
+    #[test]
+    fn each_override_flag_sets_its_own_field_and_nothing_else() {
+        use clap::CommandFactory;
+        let d = ActorConfig::default;
+        let cases: Vec<(&[&str], ActorConfig)> = vec![
+            (
+                &["--world", "dynamic"],
+                ActorConfig {
+                    world: "dynamic".parse().unwrap(),
+                    ..d()
+                },
+            ),
+            (&["--seed", "7"], ActorConfig { seed: 7, ..d() }),
+            // As given, without GPS's schedule (see `apply`).
+            (
+                &["--algo", "gps"],
+                ActorConfig {
+                    algorithm: Algorithm::Gps,
+                    ..d()
+                },
+            ),
+            (&["--eps0", "0.5"], ActorConfig { eps0: 0.5, ..d() }),
+            (
+                &["--actors", "4"],
+                ActorConfig {
+                    run_actors: 4,
+                    ..d()
+                },
+            ),
+            (
+                &["--start-run-episode", "9"],
+                ActorConfig {
+                    start_run_episode: 9,
+                    ..d()
+                },
+            ),
+            (
+                &["--max-steps", "100"],
+                ActorConfig {
+                    max_env_steps: Some(100),
+                    ..d()
+                },
+            ),
+        ];
+        for (args, want) in &cases {
+            assert_ne!(
+                *want,
+                d(),
+                "{args:?} must set a value other than the default"
+            );
+            assert_eq!(overridden(args), *want, "{args:?}");
+        }
+        assert_eq!(overridden(&[]), d());
+        // A new override flag needs a case here.
+        let flags = Flags::command()
+            .get_arguments()
+            .filter(|a| !matches!(a.get_id().as_str(), "help" | "version"))
+            .count();
+        assert_eq!(flags, cases.len());
     }
 }
