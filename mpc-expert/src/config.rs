@@ -94,8 +94,8 @@ pub struct MpcParams {
     pub obstacle_weight: f64,
     /// Which obstacles the soft cost counts at each stage.
     pub soft_obstacles: SoftObstacles,
-    /// Width sigma of the soft obstacle bump, metres. Narrow (0.1) because the hard clearance
-    /// constraint, not the bump, keeps the robot off obstacles (docs/architecture.md,
+    /// Width sigma of the soft obstacle bump, metres. Narrow by default because the hard
+    /// clearance constraint, not the bump, keeps the robot off obstacles (docs/architecture.md,
     /// Calibration).
     pub obstacle_sigma_m: f64,
     /// Track a look-ahead point on a grid shortest path instead of the bare goal.
@@ -128,10 +128,10 @@ pub struct MpcParams {
     /// a clearance row.
     pub clearance_radius_m: f64,
     /// GPS term weight on |u_0 - u_policy|^2 (u in m/s and rad/s), used when a policy action
-    /// is supplied. 0.1: pulled towards an untrained policy's stop action, the MPC still
-    /// reaches every goal of the `static` protocol, in 1.5x its unpenalised steps; at 1.0 it
-    /// takes 10x and times out on 10 % (`cargo run --release -p mpc-expert --example
-    /// gps_weight`; table in the expert's README).
+    /// is supplied. The default is calibrated: pulled towards an untrained policy's stop
+    /// action, the MPC still reaches every goal of the `static` protocol, in 1.5x its
+    /// unpenalised steps; ten times the weight takes 10x and times out on 10 % (`cargo run
+    /// --release -p mpc-expert --example gps_weight`; table in the expert's README).
     pub gps_weight: f64,
     /// Real-time iteration or converged SQP.
     pub mode: SolveMode,

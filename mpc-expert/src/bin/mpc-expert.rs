@@ -33,10 +33,10 @@ struct Cli {
     #[arg(long, global = true, conflicts_with = "preset")]
     plain: bool,
     /// Polling period for clients that do not notify, microseconds.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = ServeOptions::default().poll.as_micros() as u64)]
     poll_us: u64,
     /// Keep polling this long after a request before sleeping, microseconds.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = ServeOptions::default().spin.as_micros() as u64)]
     spin_us: u64,
     #[command(subcommand)]
     command: Option<Cmd>,
