@@ -14,7 +14,7 @@
 //! - the typed endpoints ([`endpoints`]): one type per service and role, owning its port and
 //!   wake event (the table of services, payloads, publishers and subscribers is there), and the
 //!   one client of the learner's rate limiter every producer uses ([`AllowanceGate`]);
-//! - the settings more than one process reads ([`Algorithm`]), defined once;
+//! - the settings more than one process reads ([`Algorithm`], [`Device`]), defined once;
 //! - the flat layout of the actor network ([`policy::ActorLayout`]) and a libtorch-free forward
 //!   pass over it ([`policy::ActorNetwork`]), so actors run the policy without linking libtorch.
 //!
@@ -36,7 +36,7 @@ pub use allowance::{Allowance, AllowanceGate, Limit};
 pub use expert::*;
 pub use messages::*;
 pub use services::*;
-pub use settings::Algorithm;
+pub use settings::{Algorithm, Device};
 
 /// Lidar beams per scan, evenly spaced over 360° starting at the robot's heading.
 pub const LIDAR_RAYS: usize = 20;
