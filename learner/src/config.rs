@@ -10,8 +10,6 @@ use serde::{Deserialize, Serialize};
 pub use shm_types::Algorithm;
 
 pub use shm_types::Device;
-/// The learner's former name of [`Device`], kept while `trainer.rs` and the crate root use it.
-pub use shm_types::Device as DeviceChoice;
 
 /// How float32 matrix products may be computed: PyTorch's
 /// `torch.set_float32_matmul_precision`, with the same names and meaning.

@@ -34,5 +34,6 @@ pub mod td3;
 pub mod trainer;
 pub mod wal;
 
-pub use config::{Algorithm, DeviceChoice, LearnerConfig, MatmulPrecision};
+pub use config::{Algorithm, LearnerConfig, MatmulPrecision};
+pub use shm_types::Device;
 pub use trainer::Trainer;

@@ -11,7 +11,7 @@ use shm_types::{LearnerStatus, Transition};
 use tch::Device;
 
 use crate::agent::{self, Agent, UpdateStats};
-use crate::config::{DeviceChoice, LearnerConfig};
+use crate::config::LearnerConfig;
 use crate::ingest::{Ingest, Rejection};
 use crate::rate_limit::RateLimiter;
 use crate::replay::{Batch, ReplayBuffer};
@@ -34,14 +34,15 @@ pub struct CurvePoint {
 }
 
 /// Resolves `--device`; `cuda` without a GPU is an error, `auto` falls back to the CPU.
-pub fn resolve_device(choice: DeviceChoice) -> anyhow::Result<Device> {
+/// `Device` in this module is libtorch's; the user's choice is spelled `shm_types::Device`.
+pub fn resolve_device(choice: shm_types::Device) -> anyhow::Result<Device> {
     match choice {
-        DeviceChoice::Cpu => Ok(Device::Cpu),
-        DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-        DeviceChoice::Cuda => anyhow::bail!(
+        shm_types::Device::Cpu => Ok(Device::Cpu),
+        shm_types::Device::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
+        shm_types::Device::Cuda => anyhow::bail!(
             "--device cuda: no CUDA device is visible to libtorch (use --device cpu or auto)"
         ),
-        DeviceChoice::Auto => Ok(Device::cuda_if_available()),
+        shm_types::Device::Auto => Ok(Device::cuda_if_available()),
     }
 }
 
