@@ -67,7 +67,20 @@ pub trait Agent {
     /// Every tensor needed to resume (parameters, targets, optimiser moments and steps).
     fn state(&self) -> Vec<(String, Tensor)>;
     /// Restores what [`Agent::state`] produced; names and shapes must match.
-    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> anyhow::Result<()>;
+    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> Result<(), StateError>;
+}
+
+/// Why a saved agent state does not fit this build's agent.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StateError {
+    #[error("checkpoint lacks tensor {tensor} (written by another algorithm?)")]
+    Missing { tensor: String },
+    #[error("checkpoint tensor {tensor} has shape {found:?}, this build expects {expected:?}")]
+    Shape {
+        tensor: String,
+        found: Vec<i64>,
+        expected: Vec<i64>,
+    },
 }
 
 /// Builds the configured algorithm with freshly initialised networks.
@@ -110,7 +123,7 @@ pub fn load_adam(
     state: &mut HashMap<String, Tensor>,
     prefix: &str,
     adam: &mut Adam,
-) -> anyhow::Result<()> {
+) -> Result<(), StateError> {
     load_into(state, &format!("{prefix}.m"), &adam.m)?;
     load_into(state, &format!("{prefix}.v"), &adam.v)?;
     let step = take(state, &format!("{prefix}.step"))?;
@@ -123,20 +136,21 @@ pub fn load_into(
     state: &mut HashMap<String, Tensor>,
     name: &str,
     dst: &Tensor,
-) -> anyhow::Result<()> {
+) -> Result<(), StateError> {
     let src = take(state, name)?;
-    anyhow::ensure!(
-        src.size() == dst.size(),
-        "checkpoint tensor {name} has shape {:?}, this build expects {:?}",
-        src.size(),
-        dst.size()
-    );
+    if src.size() != dst.size() {
+        return Err(StateError::Shape {
+            tensor: name.to_string(),
+            found: src.size(),
+            expected: dst.size(),
+        });
+    }
     tch::no_grad(|| dst.shallow_clone().copy_(&src.to_kind(Kind::Float)));
     Ok(())
 }
 
-fn take(state: &mut HashMap<String, Tensor>, name: &str) -> anyhow::Result<Tensor> {
-    state.remove(name).ok_or_else(|| {
-        anyhow::anyhow!("checkpoint lacks tensor {name} (written by another algorithm?)")
+fn take(state: &mut HashMap<String, Tensor>, name: &str) -> Result<Tensor, StateError> {
+    state.remove(name).ok_or_else(|| StateError::Missing {
+        tensor: name.to_string(),
     })
 }

@@ -90,7 +90,7 @@ impl Agent for Gps {
         out
     }
 
-    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> anyhow::Result<()> {
+    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> Result<(), agent::StateError> {
         agent::load_into(state, "actor", &self.actor.theta)?;
         agent::load_adam(state, "actor_opt", &mut self.actor_opt)
     }

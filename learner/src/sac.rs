@@ -245,7 +245,7 @@ impl Agent for Sac {
         out
     }
 
-    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> anyhow::Result<()> {
+    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> Result<(), agent::StateError> {
         agent::load_into(state, "actor", &self.actor.theta)?;
         agent::load_into(state, "critic", &self.critic.theta)?;
         agent::load_into(state, "critic_target", &self.critic_target)?;

@@ -152,7 +152,7 @@ impl Agent for Td3 {
         out
     }
 
-    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> anyhow::Result<()> {
+    fn load_state(&mut self, state: &mut HashMap<String, Tensor>) -> Result<(), agent::StateError> {
         agent::load_into(state, "actor", &self.actor.theta)?;
         agent::load_into(state, "actor_target", &self.actor_target.theta)?;
         agent::load_into(state, "critic", &self.critic.theta)?;
