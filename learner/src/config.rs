@@ -3,13 +3,31 @@
 //! A TOML file passed with `--config` may set any subset; unknown keys are an error (a typo must
 //! not silently fall back to a default). Units are in the field names or the doc comments.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 pub use shm_types::Algorithm;
 
 pub use shm_types::Device;
+
+/// Why a configuration could not be read or is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {}: {err}", .path.display())]
+    Read { path: PathBuf, err: std::io::Error },
+    /// toml's message spans lines (it quotes the offending line): joined into one.
+    #[error("config {}: {}", .path.display(), .err.to_string().replace('\n', " "))]
+    Parse { path: PathBuf, err: toml::de::Error },
+    /// A value outside what the learner can run with; `key` as spelled in the TOML file.
+    #[error("invalid config: {key} must be {allowed}")]
+    Invalid { key: &'static str, allowed: String },
+    /// The rate limiter's lead cannot cover one update's worth of data (see `rate_limit`).
+    #[error(
+        "invalid config: allowance_lead {lead} is below 1/update_to_data_ratio = {min_lead}: the actors could never reach the next update"
+    )]
+    LeadTooSmall { lead: u64, min_lead: u64 },
+}
 
 /// How float32 matrix products may be computed: PyTorch's
 /// `torch.set_float32_matmul_precision`, with the same names and meaning.
@@ -203,69 +221,69 @@ impl Default for GpsConfig {
 
 impl LearnerConfig {
     /// Reads a TOML file; missing keys keep their defaults.
-    pub fn from_toml_file(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow::anyhow!("cannot read config {}: {e}", path.display()))?;
-        let config: Self = toml::from_str(&text).map_err(|e| {
-            anyhow::anyhow!(
-                "config {}: {}",
-                path.display(),
-                e.to_string().replace('\n', " ")
-            )
+    pub fn from_toml_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|err| ConfigError::Read {
+            path: path.to_path_buf(),
+            err,
+        })?;
+        let config: Self = toml::from_str(&text).map_err(|err| ConfigError::Parse {
+            path: path.to_path_buf(),
+            err,
         })?;
         config.validate()?;
         Ok(config)
     }
 
     /// Rejects values that would make the learner misbehave, with the field's name.
-    pub fn validate(&self) -> anyhow::Result<()> {
-        let check = |ok: bool, what: &str| {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let check = |ok: bool, key: &'static str, allowed: &str| {
             if ok {
                 Ok(())
             } else {
-                Err(anyhow::anyhow!("invalid config: {what}"))
+                Err(ConfigError::Invalid {
+                    key,
+                    allowed: allowed.to_string(),
+                })
             }
         };
-        check(self.replay_capacity > 0, "replay_capacity must be > 0")?;
-        check(self.batch_size > 0, "batch_size must be > 0")?;
-        check((0.0..=1.0).contains(&self.gamma), "gamma must be in [0, 1]")?;
-        check(self.tau > 0.0 && self.tau <= 1.0, "tau must be in (0, 1]")?;
-        check(
-            self.actor_lr > 0.0 && self.critic_lr > 0.0,
-            "learning rates must be > 0",
-        )?;
+        check(self.replay_capacity > 0, "replay_capacity", "> 0")?;
+        check(self.batch_size > 0, "batch_size", "> 0")?;
+        check((0.0..=1.0).contains(&self.gamma), "gamma", "in [0, 1]")?;
+        check(self.tau > 0.0 && self.tau <= 1.0, "tau", "in (0, 1]")?;
+        check(self.actor_lr > 0.0, "actor_lr", "> 0")?;
+        check(self.critic_lr > 0.0, "critic_lr", "> 0")?;
         check(
             self.update_to_data_ratio > 0.0 && self.update_to_data_ratio.is_finite(),
-            "update_to_data_ratio must be a positive number",
+            "update_to_data_ratio",
+            "a positive number",
         )?;
-        check(self.allowance_lead >= 1, "allowance_lead must be >= 1")?;
+        check(self.allowance_lead >= 1, "allowance_lead", ">= 1")?;
         check(
             self.broadcast_every_updates >= 1,
-            "broadcast_every_updates must be >= 1",
+            "broadcast_every_updates",
+            ">= 1",
         )?;
-        check(self.checkpoints_kept >= 1, "checkpoints_kept must be >= 1")?;
+        check(self.checkpoints_kept >= 1, "checkpoints_kept", ">= 1")?;
         check(
             self.checkpoint_every_s >= 0.0 && self.checkpoint_every_s.is_finite(),
-            "checkpoint_every_s must be a finite number >= 0",
+            "checkpoint_every_s",
+            "a finite number >= 0",
         )?;
         check(
             self.max_actors >= 1 && self.max_actors as usize <= shm_types::MAX_ACTORS,
-            &format!("max_actors must be in 1..={}", shm_types::MAX_ACTORS),
+            "max_actors",
+            &format!("in 1..={}", shm_types::MAX_ACTORS),
         )?;
-        check(self.threads >= 1, "threads must be >= 1")?;
+        check(self.threads >= 1, "threads", ">= 1")?;
+        check(self.curve_every_updates >= 1, "curve_every_updates", ">= 1")?;
+        check(self.sac.initial_alpha > 0.0, "sac.initial_alpha", "> 0")?;
+        check(self.sac.alpha_lr > 0.0, "sac.alpha_lr", "> 0")?;
+        check(self.td3.policy_delay >= 1, "td3.policy_delay", ">= 1")?;
+        check(self.td3.target_noise >= 0.0, "td3.target_noise", ">= 0")?;
         check(
-            self.curve_every_updates >= 1,
-            "curve_every_updates must be >= 1",
-        )?;
-        check(
-            self.sac.initial_alpha > 0.0,
-            "sac.initial_alpha must be > 0",
-        )?;
-        check(self.sac.alpha_lr > 0.0, "sac.alpha_lr must be > 0")?;
-        check(self.td3.policy_delay >= 1, "td3.policy_delay must be >= 1")?;
-        check(
-            self.td3.target_noise >= 0.0 && self.td3.target_noise_clip >= 0.0,
-            "td3 noises must be >= 0",
+            self.td3.target_noise_clip >= 0.0,
+            "td3.target_noise_clip",
+            ">= 0",
         )?;
         Ok(())
     }

@@ -17,6 +17,13 @@
 
 use crate::config::MatmulPrecision;
 
+/// libtorch did not take the configured matrix-product precision (the C++ side threw).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("libtorch refused matmul precision {precision:?}")]
+pub struct MatmulPrecisionError {
+    pub precision: &'static str,
+}
+
 /// mimalloc for Rust's allocations; its `override` feature also replaces `malloc`/`free` for
 /// the C++ in libtorch, which allocates every tensor op's output and, in oneDNN's bfloat16
 /// products, scratch buffers: ~15 % faster SAC updates than glibc's allocator with
@@ -25,7 +32,7 @@ use crate::config::MatmulPrecision;
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// Applies the settings to libtorch and the calling thread.
-pub fn tune(flush_denormals: bool, precision: MatmulPrecision) -> anyhow::Result<()> {
+pub fn tune(flush_denormals: bool, precision: MatmulPrecision) -> Result<(), MatmulPrecisionError> {
     if flush_denormals {
         flush_denormals_to_zero();
     }
@@ -36,15 +43,15 @@ unsafe extern "C" {
     fn mpcnav_set_float32_matmul_precision(mode: *const std::ffi::c_char) -> std::ffi::c_int;
 }
 
-fn set_matmul_precision(precision: MatmulPrecision) -> anyhow::Result<()> {
+fn set_matmul_precision(precision: MatmulPrecision) -> Result<(), MatmulPrecisionError> {
     let mode = std::ffi::CString::new(precision.name()).expect("no NUL in the names");
     // SAFETY: a NUL-terminated string that outlives the call; the C++ side catches exceptions.
     let rc = unsafe { mpcnav_set_float32_matmul_precision(mode.as_ptr()) };
-    anyhow::ensure!(
-        rc == 0,
-        "libtorch refused matmul precision {:?}",
-        precision.name()
-    );
+    if rc != 0 {
+        return Err(MatmulPrecisionError {
+            precision: precision.name(),
+        });
+    }
     Ok(())
 }
 

@@ -17,6 +17,8 @@
 //! because `lead >= ceil(1 / r)` (checked): the actors may always bring `accepted` to the next
 //! update's threshold.
 
+use crate::config::ConfigError;
+
 /// The ratio arithmetic, free of IPC so it can be tested exactly.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RateLimiter {
@@ -27,16 +29,17 @@ pub struct RateLimiter {
 
 impl RateLimiter {
     /// Fails when `lead` is too small for `ratio` (the pipeline could stall).
-    pub fn new(ratio: f64, learning_starts: u64, lead: u64) -> anyhow::Result<Self> {
-        anyhow::ensure!(
-            ratio > 0.0 && ratio.is_finite(),
-            "update_to_data_ratio must be positive"
-        );
+    pub fn new(ratio: f64, learning_starts: u64, lead: u64) -> Result<Self, ConfigError> {
+        if !(ratio > 0.0 && ratio.is_finite()) {
+            return Err(ConfigError::Invalid {
+                key: "update_to_data_ratio",
+                allowed: "a positive number".to_string(),
+            });
+        }
         let min_lead = (1.0 / ratio).ceil() as u64;
-        anyhow::ensure!(
-            lead >= min_lead,
-            "allowance_lead {lead} is below 1/update_to_data_ratio = {min_lead}: the actors could never reach the next update"
-        );
+        if lead < min_lead {
+            return Err(ConfigError::LeadTooSmall { lead, min_lead });
+        }
         Ok(Self {
             ratio,
             learning_starts,

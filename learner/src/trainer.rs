@@ -11,7 +11,8 @@ use shm_types::{LearnerStatus, Transition};
 use tch::Device;
 
 use crate::agent::{self, Agent, UpdateStats};
-use crate::config::LearnerConfig;
+use crate::config::{ConfigError, LearnerConfig};
+use crate::cpu::MatmulPrecisionError;
 use crate::ingest::{Ingest, Rejection};
 use crate::rate_limit::RateLimiter;
 use crate::replay::{Batch, ReplayBuffer};
@@ -35,15 +36,31 @@ pub struct CurvePoint {
 
 /// Resolves `--device`; `cuda` without a GPU is an error, `auto` falls back to the CPU.
 /// `Device` in this module is libtorch's; the user's choice is spelled `shm_types::Device`.
-pub fn resolve_device(choice: shm_types::Device) -> anyhow::Result<Device> {
+pub fn resolve_device(choice: shm_types::Device) -> Result<Device, DeviceError> {
     match choice {
         shm_types::Device::Cpu => Ok(Device::Cpu),
         shm_types::Device::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-        shm_types::Device::Cuda => anyhow::bail!(
-            "--device cuda: no CUDA device is visible to libtorch (use --device cpu or auto)"
-        ),
+        shm_types::Device::Cuda => Err(DeviceError::CudaUnavailable),
         shm_types::Device::Auto => Ok(Device::cuda_if_available()),
     }
+}
+
+/// The configured device cannot be used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum DeviceError {
+    #[error("--device cuda: no CUDA device is visible to libtorch (use --device cpu or auto)")]
+    CudaUnavailable,
+}
+
+/// Why [`Trainer::new`] could not build a learner.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainerError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Device(#[from] DeviceError),
+    #[error(transparent)]
+    MatmulPrecision(#[from] MatmulPrecisionError),
 }
 
 /// Everything the learner owns, and the only state a checkpoint needs.
@@ -72,7 +89,7 @@ pub struct Trainer {
 
 impl Trainer {
     /// A fresh learner. Sets torch's intra-op thread count.
-    pub fn new(cfg: LearnerConfig) -> anyhow::Result<Self> {
+    pub fn new(cfg: LearnerConfig) -> Result<Self, TrainerError> {
         cfg.validate()?;
         let device = resolve_device(cfg.device)?;
         crate::cpu::tune(cfg.flush_denormals, cfg.matmul_precision)?;
