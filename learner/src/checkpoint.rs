@@ -25,10 +25,12 @@ use serde::{Deserialize, Serialize};
 use shm_types::policy::ActorLayout;
 use tch::{Device, Tensor};
 
+use crate::Error;
+use crate::agent::StateError;
 pub use crate::config::ResumeOverrides;
 use crate::config::{Algorithm, LearnerConfig};
 use crate::ingest::IngestCounters;
-use crate::replay::ReplayBuffer;
+use crate::replay::{ReplayBuffer, ReplayError};
 use crate::trainer::{CurvePoint, Trainer};
 
 /// Bumped whenever the content or meaning of a checkpoint changes.
@@ -51,18 +53,107 @@ impl RngState {
         }
     }
 
-    pub fn restore(&self) -> anyhow::Result<ChaCha12Rng> {
+    pub fn restore(&self) -> Result<ChaCha12Rng, CheckpointError> {
         use rand::SeedableRng;
         let mut rng = ChaCha12Rng::from_seed(self.seed);
         rng.set_stream(self.stream);
-        rng.set_word_pos(self.word_pos.parse().map_err(|_| {
-            anyhow::anyhow!(
-                "checkpoint RNG word position {:?} is not a number",
-                self.word_pos
-            )
-        })?);
+        rng.set_word_pos(
+            self.word_pos
+                .parse()
+                .map_err(|_| CheckpointError::RngWordPos {
+                    word_pos: self.word_pos.clone(),
+                })?,
+        );
         Ok(rng)
     }
+}
+
+/// Why a checkpoint could not be written or read back. Every variant names the path; a cause's
+/// text is part of the message (not also a `source()`), so a chain prints it once.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("cannot create {}: {err}", .path.display())]
+    CreateDir { path: PathBuf, err: std::io::Error },
+    /// One file of a checkpoint being written under its temporary name (`file`: which one).
+    #[error("writing checkpoint {}: {file}: {err}", .dir.display())]
+    Write {
+        dir: PathBuf,
+        file: &'static str,
+        err: WriteFileError,
+    },
+    #[error("cannot rename {} to {}: {err}", .from.display(), .to.display())]
+    Rename {
+        from: PathBuf,
+        to: PathBuf,
+        err: std::io::Error,
+    },
+    #[error("cannot sync {}: {err}", .path.display())]
+    Sync { path: PathBuf, err: std::io::Error },
+    #[error("cannot prune old checkpoints in {}: {err}", .path.display())]
+    Prune { path: PathBuf, err: std::io::Error },
+    #[error(
+        "no checkpoint in {}: expected a checkpoint directory (with {STATE}) or a run directory with checkpoints/ckpt-*",
+        .dir.display()
+    )]
+    NotFound { dir: PathBuf },
+    #[error("cannot read {}: {err}", .path.display())]
+    Read { path: PathBuf, err: std::io::Error },
+    #[error("cannot open {}: {err}", .path.display())]
+    Open { path: PathBuf, err: std::io::Error },
+    #[error("{} is not valid JSON: {err}", .path.display())]
+    NotJson {
+        path: PathBuf,
+        err: serde_json::Error,
+    },
+    #[error(
+        "checkpoint {} has format version {}, this learner reads version {FORMAT_VERSION}: resume it with the learner version that wrote it",
+        .dir.display(),
+        or_none(*.found)
+    )]
+    FormatVersion { dir: PathBuf, found: Option<u64> },
+    #[error(
+        "checkpoint {} holds actor layout {}, this build uses layout {ours}",
+        .dir.display(),
+        or_none(*.found)
+    )]
+    Layout {
+        dir: PathBuf,
+        found: Option<u64>,
+        ours: u32,
+    },
+    /// `state.json` of the right version whose fields do not parse.
+    #[error("{}: {err}", .path.display())]
+    State {
+        path: PathBuf,
+        err: serde_json::Error,
+    },
+    #[error("{} does not match its checksum in {STATE}: the checkpoint is corrupt", .path.display())]
+    AgentChecksum { path: PathBuf },
+    #[error("cannot read {}: {err}", .path.display())]
+    AgentFile { path: PathBuf, err: tch::TchError },
+    #[error("{}: {err}", .path.display())]
+    AgentState { path: PathBuf, err: StateError },
+    #[error("reading {}: {err}", .path.display())]
+    Replay { path: PathBuf, err: ReplayError },
+    #[error("replay buffer capacity {found} differs from the configured {configured}")]
+    ReplayCapacity { found: usize, configured: usize },
+    #[error("checkpoint RNG word position {word_pos:?} is not a number")]
+    RngWordPos { word_pos: String },
+}
+
+/// What failed in one file of a checkpoint being written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteFileError {
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Tch(#[from] tch::TchError),
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+}
+
+fn or_none(v: Option<u64>) -> String {
+    v.map_or("none".to_string(), |v| v.to_string())
 }
 
 /// The content of `state.json`.
@@ -86,42 +177,65 @@ pub struct CheckpointState {
 const STATE: &str = "state.json";
 const AGENT: &str = "agent.safetensors";
 const REPLAY: &str = "replay.bin";
+const POLICY: &str = "policy.bin";
 
 /// Writes a checkpoint of `trainer` under `run_dir/checkpoints`; returns its directory.
-pub fn write(trainer: &Trainer, run_dir: &Path) -> anyhow::Result<PathBuf> {
+pub fn write(trainer: &Trainer, run_dir: &Path) -> Result<PathBuf, CheckpointError> {
     let root = run_dir.join("checkpoints");
-    fs::create_dir_all(&root)
-        .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", root.display()))?;
+    fs::create_dir_all(&root).map_err(|err| CheckpointError::CreateDir {
+        path: root.clone(),
+        err,
+    })?;
     let unix_ms = crate::trainer::unix_ns() / 1_000_000;
     let name = format!("ckpt-{:012}-{unix_ms}", trainer.updates);
     let tmp = root.join(format!(".tmp-{name}-{}", std::process::id()));
     let result = write_into(trainer, &tmp);
-    if let Err(e) = result {
+    if let Err((file, err)) = result {
         let _ = fs::remove_dir_all(&tmp);
-        return Err(e.context(format!("writing checkpoint {}", tmp.display())));
+        return Err(CheckpointError::Write {
+            dir: tmp,
+            file,
+            err,
+        });
     }
     let dst = root.join(&name);
-    fs::rename(&tmp, &dst).map_err(|e| {
-        anyhow::anyhow!("cannot rename {} to {}: {e}", tmp.display(), dst.display())
+    fs::rename(&tmp, &dst).map_err(|err| CheckpointError::Rename {
+        from: tmp.clone(),
+        to: dst.clone(),
+        err,
     })?;
     // Every error names its path: a full disk or a vanished directory must say where.
     File::open(&root)
         .and_then(|dir| dir.sync_all())
-        .map_err(|e| anyhow::anyhow!("cannot sync {}: {e}", root.display()))?;
-    prune(&root, trainer.cfg.checkpoints_kept)
-        .map_err(|e| anyhow::anyhow!("cannot prune old checkpoints in {}: {e}", root.display()))?;
+        .map_err(|err| CheckpointError::Sync {
+            path: root.clone(),
+            err,
+        })?;
+    prune(&root, trainer.cfg.checkpoints_kept).map_err(|err| CheckpointError::Prune {
+        path: root.clone(),
+        err,
+    })?;
     Ok(dst)
 }
 
-fn write_into(trainer: &Trainer, dir: &Path) -> anyhow::Result<()> {
-    fs::create_dir_all(dir)?;
+/// What `write_into` was writing when it failed: a file's name, or the directory itself.
+const DIRECTORY: &str = "the directory";
+
+/// Writes every file; an error says which file (see [`CheckpointError::Write`]).
+fn write_into(trainer: &Trainer, dir: &Path) -> Result<(), (&'static str, WriteFileError)> {
+    fn at<E: Into<WriteFileError>>(
+        file: &'static str,
+    ) -> impl FnOnce(E) -> (&'static str, WriteFileError) {
+        move |e| (file, e.into())
+    }
+    fs::create_dir_all(dir).map_err(at(DIRECTORY))?;
     // Replay buffer: raw columns through a large buffer, then fsync.
     let replay_path = dir.join(REPLAY);
-    let file = File::create(&replay_path)?;
+    let file = File::create(&replay_path).map_err(at(REPLAY))?;
     let mut w = BufWriter::with_capacity(1 << 22, file);
-    trainer.replay.write_to(&mut w)?;
-    let file = w.into_inner().map_err(|e| e.into_error())?;
-    file.sync_all()?;
+    trainer.replay.write_to(&mut w).map_err(at(REPLAY))?;
+    let file = w.into_inner().map_err(|e| at(REPLAY)(e.into_error()))?;
+    file.sync_all().map_err(at(REPLAY))?;
     drop(file);
 
     // Networks and optimisers (host copies: safetensors writes host memory).
@@ -132,19 +246,22 @@ fn write_into(trainer: &Trainer, dir: &Path) -> anyhow::Result<()> {
         .into_iter()
         .map(|(n, t)| (n, t.to_device(Device::Cpu)))
         .collect();
-    Tensor::write_safetensors(&tensors, &agent_path)?;
-    File::open(&agent_path)?.sync_all()?;
-    let agent_crc32 = file_crc32(&agent_path)?;
+    Tensor::write_safetensors(&tensors, &agent_path).map_err(at(AGENT))?;
+    File::open(&agent_path)
+        .and_then(|f| f.sync_all())
+        .map_err(at(AGENT))?;
+    let agent_crc32 = file_crc32(&agent_path).map_err(at(AGENT))?;
 
     // The actor alone, in the broadcast layout: evaluation and deployment read it without
     // libtorch (`shm_types::policy_file`).
     shm_types::policy_file::PolicyFile::write(
-        &dir.join("policy.bin"),
+        &dir.join(POLICY),
         trainer.policy_version,
         trainer.updates,
         &ActorLayout::v1(),
         &trainer.agent.actor().to_flat(),
-    )?;
+    )
+    .map_err(at(POLICY))?;
 
     let state = CheckpointState {
         format_version: FORMAT_VERSION,
@@ -161,16 +278,22 @@ fn write_into(trainer: &Trainer, dir: &Path) -> anyhow::Result<()> {
         agent_crc32,
     };
     let state_path = dir.join(STATE);
-    let mut f = File::create(&state_path)?;
-    f.write_all(serde_json::to_string_pretty(&state)?.as_bytes())?;
-    f.sync_all()?;
-    File::open(dir)?.sync_all()?;
+    let json = serde_json::to_string_pretty(&state).map_err(at(STATE))?;
+    File::create(&state_path)
+        .and_then(|mut f| {
+            f.write_all(json.as_bytes())?;
+            f.sync_all()
+        })
+        .map_err(at(STATE))?;
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(at(DIRECTORY))?;
     Ok(())
 }
 
 /// Keeps the newest `kept` complete checkpoints; removes older ones and temporary directories
 /// left by killed writers (other than a writer's own, which is already renamed by now).
-fn prune(root: &Path, kept: usize) -> anyhow::Result<()> {
+fn prune(root: &Path, kept: usize) -> std::io::Result<()> {
     let mut complete = Vec::new();
     for entry in fs::read_dir(root)?.flatten() {
         let name = entry.file_name().to_string_lossy().to_string();
@@ -190,7 +313,7 @@ fn prune(root: &Path, kept: usize) -> anyhow::Result<()> {
 
 /// Finds the checkpoint to resume from: `dir` itself when it holds `state.json`, else the
 /// newest `ckpt-*` in `dir` or in `dir/checkpoints`.
-pub fn locate(dir: &Path) -> anyhow::Result<PathBuf> {
+pub fn locate(dir: &Path) -> Result<PathBuf, CheckpointError> {
     if dir.join(STATE).is_file() {
         return Ok(dir.to_path_buf());
     }
@@ -199,41 +322,49 @@ pub fn locate(dir: &Path) -> anyhow::Result<PathBuf> {
     {
         return Ok(newest);
     }
-    anyhow::bail!(
-        "no checkpoint in {}: expected a checkpoint directory (with {STATE}) or a run directory with checkpoints/ckpt-*",
-        dir.display()
-    )
+    Err(CheckpointError::NotFound {
+        dir: dir.to_path_buf(),
+    })
 }
 
 /// Reads and checks `state.json` of a checkpoint directory.
-pub fn read_state(dir: &Path) -> anyhow::Result<CheckpointState> {
+pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
     let path = dir.join(STATE);
-    let text = fs::read_to_string(&path)
-        .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+    let text = fs::read_to_string(&path).map_err(|err| CheckpointError::Read {
+        path: path.clone(),
+        err,
+    })?;
     // Check the version before the full schema, so an old or new checkpoint gets the right
     // message rather than a field error.
-    let probe: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("{} is not valid JSON: {e}", path.display()))?;
+    let probe: serde_json::Value =
+        serde_json::from_str(&text).map_err(|err| CheckpointError::NotJson {
+            path: path.clone(),
+            err,
+        })?;
     let version = probe.get("format_version").and_then(|v| v.as_u64());
-    anyhow::ensure!(
-        version == Some(u64::from(FORMAT_VERSION)),
-        "checkpoint {} has format version {}, this learner reads version {FORMAT_VERSION}: resume it with the learner version that wrote it",
-        dir.display(),
-        version.map_or("none".to_string(), |v| v.to_string())
-    );
+    if version != Some(u64::from(FORMAT_VERSION)) {
+        return Err(CheckpointError::FormatVersion {
+            dir: dir.to_path_buf(),
+            found: version,
+        });
+    }
     let layout = probe.get("layout_id").and_then(|v| v.as_u64());
     let ours = ActorLayout::v1().layout_id;
-    anyhow::ensure!(
-        layout == Some(u64::from(ours)),
-        "checkpoint {} holds actor layout {}, this build uses layout {ours}",
-        dir.display(),
-        layout.map_or("none".to_string(), |v| v.to_string())
-    );
-    serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    if layout != Some(u64::from(ours)) {
+        return Err(CheckpointError::Layout {
+            dir: dir.to_path_buf(),
+            found: layout,
+            ours,
+        });
+    }
+    serde_json::from_str(&text).map_err(|err| CheckpointError::State { path, err })
 }
 
 /// Rebuilds a trainer from the checkpoint in `dir` (see [`locate`]).
-pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> anyhow::Result<Trainer> {
+///
+/// Fails with [`Error::Checkpoint`] for what is wrong with the checkpoint's files, and
+/// [`Error::Trainer`] when its configuration (with `overrides`) cannot start a trainer here.
+pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> Result<Trainer, Error> {
     let dir = locate(dir)?;
     let state = read_state(&dir)?;
     let mut cfg = state.config.clone();
@@ -241,26 +372,47 @@ pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> anyhow::Result<Trainer
     let mut trainer = Trainer::new(cfg)?;
 
     let agent_path = dir.join(AGENT);
-    anyhow::ensure!(
-        file_crc32(&agent_path)? == state.agent_crc32,
-        "{} does not match its checksum in {STATE}: the checkpoint is corrupt",
-        agent_path.display()
-    );
-    let mut tensors: HashMap<String, Tensor> =
-        Tensor::read_safetensors(&agent_path)?.into_iter().collect();
-    trainer.agent.load_state(&mut tensors)?;
+    let crc = file_crc32(&agent_path).map_err(|err| CheckpointError::Read {
+        path: agent_path.clone(),
+        err,
+    })?;
+    if crc != state.agent_crc32 {
+        return Err(CheckpointError::AgentChecksum { path: agent_path }.into());
+    }
+    let mut tensors: HashMap<String, Tensor> = Tensor::read_safetensors(&agent_path)
+        .map_err(|err| CheckpointError::AgentFile {
+            path: agent_path.clone(),
+            err,
+        })?
+        .into_iter()
+        .collect();
+    trainer
+        .agent
+        .load_state(&mut tensors)
+        .map_err(|err| CheckpointError::AgentState {
+            path: agent_path.clone(),
+            err,
+        })?;
 
     let replay_path = dir.join(REPLAY);
-    let file = File::open(&replay_path)
-        .map_err(|e| anyhow::anyhow!("cannot open {}: {e}", replay_path.display()))?;
-    let replay = ReplayBuffer::read_from(BufReader::with_capacity(1 << 22, file))
-        .map_err(|e| e.context(format!("reading {}", replay_path.display())))?;
-    anyhow::ensure!(
-        replay.capacity() == trainer.cfg.replay_capacity,
-        "replay buffer capacity {} differs from the configured {}",
-        replay.capacity(),
-        trainer.cfg.replay_capacity
-    );
+    let file = File::open(&replay_path).map_err(|err| CheckpointError::Open {
+        path: replay_path.clone(),
+        err,
+    })?;
+    let replay =
+        ReplayBuffer::read_from(BufReader::with_capacity(1 << 22, file)).map_err(|err| {
+            CheckpointError::Replay {
+                path: replay_path.clone(),
+                err,
+            }
+        })?;
+    if replay.capacity() != trainer.cfg.replay_capacity {
+        return Err(CheckpointError::ReplayCapacity {
+            found: replay.capacity(),
+            configured: trainer.cfg.replay_capacity,
+        }
+        .into());
+    }
     trainer.replay = replay;
     trainer.ingest.counters = state.ingest;
     trainer.rng = state.rng.restore()?;
@@ -279,7 +431,7 @@ pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> anyhow::Result<Trainer
     Ok(trainer)
 }
 
-fn file_crc32(path: &Path) -> anyhow::Result<u32> {
+fn file_crc32(path: &Path) -> std::io::Result<u32> {
     use std::io::Read;
     let mut f = BufReader::with_capacity(1 << 20, File::open(path)?);
     let mut h = crc32fast::Hasher::new();

@@ -22,6 +22,7 @@ pub mod agent;
 pub mod checkpoint;
 pub mod config;
 pub mod cpu;
+pub mod error;
 pub mod gps;
 pub mod ingest;
 pub mod nets;
@@ -35,5 +36,6 @@ pub mod trainer;
 pub mod wal;
 
 pub use config::{Algorithm, LearnerConfig, MatmulPrecision};
+pub use error::Error;
 pub use shm_types::Device;
 pub use trainer::Trainer;

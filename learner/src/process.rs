@@ -16,6 +16,7 @@ use shm_types::endpoints::{
     ControlCommands, ControlReceiver, StatusPublisher, TransitionReceiver, WeightsPublisher,
 };
 
+use crate::Error;
 use crate::checkpoint;
 use crate::rate_limit::fair_share;
 use crate::trainer::Trainer;
@@ -59,7 +60,7 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(ns: &RunNamespace) -> anyhow::Result<Self> {
+    fn open(ns: &RunNamespace) -> Result<Self, Error> {
         let node = ns.node("learner")?;
         Ok(Self {
             transitions: TransitionReceiver::open(ns, &node)?,
@@ -80,19 +81,21 @@ pub fn run(
     ns: &RunNamespace,
     run_dir: &Path,
     recorder: Option<transition_log::TranscriptWriter>,
-) -> anyhow::Result<RunSummary> {
-    std::fs::create_dir_all(run_dir)
-        .map_err(|e| anyhow::anyhow!("cannot create run dir {}: {e}", run_dir.display()))?;
+) -> Result<RunSummary, Error> {
+    std::fs::create_dir_all(run_dir).map_err(|err| Error::RunDir {
+        path: run_dir.to_path_buf(),
+        err,
+    })?;
     let ports = Ports::open(ns)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("cannot create a WaitSet: {e:?}"))?;
+        .map_err(waitset_err("cannot create a WaitSet"))?;
     let _transitions_guard = waitset
         .attach_notification(ports.transitions.wake_event())
-        .map_err(|e| anyhow::anyhow!("cannot attach the transitions event: {e:?}"))?;
+        .map_err(waitset_err("cannot attach the transitions event"))?;
     let _control_guard = waitset
         .attach_notification(ports.control.wake_event())
-        .map_err(|e| anyhow::anyhow!("cannot attach the control event: {e:?}"))?;
+        .map_err(waitset_err("cannot attach the control event"))?;
     let wal = start_wal(&mut trainer, run_dir)?;
     tracing::info!(
         run = ns.prefix(),
@@ -111,7 +114,7 @@ pub fn run(
                 |_| CallbackProgression::Continue,
                 learner.wait_timeout(),
             )
-            .map_err(|e| anyhow::anyhow!("WaitSet failed: {e:?}"))?;
+            .map_err(waitset_err("WaitSet failed"))?;
         if matches!(
             woke,
             WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
@@ -137,6 +140,14 @@ pub fn run(
     learner.finish(reason)
 }
 
+/// iceoryx2's WaitSet errors are distinct types that only say something through `Debug`.
+fn waitset_err<E: std::fmt::Debug>(action: &'static str) -> impl FnOnce(E) -> Error {
+    move |e| Error::WaitSet {
+        action,
+        reason: format!("{e:?}"),
+    }
+}
+
 /// The trainer wired to the run: what it has saved, logged and told the producers.
 struct Learner<'a> {
     trainer: Trainer,
@@ -160,7 +171,7 @@ impl<'a> Learner<'a> {
         run_dir: &'a Path,
         wal: Option<Wal>,
         recorder: Option<transition_log::TranscriptWriter>,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self, Error> {
         broadcast(&mut trainer, &ports.weights)?;
         let allowed = allowance(&trainer, &ports.transitions);
         let last_status = publish_status(&mut trainer, &ports.status, allowed, false)?;
@@ -188,7 +199,7 @@ impl<'a> Learner<'a> {
         }
     }
 
-    fn commands(&self) -> anyhow::Result<ControlCommands> {
+    fn commands(&self) -> Result<ControlCommands, Error> {
         let commands = self.ports.control.receive()?;
         for code in &commands.unknown {
             tracing::warn!(code, "ignoring unknown control command");
@@ -198,7 +209,7 @@ impl<'a> Learner<'a> {
 
     /// Offers every waiting transition; the accepted ones also go to the write-ahead log and
     /// the recording.
-    fn ingest(&mut self) -> anyhow::Result<()> {
+    fn ingest(&mut self) -> Result<(), Error> {
         while let Some(sample) = self.ports.transitions.receive()? {
             if let Ok(true) = self.trainer.offer(&sample) {
                 if let Some(log) = self.wal.as_mut()
@@ -226,7 +237,7 @@ impl<'a> Learner<'a> {
 
     /// Updates while allowed, for at most [`BURST`], broadcasting on schedule; returns whether
     /// an update-count checkpoint fell due.
-    fn update_burst(&mut self) -> anyhow::Result<bool> {
+    fn update_burst(&mut self) -> Result<bool, Error> {
         let mut checkpoint_due = false;
         let burst = Instant::now();
         while self.trainer.may_update() && burst.elapsed() < BURST {
@@ -277,7 +288,7 @@ impl<'a> Learner<'a> {
 
     /// A new status when the allowance changed, and at least every [`STATUS_PERIOD`] as the
     /// heartbeat.
-    fn publish_status_if_due(&mut self) -> anyhow::Result<()> {
+    fn publish_status_if_due(&mut self) -> Result<(), Error> {
         let allowed = allowance(&self.trainer, &self.ports.transitions);
         if allowed != self.last_allowed || self.last_status.elapsed() >= STATUS_PERIOD {
             self.last_status =
@@ -289,7 +300,7 @@ impl<'a> Learner<'a> {
 
     /// The last broadcast, the final checkpoint, the log and recording closed, and the
     /// `finished` status that stops the producers.
-    fn finish(mut self, reason: StopReason) -> anyhow::Result<RunSummary> {
+    fn finish(mut self, reason: StopReason) -> Result<RunSummary, Error> {
         let trainer = &mut self.trainer;
         tracing::info!(?reason, updates = trainer.updates, "learner stopping");
         broadcast(trainer, &self.ports.weights)?;
@@ -346,7 +357,7 @@ fn allowance(trainer: &Trainer, transitions: &TransitionReceiver) -> u64 {
 /// Re-offers what the write-ahead log holds beyond the trainer's own state (a learner that
 /// crashed before or after its newest checkpoint), then opens the log for this learner's
 /// transitions (none when `wal_flush_interval_ms` is 0).
-fn start_wal(trainer: &mut Trainer, run_dir: &Path) -> anyhow::Result<Option<Wal>> {
+fn start_wal(trainer: &mut Trainer, run_dir: &Path) -> Result<Option<Wal>, Error> {
     let dir = wal::dir(run_dir);
     let from = trainer.ingest.counters.accepted;
     let recovery = wal::recover(&dir, from, |t| matches!(trainer.offer(t), Ok(true)))?;
@@ -371,7 +382,7 @@ fn start_wal(trainer: &mut Trainer, run_dir: &Path) -> anyhow::Result<Option<Wal
     )?))
 }
 
-fn broadcast(trainer: &mut Trainer, weights: &WeightsPublisher) -> anyhow::Result<()> {
+fn broadcast(trainer: &mut Trainer, weights: &WeightsPublisher) -> Result<(), Error> {
     let (version, flat) = trainer.next_weights();
     Ok(weights.publish(version, trainer.updates, &flat)?)
 }
@@ -381,7 +392,7 @@ fn publish_status(
     status: &StatusPublisher,
     allowed: u64,
     finished: bool,
-) -> anyhow::Result<Instant> {
+) -> Result<Instant, Error> {
     let rate = trainer.take_update_rate() as f32;
     let stats = trainer.agent.stats();
     let mut s = trainer.status(stats, rate, finished);
@@ -391,14 +402,14 @@ fn publish_status(
 }
 
 /// A checkpoint and the curves next to it.
-fn save(trainer: &Trainer, run_dir: &Path) -> anyhow::Result<PathBuf> {
+fn save(trainer: &Trainer, run_dir: &Path) -> Result<PathBuf, Error> {
     let started = Instant::now();
     let dir = checkpoint::write(trainer, run_dir)?;
     let csv = run_dir.join("curves.csv");
     let tmp = run_dir.join("curves.csv.partial");
     std::fs::write(&tmp, trainer.curves_csv())
         .and_then(|()| std::fs::rename(&tmp, &csv))
-        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", csv.display()))?;
+        .map_err(|err| Error::Curves { path: csv, err })?;
     tracing::info!(
         checkpoint = %dir.display(),
         seconds = format!("{:.2}", started.elapsed().as_secs_f64()),

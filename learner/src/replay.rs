@@ -237,31 +237,32 @@ impl ReplayBuffer {
 
     /// Reads what [`Self::write_to`] wrote; a wrong magic, version, shape or checksum is an
     /// error that names the problem.
-    pub fn read_from<R: Read>(r: R) -> anyhow::Result<Self> {
+    pub fn read_from<R: Read>(r: R) -> Result<Self, ReplayError> {
         let mut r = CrcReader::new(r);
         let mut magic = [0u8; 8];
         r.read_exact(&mut magic)?;
-        anyhow::ensure!(
-            &magic == MAGIC,
-            "not an mpcnav replay buffer file (bad magic)"
-        );
+        if &magic != MAGIC {
+            return Err(ReplayError::BadMagic);
+        }
         let version = read_u32(&mut r)?;
-        anyhow::ensure!(
-            version == FORMAT_VERSION,
-            "replay buffer format {version} is not supported (this build reads {FORMAT_VERSION})"
-        );
+        if version != FORMAT_VERSION {
+            return Err(ReplayError::Version { found: version });
+        }
         let (obs, act) = (read_u32(&mut r)? as usize, read_u32(&mut r)? as usize);
-        anyhow::ensure!(
-            obs == OBS_DIM && act == ACT_DIM,
-            "replay buffer holds {obs}-d observations and {act}-d actions, this build uses {OBS_DIM} and {ACT_DIM}"
-        );
+        if obs != OBS_DIM || act != ACT_DIM {
+            return Err(ReplayError::Shape { obs, act });
+        }
         let capacity = read_u64(&mut r)? as usize;
         let len = read_u64(&mut r)? as usize;
         let head = read_u64(&mut r)? as usize;
-        anyhow::ensure!(
-            capacity > 0 && len <= capacity && head < capacity && (len == capacity || head == len),
-            "corrupt replay buffer header (capacity {capacity}, len {len}, head {head})"
-        );
+        if !(capacity > 0 && len <= capacity && head < capacity && (len == capacity || head == len))
+        {
+            return Err(ReplayError::Header {
+                capacity,
+                len,
+                head,
+            });
+        }
         let mut b = Self::new(capacity);
         b.len = len;
         b.head = head;
@@ -279,16 +280,39 @@ impl ReplayBuffer {
         let computed = r.hasher.clone().finalize();
         let mut stored = [0u8; 4];
         r.inner.read_exact(&mut stored)?;
-        anyhow::ensure!(
-            u32::from_le_bytes(stored) == computed,
-            "replay buffer checksum mismatch: the file is corrupt or truncated"
-        );
+        if u32::from_le_bytes(stored) != computed {
+            return Err(ReplayError::Checksum);
+        }
         b.mpc_count = b.source[..len]
             .iter()
             .filter(|&&s| s == ActionSource::Mpc as u8)
             .count();
         Ok(b)
     }
+}
+
+/// Why a replay buffer file could not be read back.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("not an mpcnav replay buffer file (bad magic)")]
+    BadMagic,
+    #[error("replay buffer format {found} is not supported (this build reads {FORMAT_VERSION})")]
+    Version { found: u32 },
+    #[error(
+        "replay buffer holds {obs}-d observations and {act}-d actions, this build uses {OBS_DIM} and {ACT_DIM}"
+    )]
+    Shape { obs: usize, act: usize },
+    #[error("corrupt replay buffer header (capacity {capacity}, len {len}, head {head})")]
+    Header {
+        capacity: usize,
+        len: usize,
+        head: usize,
+    },
+    #[error("replay buffer checksum mismatch: the file is corrupt or truncated")]
+    Checksum,
+    /// A read failed or the file ended early.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
 }
 
 struct CrcWriter<W> {

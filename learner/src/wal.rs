@@ -32,13 +32,38 @@ struct Segment {
     path: PathBuf,
 }
 
-fn segments(dir: &Path) -> anyhow::Result<Vec<Segment>> {
+/// Why the write-ahead log could not be read, written or cleaned up.
+#[derive(Debug, thiserror::Error)]
+pub enum WalError {
+    #[error("cannot read {}: {err}", .dir.display())]
+    ReadDir { dir: PathBuf, err: std::io::Error },
+    #[error(
+        "{}: not a write-ahead log segment name (wal-<index>-<ms>.mcap); move it out of {}",
+        .path.display(),
+        .dir.display()
+    )]
+    SegmentName { path: PathBuf, dir: PathBuf },
+    #[error("cannot create {}: {err}", .dir.display())]
+    CreateDir { dir: PathBuf, err: std::io::Error },
+    #[error("cannot remove {}: {err}", .path.display())]
+    Remove { path: PathBuf, err: std::io::Error },
+    /// Creating, appending to, flushing or finishing a segment (the error names the file).
+    #[error(transparent)]
+    Segment(#[from] transition_log::WriteError),
+}
+
+fn segments(dir: &Path) -> Result<Vec<Segment>, WalError> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Ok(Vec::new());
     };
     let mut found = Vec::new();
     for entry in entries {
-        let path = entry?.path();
+        let path = entry
+            .map_err(|err| WalError::ReadDir {
+                dir: dir.to_path_buf(),
+                err,
+            })?
+            .path();
         let name = path.file_name().unwrap_or_default().to_string_lossy();
         let Some(stem) = name
             .strip_prefix("wal-")
@@ -50,11 +75,10 @@ fn segments(dir: &Path) -> anyhow::Result<Vec<Segment>> {
             .split_once('-')
             .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)));
         let Some((first_index, created_unix_ms)) = parsed else {
-            anyhow::bail!(
-                "{}: not a write-ahead log segment name (wal-<index>-<ms>.mcap); move it out of {}",
-                path.display(),
-                dir.display()
-            );
+            return Err(WalError::SegmentName {
+                path,
+                dir: dir.to_path_buf(),
+            });
         };
         found.push(Segment {
             first_index,
@@ -84,7 +108,7 @@ pub fn recover(
     dir: &Path,
     from: u64,
     mut offer: impl FnMut(&Transition) -> bool,
-) -> anyhow::Result<Recovery> {
+) -> Result<Recovery, WalError> {
     let mut recovery = Recovery::default();
     let mut next = from;
     for segment in segments(dir)? {
@@ -141,9 +165,11 @@ pub struct Wal {
 
 impl Wal {
     /// Opens a new segment whose first transition will have accepted index `next_index`.
-    pub fn open(dir: &Path, next_index: u64, flush_interval: Duration) -> anyhow::Result<Self> {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
+    pub fn open(dir: &Path, next_index: u64, flush_interval: Duration) -> Result<Self, WalError> {
+        std::fs::create_dir_all(dir).map_err(|err| WalError::CreateDir {
+            dir: dir.to_path_buf(),
+            err,
+        })?;
         Ok(Self {
             dir: dir.to_path_buf(),
             writer: Self::segment(dir, next_index)?,
@@ -153,7 +179,7 @@ impl Wal {
         })
     }
 
-    fn segment(dir: &Path, first_index: u64) -> anyhow::Result<TranscriptWriter> {
+    fn segment(dir: &Path, first_index: u64) -> Result<TranscriptWriter, WalError> {
         let unix_ms = transition_log::unix_now_ns() / 1_000_000;
         let path = dir.join(format!("wal-{first_index:012}-{unix_ms}.mcap"));
         let mut meta = RunMetadata::new("unknown", 0, "unknown", f64::NAN);
@@ -168,14 +194,14 @@ impl Wal {
     }
 
     /// Appends one accepted transition.
-    pub fn append(&mut self, t: &Transition) -> anyhow::Result<()> {
+    pub fn append(&mut self, t: &Transition) -> Result<(), WalError> {
         self.writer.write(t)?;
         self.unflushed = true;
         self.tick()
     }
 
     /// Flushes what was appended if the interval has passed; call it from the learner's loop.
-    pub fn tick(&mut self) -> anyhow::Result<()> {
+    pub fn tick(&mut self) -> Result<(), WalError> {
         if self.unflushed && self.last_flush.elapsed() >= self.flush_interval {
             self.writer.flush()?;
             self.unflushed = false;
@@ -186,14 +212,15 @@ impl Wal {
 
     /// A checkpoint now holds every transition accepted so far (`covered` of them): log on in
     /// a new segment from there and delete all the others.
-    pub fn checkpointed(&mut self, covered: u64) -> anyhow::Result<()> {
+    pub fn checkpointed(&mut self, covered: u64) -> Result<(), WalError> {
         let next = Self::segment(&self.dir, covered)?;
         let keep = next.path().to_path_buf();
         std::mem::replace(&mut self.writer, next).finish()?;
         for segment in segments(&self.dir)? {
             if segment.path != keep {
-                std::fs::remove_file(&segment.path).map_err(|e| {
-                    anyhow::anyhow!("cannot remove {}: {e}", segment.path.display())
+                std::fs::remove_file(&segment.path).map_err(|err| WalError::Remove {
+                    path: segment.path.clone(),
+                    err,
                 })?;
             }
         }
@@ -202,11 +229,13 @@ impl Wal {
     }
 
     /// The final checkpoint holds everything: finish the segment and delete every segment.
-    pub fn close_covered(self) -> anyhow::Result<()> {
+    pub fn close_covered(self) -> Result<(), WalError> {
         self.writer.finish()?;
         for segment in segments(&self.dir)? {
-            std::fs::remove_file(&segment.path)
-                .map_err(|e| anyhow::anyhow!("cannot remove {}: {e}", segment.path.display()))?;
+            std::fs::remove_file(&segment.path).map_err(|err| WalError::Remove {
+                path: segment.path.clone(),
+                err,
+            })?;
         }
         Ok(())
     }
