@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use anyhow::Context;
 use clap::Parser;
 use learner::checkpoint;
 use learner::config::LearnerOverrides;
@@ -57,7 +58,10 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     let ns = RunNamespace::new(&cli.prefix)?;
     let trainer = match &cli.resume {
-        Some(dir) => checkpoint::resume(dir, &cli.overrides.resumable)?,
+        // The resumed configuration's errors (a device, a thread count) do not say they come
+        // from a resume.
+        Some(dir) => checkpoint::resume(dir, &cli.overrides.resumable)
+            .with_context(|| format!("resuming {}", dir.display()))?,
         None => {
             let mut cfg = match &cli.config {
                 Some(path) => LearnerConfig::from_toml_file(path)?,

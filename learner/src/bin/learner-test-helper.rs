@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+use anyhow::Context;
 use clap::{Parser, Subcommand};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -174,13 +175,16 @@ fn checkpoint_loop(run_dir: &std::path::Path, fill: u32) -> anyhow::Result<()> {
             ActionSource::Policy,
             0,
         );
-        trainer.offer(&t).map_err(|e| anyhow::anyhow!("{e}"))?;
+        trainer
+            .offer(&t)
+            .with_context(|| format!("offering filler transition {k}"))?;
     }
     let mut out = std::io::stdout();
     loop {
         trainer.update();
         let dir = learner::checkpoint::write(&trainer, run_dir)?;
-        writeln!(out, "written {}", dir.display())?;
-        out.flush()?;
+        writeln!(out, "written {}", dir.display())
+            .and_then(|()| out.flush())
+            .context("writing to stdout")?;
     }
 }
