@@ -401,6 +401,16 @@ mod tests {
     }
 
     #[test]
+    fn an_invalid_value_is_refused_with_its_key_and_what_is_allowed() {
+        let cfg = LearnerConfig {
+            critic_lr: 0.0,
+            ..LearnerConfig::default()
+        };
+        let e = cfg.validate().unwrap_err().to_string();
+        assert_eq!(e, "invalid config: critic_lr must be > 0");
+    }
+
+    #[test]
     fn configs_written_before_the_shared_device_enum_still_load() {
         for (text, device) in [
             ("device = \"cpu\"", Device::Cpu),

@@ -16,6 +16,10 @@
 //! ([`nets`]) trained by a checkpointable Adam ([`adam`]); SAC's gradients are written out by
 //! hand for speed ([`sac_grad`], tested against autograd), and [`cpu`] holds the process-wide
 //! settings the update speed depends on (denormals, matmul precision, the allocator).
+//!
+//! Each module says what failed in its own error type (`config::ConfigError`,
+//! `checkpoint::CheckpointError`, `wal::WalError`, ...); [`Error`] gathers them for the
+//! process. Only the binaries use `anyhow`, to add which step failed.
 
 pub mod adam;
 pub mod agent;
