@@ -1,0 +1,192 @@
+//! Before any child starts: the run directory with its effective config, and the launcher's
+//! own shared-memory ports.
+
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::time::SystemTime;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shm_types::cleanup::leftover_files;
+use shm_types::{ControlMessage, EpisodeSummary, LearnerStatus, RunNamespace, WeightsHeader};
+
+use super::err;
+use crate::config::RunConfig;
+use crate::resume::{PriorRun, RunDirLock};
+
+/// Where the run lives: its shared-memory namespace and its (locked) directory, with the
+/// config files the children are started with already written.
+pub(super) struct RunDir {
+    pub namespace: RunNamespace,
+    pub prefix: String,
+    pub path: PathBuf,
+    pub logs: PathBuf,
+    pub learner_dir: PathBuf,
+    pub files: ChildConfigs,
+    /// Held for the whole run so that no second launcher resumes the same directory.
+    _lock: RunDirLock,
+}
+
+impl RunDir {
+    /// A fresh namespace, and a new run directory (or the resumed run's) with `logs/` and the
+    /// effective config in it.
+    pub fn prepare(config: &RunConfig, resume: Option<&PriorRun>) -> Result<Self, String> {
+        let namespace = RunNamespace::unique("run");
+        let path = match resume {
+            Some(prior) => prior.run_dir.clone(),
+            None => create_run_dir(config)?,
+        };
+        let lock = RunDirLock::acquire(&path)?;
+        let logs = path.join("logs");
+        std::fs::create_dir_all(&logs).map_err(|e| err("cannot create logs")(e.to_string()))?;
+        let files = write_child_configs(config, &path)?;
+        let prefix = namespace.prefix().to_string();
+        let learner_dir = path.join("learner");
+        Ok(Self {
+            namespace,
+            prefix,
+            path,
+            logs,
+            learner_dir,
+            files,
+            _lock: lock,
+        })
+    }
+
+    /// The log file of a child, as the warnings about it name it.
+    pub fn log_of(&self, name: &str) -> PathBuf {
+        self.logs.join(format!("{name}.log"))
+    }
+
+    /// Removes the run's shared-memory files once every port is closed; what stays behind is
+    /// only reported, since the next start sweeps it anyway.
+    pub fn remove_shared_memory(&self) {
+        if let Err(e) = self.namespace.remove_files() {
+            tracing::warn!("could not remove the run's shared-memory files: {e}");
+        }
+        let leftover = leftover_files(&self.prefix, &self.namespace.root_dir());
+        if !leftover.is_empty() {
+            tracing::warn!("files of the run left behind: {leftover:?}");
+        }
+    }
+}
+
+/// `runs/<UTC time>-<world>-<algo>/`, readable by the owner only.
+fn create_run_dir(config: &RunConfig) -> Result<PathBuf, String> {
+    let stamp = humantime::format_rfc3339_seconds(SystemTime::now())
+        .to_string()
+        .replace(':', "-");
+    let world = config.actor.world.label();
+    let dir = config.launcher.runs_root.join(format!(
+        "{stamp}-{world}-{}-{}",
+        config.algorithm().name(),
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir)
+        .and_then(|()| std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)))
+        .map_err(|e| format!("cannot create run directory {}: {e}", dir.display()))?;
+    Ok(dir)
+}
+
+/// The per-process configuration files the children are started with.
+pub(super) struct ChildConfigs {
+    pub actor: PathBuf,
+    pub learner: Option<PathBuf>,
+    pub expert: Option<PathBuf>,
+}
+
+/// Writes `run.toml` (the effective config, which a resume reads back) and the per-process
+/// files the children take.
+fn write_child_configs(config: &RunConfig, run_dir: &Path) -> Result<ChildConfigs, String> {
+    let write = |name: &str, text: String| -> Result<PathBuf, String> {
+        let path = run_dir.join(name);
+        std::fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        Ok(path)
+    };
+    write(
+        "run.toml",
+        toml::to_string_pretty(config).map_err(|e| e.to_string())?,
+    )?;
+    let actor = write(
+        "actor.toml",
+        toml::to_string_pretty(&config.actor).map_err(|e| e.to_string())?,
+    )?;
+    let learner = if config.learner.is_empty() {
+        None
+    } else {
+        Some(write("learner.toml", config.learner.to_string())?)
+    };
+    let expert = if config.expert.is_empty() {
+        None
+    } else {
+        Some(write(
+            "expert.json",
+            serde_json::to_string_pretty(&config.expert).map_err(|e| e.to_string())?,
+        )?)
+    };
+    Ok(ChildConfigs {
+        actor,
+        learner,
+        expert,
+    })
+}
+
+fn port(e: String) -> String {
+    format!("launcher port: {e}")
+}
+
+/// The launcher's own ports: it sends Stop, and it reads the episode summaries and the
+/// learner's status for the progress and the metrics. Fields drop in this order, the node
+/// last.
+pub(super) struct Ports {
+    pub control: Publisher<ipc::Service, ControlMessage, ()>,
+    pub episodes: Subscriber<ipc::Service, EpisodeSummary, ()>,
+    pub status: Subscriber<ipc::Service, LearnerStatus, ()>,
+    node: Node<ipc::Service>,
+}
+
+impl Ports {
+    pub fn open(namespace: &RunNamespace) -> Result<Self, String> {
+        let node = namespace
+            .node_with_signals(shm_types::LAUNCHER_NODE, SignalHandlingMode::Disabled)
+            .map_err(|e| e.to_string())?;
+        let control = namespace
+            .control(&node)
+            .map_err(|e| e.to_string())?
+            .publisher_builder()
+            .create()
+            .map_err(|e| port(format!("{e:?}")))?;
+        let episodes = namespace
+            .episodes(&node)
+            .map_err(|e| e.to_string())?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port(format!("{e:?}")))?;
+        let status = namespace
+            .learner_status(&node)
+            .map_err(|e| e.to_string())?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port(format!("{e:?}")))?;
+        Ok(Self {
+            control,
+            episodes,
+            status,
+            node,
+        })
+    }
+
+    /// The broadcast weights, for the evaluations during training only.
+    pub fn weights(
+        &self,
+        namespace: &RunNamespace,
+    ) -> Result<Subscriber<ipc::Service, [f32], WeightsHeader>, String> {
+        namespace
+            .weights(&self.node)
+            .map_err(|e| e.to_string())?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port(format!("{e:?}")))
+    }
+}
