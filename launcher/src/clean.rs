@@ -4,6 +4,7 @@
 //! `launcher clean`. A run is dead when the process that named it is gone (see
 //! `shm_types::cleanup`), so live runs, other users' tests and hand-chosen prefixes stay.
 
+use crate::error::{Error, Result};
 use shm_types::RunNamespace;
 use shm_types::cleanup::remove_dead_runs;
 
@@ -17,13 +18,13 @@ pub struct Swept {
 }
 
 /// Removes the files of every dead run from `/dev/shm` and the iceoryx2 root.
-pub fn sweep_dead_runs() -> Result<Swept, String> {
+pub fn sweep_dead_runs() -> Result<Swept> {
     let root = RunNamespace::default_root_dir();
     let removed = remove_dead_runs(&root).map_err(|e| {
-        format!(
+        Error::Run(format!(
             "cannot remove the files of dead runs under /dev/shm or {}: {e}",
             root.display()
-        )
+        ))
     })?;
     Ok(Swept {
         files: removed.values().sum(),

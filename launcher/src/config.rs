@@ -7,6 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::error::{Error, Result};
 use actor::process::{ActorConfig, Algorithm, Worlds};
 use serde::{Deserialize, Serialize};
 
@@ -82,45 +83,46 @@ pub struct RunConfig {
 
 impl RunConfig {
     /// Loads a run file; errors name the file and the offending key.
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-        toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message().trim()))
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(Error::file("read", path))?;
+        toml::from_str(&text).map_err(|e: toml::de::Error| Error::content(path)(e.message().trim()))
     }
 
     /// Checks the tables the launcher owns.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<()> {
         let l = &self.launcher;
         if l.actors as usize > shm_types::MAX_ACTORS {
-            return Err(format!(
+            return Err(Error::Config(format!(
                 "launcher.actors must be at most {}",
                 shm_types::MAX_ACTORS
-            ));
+            )));
         }
         if l.experts as usize > shm_types::MAX_EXPERTS {
-            return Err(format!(
+            return Err(Error::Config(format!(
                 "launcher.experts must be at most {}",
                 shm_types::MAX_EXPERTS
-            ));
+            )));
         }
         if l.env_steps == 0 {
-            return Err("launcher.env_steps must be positive".into());
+            return Err(Error::Config("launcher.env_steps must be positive".into()));
         }
         if !matches!(l.device.as_str(), "cpu" | "cuda" | "auto") {
-            return Err(format!(
+            return Err(Error::Config(format!(
                 "launcher.device {:?}: use cpu, cuda or auto",
                 l.device
-            ));
+            )));
         }
         if self.learner.contains_key("seed") {
-            return Err(
+            return Err(Error::Config(
                 "learner.seed: the run has one seed, actor.seed (--seed); it also seeds the learner"
                     .into(),
-            );
+            ));
         }
-        self.actor.validate().map_err(|e| format!("actor.{e}"))?;
-        self.actor.world.load()?;
-        self.eval_worlds().load()?;
+        self.actor
+            .validate()
+            .map_err(|e| Error::Config(format!("actor.{e}")))?;
+        self.actor.world.load().map_err(Error::Config)?;
+        self.eval_worlds().load().map_err(Error::Config)?;
         Ok(())
     }
 

@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::error::{Error, Result};
 use navsim::{Controller, EnvView, EpisodeTrace, EvalReport, Observation, Scenario};
 use shm_types::policy::ActorNetwork;
 use shm_types::policy_file::PolicyFile;
@@ -25,21 +26,19 @@ pub fn evaluate_policy(
     world: &str,
     seed: u64,
     render_dir: Option<&Path>,
-) -> Result<(EvalReport, Vec<PathBuf>), String> {
-    let file = PolicyFile::read(policy).map_err(|e| e.to_string())?;
-    let scenario = Scenario::by_name_or_path(world).map_err(|e| e.to_string())?;
+) -> Result<(EvalReport, Vec<PathBuf>)> {
+    let file = PolicyFile::read(policy).map_err(Error::content(policy))?;
+    let scenario = Scenario::by_name_or_path(world).map_err(|e| Error::Config(e.to_string()))?;
     let Some(dir) = render_dir else {
         return Ok((
             evaluate_network(&file, policy, &scenario, seed)?,
             Vec::new(),
         ));
     };
-    let network = file
-        .network()
-        .map_err(|e| format!("{}: {e}", policy.display()))?;
+    let network = file.network().map_err(Error::content(policy))?;
     let mut controller = MeanPolicy(network);
     let (report, trace) = navsim::evaluate_recorded(&scenario, seed, &mut controller);
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(Error::file("create", dir))?;
     let mut pictures = Vec::new();
     for (i, part) in split_by_goals(&trace, GOALS_PER_PICTURE).iter().enumerate() {
         let path = dir.join(format!(
@@ -47,7 +46,7 @@ pub fn evaluate_policy(
             scenario.name,
             i * GOALS_PER_PICTURE + 1
         ));
-        navsim::render_episode(part, &scenario, &path).map_err(|e| e.to_string())?;
+        navsim::render_episode(part, &scenario, &path).map_err(|e| Error::Run(e.to_string()))?;
         pictures.push(path);
     }
     Ok((report, pictures))
@@ -59,10 +58,8 @@ pub fn evaluate_network(
     path: &Path,
     scenario: &Scenario,
     seed: u64,
-) -> Result<EvalReport, String> {
-    let network = file
-        .network()
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+) -> Result<EvalReport> {
+    let network = file.network().map_err(Error::content(path))?;
     Ok(navsim::evaluate_with(
         scenario,
         seed,
@@ -138,7 +135,7 @@ pub fn policy_label(policy: &Path) -> String {
 
 /// The newest policy under `dir`: `dir/policy.bin`, or that of the newest `ckpt-*` checkpoint
 /// in `dir`, `dir/checkpoints` or `dir/learner/checkpoints` (a run directory).
-pub fn latest_policy(dir: &Path) -> Result<PathBuf, String> {
+pub fn latest_policy(dir: &Path) -> Result<PathBuf> {
     if dir.is_file() || dir.join("policy.bin").is_file() {
         return Ok(dir.to_path_buf());
     }
@@ -150,8 +147,8 @@ pub fn latest_policy(dir: &Path) -> Result<PathBuf, String> {
     if let Some(newest) = shm_types::policy_file::newest_checkpoint(&roots) {
         return Ok(newest.join("policy.bin"));
     }
-    Err(format!(
+    Err(Error::Config(format!(
         "no policy in {}: pass a checkpoint directory, a run directory or a policy.bin",
         dir.display()
-    ))
+    )))
 }

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use actor::process::{Algorithm, Worlds};
+use anyhow::{Context, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use launcher::config::RunConfig;
 use launcher::evaluation;
@@ -196,22 +197,25 @@ fn main() -> ExitCode {
             },
             report,
         ),
-        Some(Command::Clean) => launcher::clean::sweep_dead_runs().map(|swept| {
-            println!("{swept}");
-            ExitCode::SUCCESS
-        }),
+        Some(Command::Clean) => launcher::clean::sweep_dead_runs()
+            .map(|swept| {
+                println!("{swept}");
+                ExitCode::SUCCESS
+            })
+            .context("clean"),
         None => train(cli.train),
     };
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("launcher: error: {e}");
+            // `{:#}` adds the causes, one line: `context: cause`.
+            eprintln!("launcher: error: {e:#}");
             ExitCode::from(2)
         }
     }
 }
 
-fn train(args: TrainArgs) -> Result<ExitCode, String> {
+fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
     if let Some(run_dir) = &args.resume {
         if launcher::resume::finished(run_dir) {
             println!("{} has finished; nothing to resume", run_dir.display());
@@ -283,8 +287,8 @@ fn finish(
     config: &RunConfig,
     feed: Option<&FeedPlan>,
     resume: Option<&PriorRun>,
-) -> Result<ExitCode, String> {
-    let signals = Signals::install().map_err(|e| format!("cannot install signal handler: {e}"))?;
+) -> anyhow::Result<ExitCode> {
+    let signals = Signals::install().context("cannot install signal handler")?;
     let outcome = run_training(config, feed, resume, &signals)?;
     println!(
         "run {} {} after {} env steps: {}",
@@ -323,12 +327,14 @@ fn finish(
 
 /// Transitions in the recordings, counted by reading them (which also validates them all
 /// before any process starts).
-fn count_transitions(files: &[PathBuf]) -> Result<u64, String> {
+fn count_transitions(files: &[PathBuf]) -> anyhow::Result<u64> {
     let mut total = 0;
     for file in files {
-        let mut reader = transition_log::TranscriptReader::open(file).map_err(|e| e.to_string())?;
+        // Its messages name the file and embed their causes: keep them one line, as they are.
+        let mut reader =
+            transition_log::TranscriptReader::open(file).map_err(|e| anyhow!("{e}"))?;
         for t in reader.by_ref() {
-            t.map_err(|e| e.to_string())?;
+            t.map_err(|e| anyhow!("{e}"))?;
             total += 1;
         }
         let report = reader.report();
@@ -341,7 +347,7 @@ fn count_transitions(files: &[PathBuf]) -> Result<u64, String> {
         }
     }
     if total == 0 {
-        return Err("the recordings hold no transitions".into());
+        bail!("the recordings hold no transitions");
     }
     Ok(total)
 }
@@ -353,7 +359,7 @@ fn replay(
     world: Option<String>,
     runs_root: Option<PathBuf>,
     no_eval: bool,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     let mut config = match &config {
         Some(path) => RunConfig::load(path)?,
         None => RunConfig::default(),
@@ -376,7 +382,7 @@ fn replay(
         config.actor.set_algorithm(v);
     }
     if let Some(w) = world.or(recorded_world) {
-        config.actor.world = w.parse()?;
+        config.actor.world = w.parse().map_err(|e: String| anyhow!(e))?;
     }
     println!("replaying {total} transitions from {} file(s)", files.len());
     finish(
@@ -394,15 +400,15 @@ fn feed(
     files: &[PathBuf],
     prefill: bool,
     summary: Option<&std::path::Path>,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     use transition_log::ReplayStop;
-    let namespace = RunNamespace::new(prefix).map_err(|e| e.to_string())?;
+    let namespace = RunNamespace::new(prefix).map_err(|e| anyhow!("{e}"))?;
     let options = transition_log::ReplayOptions {
         ignore_allowance: prefill,
         ..Default::default()
     };
     let report =
-        transition_log::replay_into_run(&namespace, files, &options).map_err(|e| e.to_string())?;
+        transition_log::replay_into_run(&namespace, files, &options).map_err(|e| anyhow!("{e}"))?;
     let mut lines = Vec::new();
     for f in &report.files {
         let cut = if f.read.recovered_from_truncated {
@@ -437,7 +443,7 @@ fn feed(
     if let Some(path) = summary {
         let mut text = lines.join("\n");
         text.push('\n');
-        std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
     }
     eprintln!(
         "replay: {:?} after {} transitions ({:.0}/s)",
@@ -459,7 +465,7 @@ fn experiment(
     out: Option<PathBuf>,
     selection: launcher::experiment::runner::Selection,
     report_only: bool,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     use launcher::experiment::{Plan, run_plan, write_report};
     let plan = Plan::load(plan_path)?;
     let out = out.unwrap_or_else(|| {
@@ -470,12 +476,11 @@ fn experiment(
             .join(&plan.name)
     });
     if selection.parallel == 0 {
-        return Err("--parallel must be at least 1".into());
+        bail!("--parallel must be at least 1");
     }
     let mut code = ExitCode::SUCCESS;
     if !report_only {
-        let signals =
-            Signals::install().map_err(|e| format!("cannot install signal handler: {e}"))?;
+        let signals = Signals::install().context("cannot install signal handler")?;
         let outcome = run_plan(&plan, &out, &selection, &signals)?;
         println!(
             "plan {}: {} finished now, {} skipped (done before), {} failed{}",
@@ -508,7 +513,7 @@ fn eval(
     worlds: &[String],
     seed: u64,
     render: Option<PathBuf>,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     let policy = evaluation::latest_policy(checkpoint)?;
     let mut rows = Vec::new();
     for world in worlds {

@@ -15,6 +15,7 @@ use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
 use crate::config::RunConfig;
+use crate::error::{Error, Result};
 
 /// Written when a run has finished (budget reached, final evaluation done).
 pub const FINISHED_FILE: &str = "finished.json";
@@ -31,21 +32,21 @@ pub struct RunDirLock {
 
 impl RunDirLock {
     /// Takes the lock, or says which run directory is busy.
-    pub fn acquire(run_dir: &Path) -> Result<Self, String> {
+    pub fn acquire(run_dir: &Path) -> Result<Self> {
         let path = run_dir.join(LOCK_FILE);
         let file = File::options()
             .create(true)
             .truncate(false)
             .write(true)
             .open(&path)
-            .map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+            .map_err(Error::file("open", &path))?;
         // SAFETY: flock(2) on a descriptor this function owns.
         let taken = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
         if !taken {
-            return Err(format!(
+            return Err(Error::Run(format!(
                 "{} is in use by a running launcher; stop that one first (or wait for it)",
                 run_dir.display()
-            ));
+            )));
         }
         Ok(Self { _file: file })
     }
@@ -70,26 +71,26 @@ pub fn finished(run_dir: &Path) -> bool {
 }
 
 /// Marks the run finished: a later `--resume` of it trains nothing.
-pub fn mark_finished(run_dir: &Path, env_steps: u64, wall_s: f64) -> Result<(), String> {
+pub fn mark_finished(run_dir: &Path, env_steps: u64, wall_s: f64) -> Result<()> {
     let path = run_dir.join(FINISHED_FILE);
     let text = serde_json::json!({ "env_steps": env_steps, "wall_s": wall_s }).to_string();
-    std::fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
+    std::fs::write(&path, text).map_err(Error::file("write", &path))
 }
 
 /// The config of a stopped run to resume, and what it had done.
-pub fn load(run_dir: &Path) -> Result<(RunConfig, PriorRun), String> {
+pub fn load(run_dir: &Path) -> Result<(RunConfig, PriorRun)> {
     if !run_dir.is_dir() {
-        return Err(format!(
+        return Err(Error::Config(format!(
             "--resume {}: no such run directory",
             run_dir.display()
-        ));
+        )));
     }
     let config_path = run_dir.join(CONFIG_FILE);
     if !config_path.is_file() {
-        return Err(format!(
+        return Err(Error::Config(format!(
             "--resume {}: no {CONFIG_FILE} there: not a run directory the launcher made",
             run_dir.display()
-        ));
+        )));
     }
     let config = RunConfig::load(&config_path)?;
     let prior = PriorRun::read(run_dir)?;
@@ -97,7 +98,7 @@ pub fn load(run_dir: &Path) -> Result<(RunConfig, PriorRun), String> {
 }
 
 impl PriorRun {
-    fn read(run_dir: &Path) -> Result<Self, String> {
+    fn read(run_dir: &Path) -> Result<Self> {
         let mut prior = Self {
             run_dir: run_dir.to_path_buf(),
             ..Self::default()
@@ -133,11 +134,11 @@ impl PriorRun {
 
 type Row = BTreeMap<String, String>;
 
-fn csv_rows(path: &Path) -> Result<Vec<Row>, String> {
+fn csv_rows(path: &Path) -> Result<Vec<Row>> {
     let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
+        Err(e) => return Err(Error::file("read", path)(e)),
     };
     // A launcher killed mid-write can leave a cut-off last line (no newline yet): not a row.
     let complete = match text.rfind('\n') {
@@ -160,16 +161,16 @@ fn csv_rows(path: &Path) -> Result<Vec<Row>, String> {
         .collect())
 }
 
-fn field(row: &Row, key: &str) -> Result<u64, String> {
+fn field(row: &Row, key: &str) -> Result<u64> {
     row.get(key)
         .and_then(|v| v.parse().ok())
-        .ok_or_else(|| format!("the run's CSVs have no number in column {key}"))
+        .ok_or_else(|| Error::Config(format!("the run's CSVs have no number in column {key}")))
 }
 
-fn wall(row: &Row) -> Result<f64, String> {
+fn wall(row: &Row) -> Result<f64> {
     row.get("wall_s")
         .and_then(|v| v.parse().ok())
-        .ok_or_else(|| "the run's CSVs have no number in column wall_s".to_string())
+        .ok_or_else(|| Error::Config("the run's CSVs have no number in column wall_s".to_string()))
 }
 
 #[cfg(test)]
@@ -205,7 +206,7 @@ mod tests {
     fn a_locked_run_dir_is_refused_until_its_holder_is_gone() {
         let dir = tempfile::tempdir().unwrap();
         let held = RunDirLock::acquire(dir.path()).unwrap();
-        let err = RunDirLock::acquire(dir.path()).unwrap_err();
+        let err = RunDirLock::acquire(dir.path()).unwrap_err().to_string();
         assert!(err.contains("in use"), "{err}");
         drop(held);
         assert!(RunDirLock::acquire(dir.path()).is_ok());
@@ -214,12 +215,12 @@ mod tests {
     #[test]
     fn foreign_directories_are_refused_and_finished_ones_known() {
         let dir = tempfile::tempdir().unwrap();
-        let err = load(dir.path()).unwrap_err();
+        let err = load(dir.path()).unwrap_err().to_string();
         assert!(err.contains("run.toml"), "{err}");
         assert!(!finished(dir.path()));
         mark_finished(dir.path(), 10, 1.5).unwrap();
         assert!(finished(dir.path()));
-        let err = load(&dir.path().join("nope")).unwrap_err();
+        let err = load(&dir.path().join("nope")).unwrap_err().to_string();
         assert!(err.contains("no such run directory"), "{err}");
     }
 }

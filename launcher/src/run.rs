@@ -17,6 +17,7 @@ mod setup;
 mod spawn;
 mod supervise;
 
+use crate::error::{Error, Result};
 use setup::{Ports, RunDir};
 use spawn::ActorArgs;
 use supervise::{Ended, LiveRun, RunClock, Stopped};
@@ -71,10 +72,6 @@ pub fn bin_dir() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("."))
 }
 
-fn err(context: &str) -> impl FnOnce(String) -> String + '_ {
-    move |e| format!("{context}: {e}")
-}
-
 /// The feeder's per-file lines (published, cut short, refused), in the run directory.
 pub const REPLAY_SUMMARY_FILE: &str = "replay.txt";
 
@@ -95,7 +92,7 @@ pub fn run_training(
     feed: Option<&FeedPlan>,
     resume: Option<&PriorRun>,
     signals: &Signals,
-) -> Result<RunOutcome, String> {
+) -> Result<RunOutcome> {
     check(config, feed)?;
     prepare_process();
     let dir = RunDir::prepare(config, resume)?;
@@ -111,7 +108,7 @@ pub fn run_training(
     let stats = resume.map_or_else(RunStats::default, RunStats::resumed);
     let actor_args = ActorArgs::new(&dir, l);
     spawn::actors(&mut supervisor, &actor_args, &stats, &dir, &bins)?;
-    let eval_scenarios = config.eval_worlds().load()?;
+    let eval_scenarios = config.eval_worlds().load().map_err(Error::Config)?;
     let evaluator = training_evaluator(config, &dir, &ports, &eval_scenarios, &stats)?;
     let clock = RunClock::start(resume.map_or(0.0, |p| p.wall_s));
     announce(config, &dir, resume);
@@ -133,10 +130,12 @@ pub fn run_training(
 }
 
 /// What the config alone can tell before anything is created.
-fn check(config: &RunConfig, feed: Option<&FeedPlan>) -> Result<(), String> {
+fn check(config: &RunConfig, feed: Option<&FeedPlan>) -> Result<()> {
     config.validate()?;
     if config.launcher.actors == 0 && feed.is_none() {
-        return Err("launcher.actors must be at least 1 (or replay recordings)".into());
+        return Err(Error::Config(
+            "launcher.actors must be at least 1 (or replay recordings)".into(),
+        ));
     }
     Ok(())
 }
@@ -164,7 +163,7 @@ fn training_evaluator(
     ports: &Ports,
     eval_scenarios: &[Scenario],
     stats: &RunStats,
-) -> Result<Option<TrainingEvaluator>, String> {
+) -> Result<Option<TrainingEvaluator>> {
     let l = &config.launcher;
     if l.eval_every_env_steps == 0 {
         return Ok(None);
@@ -179,7 +178,7 @@ fn training_evaluator(
         &dir.path,
     )
     .map(Some)
-    .map_err(|e| err("cannot write evals.csv")(e.to_string()))
+    .map_err(Error::file("write", &dir.path.join("evals.csv")))
 }
 
 /// The lines that tell the user which run this is and where it writes.
@@ -204,16 +203,17 @@ fn open_metrics(
     config: &RunConfig,
     dir: &RunDir,
     resume: Option<&PriorRun>,
-) -> Result<MetricsWriter, String> {
+) -> Result<MetricsWriter> {
     let world_names = config
         .actor
         .world
-        .load()?
+        .load()
+        .map_err(Error::Config)?
         .into_iter()
         .map(|s| s.name)
         .collect();
     MetricsWriter::open(&dir.path, world_names, resume.map_or(0.0, |p| p.wall_s))
-        .map_err(|e| err("metrics")(e.to_string()))
+        .map_err(Error::file("open the metrics CSVs in", &dir.path))
 }
 
 /// The outcome: a failed child is the run's error; a run that was not interrupted gets its
@@ -224,9 +224,9 @@ fn conclude(
     eval_scenarios: &[Scenario],
     ended: Ended,
     mut stopped: Stopped,
-) -> Result<RunOutcome, String> {
+) -> Result<RunOutcome> {
     if let Some(reason) = ended.failed {
-        return Err(reason);
+        return Err(Error::Child(reason));
     }
     let interrupted = ended.interrupted;
     let mut outcome = RunOutcome {
@@ -253,10 +253,11 @@ fn evaluate_final_policy(
     dir: &RunDir,
     eval_scenarios: &[Scenario],
     stopped: &mut Stopped,
-) -> Result<Vec<EvalReport>, String> {
+) -> Result<Vec<EvalReport>> {
     let l = &config.launcher;
     let policy = evaluation::latest_policy(&dir.learner_dir)?;
-    let file = shm_types::policy_file::PolicyFile::read(&policy).map_err(|e| e.to_string())?;
+    let file =
+        shm_types::policy_file::PolicyFile::read(&policy).map_err(Error::content(&policy))?;
     println!(
         "evaluating {} on {} (70-goal protocol)",
         policy.display(),
@@ -276,9 +277,10 @@ fn evaluate_final_policy(
         });
         reports.push(report);
     }
-    let json = serde_json::to_string_pretty(&reports).map_err(|e| e.to_string())?;
+    let json =
+        serde_json::to_string_pretty(&reports).map_err(Error::serialise("the evaluation"))?;
     std::fs::write(dir.path.join("eval.json"), json)
-        .map_err(|e| err("cannot write eval.json")(e.to_string()))?;
+        .map_err(Error::file("write", &dir.path.join("eval.json")))?;
     // The final policy's evaluation closes the learning curve.
     if let Some(csv) = &mut stopped.evals_csv
         && let Err(e) = csv.append(&rows)

@@ -35,6 +35,7 @@ use actor::process::{Algorithm, Worlds};
 use serde::Deserialize;
 
 use crate::config::RunConfig;
+use crate::error::{Error, Result};
 
 /// The paper's figures for a cell (Table II), in percent.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -188,18 +189,17 @@ pub struct Plan {
 impl Plan {
     /// Reads and validates a plan: every cell's effective run file is checked as `launcher
     /// --config` would, and errors name the plan and the cell.
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read plan {}: {e}", path.display()))?;
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(Error::file("read plan", path))?;
         Self::from_toml_str(&text, path)
     }
 
-    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, String> {
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self> {
         let file: PlanFile = toml::from_str(text)
-            .map_err(|e| format!("{}: {}", path.display(), e.message().trim()))?;
+            .map_err(|e: toml::de::Error| Error::content(path)(e.message().trim()))?;
         let where_ = |cell: &str| format!("{}: cell {cell:?}", path.display());
         if file.cell.is_empty() {
-            return Err(format!("{}: the plan has no [[cell]]", path.display()));
+            return Err(Error::content(path)("the plan has no [[cell]]"));
         }
         let mut names = BTreeSet::new();
         let mut cells = Vec::new();
@@ -210,20 +210,23 @@ impl Plan {
                     .chars()
                     .all(|ch| ch.is_ascii_alphanumeric() || "-_.".contains(ch))
             {
-                return Err(format!(
+                return Err(Error::Config(format!(
                     "{}: use letters, digits, '-', '_' and '.' in cell names (it names a directory)",
                     where_(&c.name)
-                ));
+                )));
             }
             if !names.insert(c.name.clone()) {
-                return Err(format!("{}: two cells have this name", where_(&c.name)));
+                return Err(Error::Config(format!(
+                    "{}: two cells have this name",
+                    where_(&c.name)
+                )));
             }
             let seeds = c
                 .seeds
                 .clone()
                 .unwrap_or_else(|| file.defaults.seeds.clone());
             if seeds.is_empty() {
-                return Err(format!("{}: no seeds", where_(&c.name)));
+                return Err(Error::Config(format!("{}: no seeds", where_(&c.name))));
             }
             let env_steps = c.env_steps.unwrap_or(file.defaults.env_steps);
             let mut table = toml::Table::new();
@@ -233,7 +236,7 @@ impl Plan {
                 toml::Value::Table(table)
                     .try_into()
                     .map_err(|e: toml::de::Error| {
-                        format!("{}: {}", where_(&c.name), e.message().trim())
+                        Error::Config(format!("{}: {}", where_(&c.name), e.message().trim()))
                     })?;
             base.launcher.env_steps = env_steps;
             if let Some(every) = file.defaults.eval_every_env_steps {
@@ -244,7 +247,7 @@ impl Plan {
             base.actor.world = c.world.clone();
             base.launcher.eval_world = c.eval_world.clone();
             base.validate()
-                .map_err(|e| format!("{}: {e}", where_(&c.name)))?;
+                .map_err(|e| Error::Config(format!("{}: {e}", where_(&c.name))))?;
             cells.push(Cell {
                 name: c.name.clone(),
                 groups: match &c.group {
@@ -345,19 +348,27 @@ mod tests {
     #[test]
     fn bad_plans_name_the_cell_and_the_problem() {
         let dup = PLAN.replace("name = \"b\"", "name = \"a\"");
-        let e = Plan::from_toml_str(&dup, Path::new("t.toml")).unwrap_err();
+        let e = Plan::from_toml_str(&dup, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cell \"a\"") && e.contains("two cells"), "{e}");
         let bad_key = PLAN.replace(
             "broadcast_every_updates = 500",
             "broadcast_every_updates = 500\n[defaults.actor]\nepsilon = 3",
         );
-        let e = Plan::from_toml_str(&bad_key, Path::new("t.toml")).unwrap_err();
+        let e = Plan::from_toml_str(&bad_key, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("epsilon"), "{e}");
         let bad_world = PLAN.replace("world = \"static\"", "world = \"nowhere\"");
-        let e = Plan::from_toml_str(&bad_world, Path::new("t.toml")).unwrap_err();
+        let e = Plan::from_toml_str(&bad_world, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cell \"a\"") && e.contains("nowhere"), "{e}");
         let gps_eps = PLAN.replace("eps0 = 1.0", "eps0 = 0.5");
-        let e = Plan::from_toml_str(&gps_eps, Path::new("t.toml")).unwrap_err();
+        let e = Plan::from_toml_str(&gps_eps, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("gps"), "{e}");
     }
 }

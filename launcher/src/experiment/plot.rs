@@ -9,6 +9,7 @@ use navsim::draw_text;
 use plotters::prelude::*;
 
 use super::stats::CurvePoint;
+use crate::error::{Error, Result};
 
 const WIDTH_PX: u32 = 900;
 const HEIGHT_PX: u32 = 560;
@@ -88,8 +89,9 @@ fn tick_text(v: f64, step: f64) -> String {
 }
 
 /// Draws `series` into a PNG at `path`; lines with fewer than two seeds have no band.
-pub fn line_chart(path: &Path, chart: &Chart<'_>, series: &[Series]) -> Result<(), String> {
-    let err = |e: &dyn std::fmt::Display| format!("cannot draw {}: {e}", path.display());
+pub fn line_chart(path: &Path, chart: &Chart<'_>, series: &[Series]) -> Result<()> {
+    let err =
+        |e: &dyn std::fmt::Display| Error::Run(format!("cannot draw {}: {e}", path.display()));
     let root = BitMapBackend::new(path, (WIDTH_PX, HEIGHT_PX)).into_drawing_area();
     draw(&root, chart, series).map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))

@@ -10,6 +10,7 @@ use super::plan::{Cell, Plan};
 use super::plot::{Chart, Series, line_chart};
 use super::runner::{Job, RunResult, jobs, read_result};
 use super::stats::{self, MeanSe, mean_se};
+use crate::error::{Error, Result};
 
 /// Bins of the training-return curve per plan budget.
 const RETURN_BINS: u64 = 20;
@@ -69,8 +70,8 @@ fn slug(s: &str) -> String {
 }
 
 /// Writes `report.md` and the pictures into `out`; returns the report's path.
-pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf, String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf> {
+    std::fs::create_dir_all(out).map_err(Error::file("create", out))?;
     let all = jobs(plan, out)?;
     let cells: Vec<CellRuns<'_>> = plan.cells.iter().map(|c| collect(c, &all)).collect();
     let done = all.iter().filter(|j| j.is_done()).count();
@@ -246,7 +247,7 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf, Strin
         let _ = writeln!(md, "{} runs: {}.", missing.len(), missing.join(", "));
     }
     let path = out.join("report.md");
-    std::fs::write(&path, md).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    std::fs::write(&path, md).map_err(Error::file("write", &path))?;
     Ok(path)
 }
 

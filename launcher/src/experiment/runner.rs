@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 use super::plan::{Cell, Plan};
 use super::provenance::Provenance;
 use crate::config::RunConfig;
+use crate::error::{Error, Result};
 use crate::run::Signals;
 
 /// Final rates of one world, as fractions.
@@ -65,7 +66,7 @@ pub struct Job<'a> {
 }
 
 impl<'a> Job<'a> {
-    fn new(cell: &'a Cell, seed: u64, out: &Path) -> Result<Self, String> {
+    fn new(cell: &'a Cell, seed: u64, out: &Path) -> Result<Self> {
         let config_text = effective_text(&cell.config(seed))?;
         Ok(Self {
             cell,
@@ -90,8 +91,8 @@ impl<'a> Job<'a> {
 
 /// The run file a cell x seed runs with, as text. `runs_root` is left at its default: where
 /// a plan's scratch runs go is not part of what it measures.
-fn effective_text(config: &RunConfig) -> Result<String, String> {
-    toml::to_string_pretty(config).map_err(|e| e.to_string())
+fn effective_text(config: &RunConfig) -> Result<String> {
+    toml::to_string_pretty(config).map_err(Error::serialise("a run file"))
 }
 
 /// Keys the run file gained after plans had recorded results, each with the value that does
@@ -120,7 +121,7 @@ fn same_config(stored: &str, current: &str) -> bool {
 }
 
 /// Every cell x seed of the plan, in plan order (cell by cell).
-pub fn jobs<'a>(plan: &'a Plan, out: &Path) -> Result<Vec<Job<'a>>, String> {
+pub fn jobs<'a>(plan: &'a Plan, out: &Path) -> Result<Vec<Job<'a>>> {
     let mut jobs = Vec::new();
     for cell in &plan.cells {
         for &seed in &cell.seeds {
@@ -161,20 +162,16 @@ pub struct Selection {
 }
 
 /// The unfinished runs of `all` that `selection` picks, in its order.
-fn schedule<'a>(
-    plan: &Plan,
-    all: &[Job<'a>],
-    selection: &Selection,
-) -> Result<Vec<Job<'a>>, String> {
+fn schedule<'a>(plan: &Plan, all: &[Job<'a>], selection: &Selection) -> Result<Vec<Job<'a>>> {
     if let Some(unknown) = selection
         .cells
         .iter()
         .find(|c| !plan.cells.iter().any(|p| &p.name == *c))
     {
-        return Err(format!(
+        return Err(Error::Config(format!(
             "--cells {unknown:?}: no such cell in {}",
             plan.path.display()
-        ));
+        )));
     }
     let mut picked: Vec<&Job<'a>> = all
         .iter()
@@ -198,15 +195,14 @@ pub fn run_plan(
     out: &Path,
     selection: &Selection,
     signals: &Signals,
-) -> Result<PlanOutcome, String> {
+) -> Result<PlanOutcome> {
     let parallel = selection.parallel.max(1);
-    std::fs::create_dir_all(out.join("runs"))
-        .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    std::fs::create_dir_all(out.join("runs")).map_err(Error::file("create", out))?;
     std::fs::write(
         out.join(".gitignore"),
         "# scratch run directories: checkpoints, buffers, logs\nruns/\n",
     )
-    .map_err(|e| format!("cannot write {}: {e}", out.join(".gitignore").display()))?;
+    .map_err(Error::file("write", &out.join(".gitignore")))?;
     let all = jobs(plan, out)?;
     let mut outcome = PlanOutcome {
         skipped: all.iter().filter(|j| j.is_done()).count(),
@@ -279,13 +275,14 @@ fn run_job(
     out: &Path,
     provenance: &Provenance,
     signals: &Signals,
-) -> Result<Option<RunResult>, String> {
+) -> Result<Option<RunResult>> {
     let scratch = out
         .join("runs")
         .join(format!("{}-seed-{}", job.cell.name, job.seed));
     let run_file = scratch.join("plan-run.toml");
     let log_path = scratch.join("launcher.log");
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let exe = std::env::current_exe()
+        .map_err(|e| Error::Run(format!("cannot find the launcher binary: {e}")))?;
     let mut command = Command::new(exe);
     // A run of the same settings that an end of session (or a kill) cut short goes on where it
     // stopped (`launcher --resume`); anything else starts over in a clean scratch directory.
@@ -300,13 +297,10 @@ fn run_job(
             .open(&log_path)
     } else {
         if scratch.exists() {
-            std::fs::remove_dir_all(&scratch)
-                .map_err(|e| format!("cannot clear {}: {e}", scratch.display()))?;
+            std::fs::remove_dir_all(&scratch).map_err(Error::file("clear", &scratch))?;
         }
-        std::fs::create_dir_all(&scratch)
-            .map_err(|e| format!("cannot create {}: {e}", scratch.display()))?;
-        std::fs::write(&run_file, &job.config_text)
-            .map_err(|e| format!("cannot write {}: {e}", run_file.display()))?;
+        std::fs::create_dir_all(&scratch).map_err(Error::file("create", &scratch))?;
+        std::fs::write(&run_file, &job.config_text).map_err(Error::file("write", &run_file))?;
         command
             .arg("--config")
             .arg(&run_file)
@@ -314,17 +308,17 @@ fn run_job(
             .arg(&scratch);
         std::fs::File::create(&log_path)
     }
-    .map_err(|e| format!("cannot open {}: {e}", log_path.display()))?;
+    .map_err(Error::file("open", &log_path))?;
     command
         .stdin(Stdio::null())
-        .stdout(log.try_clone().map_err(|e| e.to_string())?)
+        .stdout(log.try_clone().map_err(Error::file("open", &log_path))?)
         .stderr(log);
     // Killed with the runner (kill -9 included): an orphaned run would hold the cores.
     crate::children::stop_with_parent(&mut command);
     let started = Instant::now();
     let mut child = command
         .spawn()
-        .map_err(|e| format!("cannot start a launcher: {e}"))?;
+        .map_err(|e| Error::Child(format!("cannot start a launcher: {e}")))?;
     let status = wait(&mut child, signals)?;
     let mut wall_s = started.elapsed().as_secs_f64();
     if signals.count() > 0 || status.code() == Some(130) {
@@ -332,24 +326,25 @@ fn run_job(
     }
     if !status.success() {
         let tail = last_lines(&log_path, 3);
-        return Err(format!("{status}; log {}: {tail}", log_path.display()));
+        return Err(Error::Child(format!(
+            "{status}; log {}: {tail}",
+            log_path.display()
+        )));
     }
     let run_dir = only_run_dir(&scratch)?;
     // The run's own clock covers every part of a resumed run.
     if let Some(run_wall_s) = finished_wall_s(&run_dir) {
         wall_s = run_wall_s;
     }
-    std::fs::create_dir_all(&job.dir)
-        .map_err(|e| format!("cannot create {}: {e}", job.dir.display()))?;
+    std::fs::create_dir_all(&job.dir).map_err(Error::file("create", &job.dir))?;
     for name in ["evals.csv", "episodes.csv", "learner.csv", "eval.json"] {
         let from = run_dir.join(name);
         if from.is_file() {
-            std::fs::copy(&from, job.dir.join(name))
-                .map_err(|e| format!("cannot copy {}: {e}", from.display()))?;
+            std::fs::copy(&from, job.dir.join(name)).map_err(Error::file("copy", &from))?;
         }
     }
     std::fs::copy(&log_path, job.dir.join("launcher.log"))
-        .map_err(|e| format!("cannot copy {}: {e}", log_path.display()))?;
+        .map_err(Error::file("copy", &log_path))?;
     let final_eval = read_final_eval(&run_dir.join("eval.json"))?;
     let env_steps = super::stats::read_episodes(&run_dir.join("episodes.csv"))?
         .last()
@@ -368,15 +363,18 @@ fn run_job(
     };
     // config.toml first, result.json last: result.json marks the run as finished.
     write_atomically(&job.dir.join("config.toml"), &job.config_text)?;
-    let json = serde_json::to_string_pretty(&result).map_err(|e| e.to_string())?;
+    let json = serde_json::to_string_pretty(&result).map_err(Error::serialise("a run result"))?;
     write_atomically(&job.dir.join("result.json"), &json)?;
     Ok(Some(result))
 }
 
-fn wait(child: &mut Child, signals: &Signals) -> Result<std::process::ExitStatus, String> {
+fn wait(child: &mut Child, signals: &Signals) -> Result<std::process::ExitStatus> {
     let mut forwarded = false;
     loop {
-        if let Some(status) = child.try_wait().map_err(|e| e.to_string())? {
+        if let Some(status) = child
+            .try_wait()
+            .map_err(|e| Error::Child(format!("cannot wait for a launcher: {e}")))?
+        {
             return Ok(status);
         }
         if signals.count() > 0 && !forwarded {
@@ -397,27 +395,26 @@ fn finished_wall_s(run_dir: &Path) -> Option<f64> {
     serde_json::from_str::<serde_json::Value>(&text).ok()?["wall_s"].as_f64()
 }
 
-fn only_run_dir(scratch: &Path) -> Result<PathBuf, String> {
+fn only_run_dir(scratch: &Path) -> Result<PathBuf> {
     let dirs: Vec<PathBuf> = std::fs::read_dir(scratch)
-        .map_err(|e| format!("cannot list {}: {e}", scratch.display()))?
+        .map_err(Error::file("list", scratch))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_dir())
         .collect();
     match dirs.as_slice() {
         [one] => Ok(one.clone()),
-        _ => Err(format!(
+        _ => Err(Error::Run(format!(
             "expected one run directory in {}, found {}",
             scratch.display(),
             dirs.len()
-        )),
+        ))),
     }
 }
 
-fn read_final_eval(path: &Path) -> Result<Vec<FinalRates>, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+fn read_final_eval(path: &Path) -> Result<Vec<FinalRates>> {
+    let text = std::fs::read_to_string(path).map_err(Error::file("read", path))?;
     let reports: Vec<navsim::EvalReport> =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        serde_json::from_str(&text).map_err(Error::content(path))?;
     Ok(reports
         .into_iter()
         .map(|r| FinalRates {
@@ -430,11 +427,11 @@ fn read_final_eval(path: &Path) -> Result<Vec<FinalRates>, String> {
         .collect())
 }
 
-fn write_atomically(path: &Path, text: &str) -> Result<(), String> {
+fn write_atomically(path: &Path, text: &str) -> Result<()> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, text)
         .and_then(|()| std::fs::rename(&tmp, path))
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+        .map_err(Error::file("write", path))
 }
 
 fn last_lines(path: &Path, n: usize) -> String {
@@ -543,6 +540,7 @@ mod tests {
         assert!(
             schedule(&plan, &all, &unknown)
                 .unwrap_err()
+                .to_string()
                 .contains("\"c\"")
         );
         std::fs::remove_dir_all(&out).unwrap();

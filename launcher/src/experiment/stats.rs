@@ -1,6 +1,7 @@
 //! The numbers of a report: means and standard errors over seeds, learning curves from each
 //! run's `evals.csv` and training-return curves from its `episodes.csv`.
 
+use crate::error::{Error, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -33,13 +34,12 @@ struct Csv {
 }
 
 impl Csv {
-    fn read(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(Error::file("read", path))?;
         let mut lines = text.lines().filter(|l| !l.trim().is_empty());
         let columns = lines
             .next()
-            .ok_or_else(|| format!("{} is empty", path.display()))?
+            .ok_or_else(|| Error::content(path)("the file is empty"))?
             .split(',')
             .map(|c| c.trim().to_string())
             .collect();
@@ -54,11 +54,11 @@ impl Csv {
         Ok(Self { columns, rows })
     }
 
-    fn column(&self, name: &str, path: &Path) -> Result<usize, String> {
+    fn column(&self, name: &str, path: &Path) -> Result<usize> {
         self.columns
             .iter()
             .position(|c| c == name)
-            .ok_or_else(|| format!("{} has no column {name:?}", path.display()))
+            .ok_or_else(|| Error::content(path)(format!("no column {name:?}")))
     }
 
     fn whole_rows(&self) -> impl Iterator<Item = &Vec<String>> {
@@ -77,7 +77,7 @@ pub struct EvalPoint {
     pub timeout: f64,
 }
 
-pub fn read_evals(path: &Path) -> Result<Vec<EvalPoint>, String> {
+pub fn read_evals(path: &Path) -> Result<Vec<EvalPoint>> {
     let csv = Csv::read(path)?;
     let [steps, world, success, collision, timeout] =
         ["env_steps", "world", "success", "collision", "timeout"].map(|c| csv.column(c, path));
@@ -139,7 +139,7 @@ pub struct EpisodePoint {
 /// step counts (an actor whose count drops was restarted and counts on from its last value).
 /// Episodes the end of the run cut short (`end = interrupted`) place the steps but are not
 /// returned: their returns are of a fraction of an episode.
-pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>, String> {
+pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>> {
     let csv = Csv::read(path)?;
     let actor = csv.column("actor_id", path)?;
     let steps = csv.column("actor_env_steps", path)?;

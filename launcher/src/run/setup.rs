@@ -11,8 +11,8 @@ use iceoryx2::prelude::*;
 use shm_types::cleanup::leftover_files;
 use shm_types::{ControlMessage, EpisodeSummary, LearnerStatus, RunNamespace, WeightsHeader};
 
-use super::err;
 use crate::config::RunConfig;
+use crate::error::{Error, Result};
 use crate::resume::{PriorRun, RunDirLock};
 
 /// Where the run lives: its shared-memory namespace and its (locked) directory, with the
@@ -31,7 +31,7 @@ pub(super) struct RunDir {
 impl RunDir {
     /// A fresh namespace, and a new run directory (or the resumed run's) with `logs/` and the
     /// effective config in it.
-    pub fn prepare(config: &RunConfig, resume: Option<&PriorRun>) -> Result<Self, String> {
+    pub fn prepare(config: &RunConfig, resume: Option<&PriorRun>) -> Result<Self> {
         let namespace = RunNamespace::unique("run");
         let path = match resume {
             Some(prior) => prior.run_dir.clone(),
@@ -39,7 +39,7 @@ impl RunDir {
         };
         let lock = RunDirLock::acquire(&path)?;
         let logs = path.join("logs");
-        std::fs::create_dir_all(&logs).map_err(|e| err("cannot create logs")(e.to_string()))?;
+        std::fs::create_dir_all(&logs).map_err(Error::file("create", &logs))?;
         let files = write_child_configs(config, &path)?;
         let prefix = namespace.prefix().to_string();
         let learner_dir = path.join("learner");
@@ -73,7 +73,7 @@ impl RunDir {
 }
 
 /// `runs/<UTC time>-<world>-<algo>/`, readable by the owner only.
-fn create_run_dir(config: &RunConfig) -> Result<PathBuf, String> {
+fn create_run_dir(config: &RunConfig) -> Result<PathBuf> {
     let stamp = humantime::format_rfc3339_seconds(SystemTime::now())
         .to_string()
         .replace(':', "-");
@@ -85,7 +85,7 @@ fn create_run_dir(config: &RunConfig) -> Result<PathBuf, String> {
     ));
     std::fs::create_dir_all(&dir)
         .and_then(|()| std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)))
-        .map_err(|e| format!("cannot create run directory {}: {e}", dir.display()))?;
+        .map_err(Error::file("create run directory", &dir))?;
     Ok(dir)
 }
 
@@ -98,19 +98,19 @@ pub(super) struct ChildConfigs {
 
 /// Writes `run.toml` (the effective config, which a resume reads back) and the per-process
 /// files the children take.
-fn write_child_configs(config: &RunConfig, run_dir: &Path) -> Result<ChildConfigs, String> {
-    let write = |name: &str, text: String| -> Result<PathBuf, String> {
+fn write_child_configs(config: &RunConfig, run_dir: &Path) -> Result<ChildConfigs> {
+    let write = |name: &str, text: String| -> Result<PathBuf> {
         let path = run_dir.join(name);
-        std::fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        std::fs::write(&path, text).map_err(Error::file("write", &path))?;
         Ok(path)
     };
     write(
         "run.toml",
-        toml::to_string_pretty(config).map_err(|e| e.to_string())?,
+        toml::to_string_pretty(config).map_err(Error::serialise("run.toml"))?,
     )?;
     let actor = write(
         "actor.toml",
-        toml::to_string_pretty(&config.actor).map_err(|e| e.to_string())?,
+        toml::to_string_pretty(&config.actor).map_err(Error::serialise("actor.toml"))?,
     )?;
     let learner = if config.learner.is_empty() {
         None
@@ -122,7 +122,8 @@ fn write_child_configs(config: &RunConfig, run_dir: &Path) -> Result<ChildConfig
     } else {
         Some(write(
             "expert.json",
-            serde_json::to_string_pretty(&config.expert).map_err(|e| e.to_string())?,
+            serde_json::to_string_pretty(&config.expert)
+                .map_err(Error::serialise("expert.json"))?,
         )?)
     };
     Ok(ChildConfigs {
@@ -132,8 +133,8 @@ fn write_child_configs(config: &RunConfig, run_dir: &Path) -> Result<ChildConfig
     })
 }
 
-fn port(e: String) -> String {
-    format!("launcher port: {e}")
+fn port(e: String) -> Error {
+    Error::Run(format!("launcher port: {e}"))
 }
 
 /// The launcher's own ports: it sends Stop, and it reads the episode summaries and the
@@ -147,25 +148,25 @@ pub(super) struct Ports {
 }
 
 impl Ports {
-    pub fn open(namespace: &RunNamespace) -> Result<Self, String> {
+    pub fn open(namespace: &RunNamespace) -> Result<Self> {
         let node = namespace
             .node_with_signals(shm_types::LAUNCHER_NODE, SignalHandlingMode::Disabled)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| Error::Run(e.to_string()))?;
         let control = namespace
             .control(&node)
-            .map_err(|e| e.to_string())?
+            .map_err(|e| Error::Run(e.to_string()))?
             .publisher_builder()
             .create()
             .map_err(|e| port(format!("{e:?}")))?;
         let episodes = namespace
             .episodes(&node)
-            .map_err(|e| e.to_string())?
+            .map_err(|e| Error::Run(e.to_string()))?
             .subscriber_builder()
             .create()
             .map_err(|e| port(format!("{e:?}")))?;
         let status = namespace
             .learner_status(&node)
-            .map_err(|e| e.to_string())?
+            .map_err(|e| Error::Run(e.to_string()))?
             .subscriber_builder()
             .create()
             .map_err(|e| port(format!("{e:?}")))?;
@@ -181,10 +182,10 @@ impl Ports {
     pub fn weights(
         &self,
         namespace: &RunNamespace,
-    ) -> Result<Subscriber<ipc::Service, [f32], WeightsHeader>, String> {
+    ) -> Result<Subscriber<ipc::Service, [f32], WeightsHeader>> {
         namespace
             .weights(&self.node)
-            .map_err(|e| e.to_string())?
+            .map_err(|e| Error::Run(e.to_string()))?
             .subscriber_builder()
             .create()
             .map_err(|e| port(format!("{e:?}")))

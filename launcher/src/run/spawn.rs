@@ -9,6 +9,7 @@ use super::REPLAY_SUMMARY_FILE;
 use super::setup::RunDir;
 use crate::children::{ChildSpec, Role, Supervisor};
 use crate::config::{LauncherConfig, RunConfig};
+use crate::error::{Error, Result};
 use crate::progress::RunStats;
 use crate::resume::PriorRun;
 
@@ -30,11 +31,11 @@ pub(super) fn supervisor(l: &LauncherConfig) -> Supervisor {
     )
 }
 
-fn start(sup: &mut Supervisor, spec: ChildSpec) -> Result<(), String> {
+fn start(sup: &mut Supervisor, spec: ChildSpec) -> Result<()> {
     let name = spec.role.name();
     sup.start(spec)
         .map(|_| ())
-        .map_err(|e| format!("cannot start {name}: {e}"))
+        .map_err(|e| Error::Child(format!("cannot start {name}: {e}")))
 }
 
 /// The learner: fresh, or from its checkpoint when the run resumes; a restart always comes
@@ -45,7 +46,7 @@ pub(super) fn learner(
     dir: &RunDir,
     resume: Option<&PriorRun>,
     bins: &Path,
-) -> Result<(), String> {
+) -> Result<()> {
     let l = &config.launcher;
     let common = |extra: &[&str]| common(&dir.prefix, extra);
     let max_transitions = l.env_steps.to_string();
@@ -111,7 +112,7 @@ pub(super) fn learner(
 }
 
 /// The feeder: this very binary's hidden `feed` subcommand, run once.
-pub(super) fn feeder(sup: &mut Supervisor, plan: &FeedPlan, dir: &RunDir) -> Result<(), String> {
+pub(super) fn feeder(sup: &mut Supervisor, plan: &FeedPlan, dir: &RunDir) -> Result<()> {
     let mut args = common(&dir.prefix, &[]);
     args.insert(0, "feed".to_string());
     if plan.prefill {
@@ -128,7 +129,8 @@ pub(super) fn feeder(sup: &mut Supervisor, plan: &FeedPlan, dir: &RunDir) -> Res
         sup,
         ChildSpec {
             role: Role::Feeder,
-            program: std::env::current_exe().map_err(|e| e.to_string())?,
+            program: std::env::current_exe()
+                .map_err(|e| Error::Run(format!("cannot find the launcher binary: {e}")))?,
             args,
             restart_args: None,
             log: dir.logs.join("feeder.log"),
@@ -143,7 +145,7 @@ pub(super) fn experts(
     l: &LauncherConfig,
     dir: &RunDir,
     bins: &Path,
-) -> Result<(), String> {
+) -> Result<()> {
     for id in 0..l.experts {
         let mut args = common(&dir.prefix, &["--id", &id.to_string()]);
         if let Some(path) = &dir.files.expert {
@@ -210,7 +212,7 @@ pub(super) fn actors(
     stats: &RunStats,
     dir: &RunDir,
     bins: &Path,
-) -> Result<(), String> {
+) -> Result<()> {
     for id in 0..actor_args.actors {
         let args = actor_args.of(id, stats.episodes_of(id));
         start(
