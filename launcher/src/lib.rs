@@ -13,6 +13,7 @@
 pub mod children;
 pub mod clean;
 pub mod config;
+pub mod csv;
 pub mod error;
 pub mod evaluation;
 pub mod experiment;

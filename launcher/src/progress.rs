@@ -13,12 +13,44 @@ use shm_types::{ActionSource, EpisodeEnd, EpisodeSummary, LearnerStatus, Rejecti
 /// Episodes the "recent" figures average over.
 const RECENT_EPISODES: usize = 100;
 
+/// The run's env steps as the actors' episodes tell them: each actor reports its own step
+/// count, which starts over when the actor is restarted, so a count that drops adds the one
+/// before it. The progress line, the resume and the report's return curves all count so.
+#[derive(Debug, Default, Clone)]
+pub struct ActorSteps {
+    /// Latest step count per actor (a restarted actor counts from its restart).
+    latest: BTreeMap<u32, u64>,
+    before_restarts: u64,
+}
+
+impl ActorSteps {
+    /// Counts on from `env_steps` steps of a run before (a resumed run).
+    pub fn starting_at(env_steps: u64) -> Self {
+        Self {
+            before_restarts: env_steps,
+            ..Self::default()
+        }
+    }
+
+    /// Actor `actor` has reported `steps` steps at the end of an episode.
+    pub fn record(&mut self, actor: u32, steps: u64) {
+        let entry = self.latest.entry(actor).or_default();
+        if steps < *entry {
+            // The actor was restarted and counts from zero again.
+            self.before_restarts += *entry;
+        }
+        *entry = steps;
+    }
+
+    pub fn total(&self) -> u64 {
+        self.before_restarts + self.latest.values().sum::<u64>()
+    }
+}
+
 /// Run-wide counters derived from the actors' episode summaries and the learner's status.
 #[derive(Debug, Default)]
 pub struct RunStats {
-    /// Latest total step count per actor (restarted actors count from their restart).
-    steps_per_actor: BTreeMap<u32, u64>,
-    steps_before_restarts: u64,
+    steps: ActorSteps,
     pub episodes: u64,
     /// Episodes finished per actor id, across its restarts.
     episodes_per_actor: BTreeMap<u32, u64>,
@@ -34,7 +66,7 @@ impl RunStats {
     /// The counters of a resumed run: its steps and each actor's episodes so far.
     pub fn resumed(prior: &crate::resume::PriorRun) -> Self {
         Self {
-            steps_before_restarts: prior.env_steps,
+            steps: ActorSteps::starting_at(prior.env_steps),
             episodes: prior.episodes_per_actor.values().sum(),
             episodes_per_actor: prior.episodes_per_actor.clone(),
             ..Self::default()
@@ -42,12 +74,7 @@ impl RunStats {
     }
 
     pub fn on_episode(&mut self, e: &EpisodeSummary) {
-        let entry = self.steps_per_actor.entry(e.actor_id).or_default();
-        if e.actor_env_steps < *entry {
-            // The actor was restarted and counts from zero again.
-            self.steps_before_restarts += *entry;
-        }
-        *entry = e.actor_env_steps;
+        self.steps.record(e.actor_id, e.actor_env_steps);
         self.episodes += 1;
         *self.episodes_per_actor.entry(e.actor_id).or_default() += 1;
         self.mpc_episodes += u64::from(e.action_source() == Some(ActionSource::Mpc));
@@ -68,7 +95,7 @@ impl RunStats {
     /// their counts lag; with a prefill the learner's count includes the recordings, as the
     /// run's budget does).
     pub fn env_steps(&self) -> u64 {
-        let from_episodes = self.steps_before_restarts + self.steps_per_actor.values().sum::<u64>();
+        let from_episodes = self.steps.total();
         let received = self
             .learner
             .map_or(0, |s| s.transitions_accepted + s.transitions_rejected);

@@ -15,7 +15,9 @@ use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
 use crate::config::RunConfig;
+use crate::csv::Csv;
 use crate::error::{Error, Result};
+use crate::progress::ActorSteps;
 
 /// Written when a run has finished (budget reached, final evaluation done).
 pub const FINISHED_FILE: &str = "finished.json";
@@ -103,25 +105,32 @@ impl PriorRun {
             run_dir: run_dir.to_path_buf(),
             ..Self::default()
         };
-        let mut steps_per_actor: BTreeMap<u32, u64> = BTreeMap::new();
-        for row in csv_rows(&run_dir.join("episodes.csv"))? {
-            let actor = field(&row, "actor_id")?;
-            *prior.episodes_per_actor.entry(actor as u32).or_default() += 1;
-            // An actor's step counter restarts with the actor: sum the maxima of its runs.
-            let steps = field(&row, "actor_env_steps")?;
-            let entry = steps_per_actor.entry(actor as u32).or_default();
-            if steps < *entry {
-                prior.env_steps += *entry;
+        let mut steps = ActorSteps::default();
+        let path = run_dir.join("episodes.csv");
+        if let Some(csv) = Csv::read_if_exists(&path)? {
+            let [actor, actor_steps, wall] =
+                ["actor_id", "actor_env_steps", "wall_s"].map(|c| csv.column(c, &path));
+            let (actor, actor_steps, wall) = (actor?, actor_steps?, wall?);
+            for row in csv.whole_rows() {
+                let id = number::<u32>(row, actor, "actor_id")?;
+                *prior.episodes_per_actor.entry(id).or_default() += 1;
+                steps.record(id, number(row, actor_steps, "actor_env_steps")?);
+                prior.wall_s = prior.wall_s.max(number(row, wall, "wall_s")?);
             }
-            *entry = steps;
-            prior.wall_s = prior.wall_s.max(wall(&row)?);
         }
-        prior.env_steps += steps_per_actor.values().sum::<u64>();
-        if let Some(last) = csv_rows(&run_dir.join("learner.csv"))?.last() {
-            let received =
-                field(last, "transitions_accepted")? + field(last, "transitions_rejected")?;
+        prior.env_steps = steps.total();
+        let path = run_dir.join("learner.csv");
+        if let Some(csv) = Csv::read_if_exists(&path)?
+            && let Some(last) = csv.whole_rows().last()
+        {
+            let [accepted, rejected, wall] =
+                ["transitions_accepted", "transitions_rejected", "wall_s"]
+                    .map(|c| csv.column(c, &path));
+            let (accepted, rejected, wall) = (accepted?, rejected?, wall?);
+            let received = number::<u64>(last, accepted, "transitions_accepted")?
+                + number::<u64>(last, rejected, "transitions_rejected")?;
             prior.env_steps = prior.env_steps.max(received);
-            prior.wall_s = prior.wall_s.max(wall(last)?);
+            prior.wall_s = prior.wall_s.max(number(last, wall, "wall_s")?);
         }
         Ok(prior)
     }
@@ -132,45 +141,11 @@ impl PriorRun {
     }
 }
 
-type Row = BTreeMap<String, String>;
-
-fn csv_rows(path: &Path) -> Result<Vec<Row>> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(Error::file("read", path)(e)),
-    };
-    // A launcher killed mid-write can leave a cut-off last line (no newline yet): not a row.
-    let complete = match text.rfind('\n') {
-        Some(end) => &text[..end],
-        None => "",
-    };
-    let mut lines = complete.lines();
-    let Some(header) = lines.next() else {
-        return Ok(Vec::new());
-    };
-    let keys: Vec<&str> = header.split(',').collect();
-    Ok(lines
-        .filter(|l| l.split(',').count() == keys.len())
-        .map(|l| {
-            keys.iter()
-                .zip(l.split(','))
-                .map(|(k, v)| (k.to_string(), v.to_string()))
-                .collect()
-        })
-        .collect())
-}
-
-fn field(row: &Row, key: &str) -> Result<u64> {
-    row.get(key)
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| Error::Config(format!("the run's CSVs have no number in column {key}")))
-}
-
-fn wall(row: &Row) -> Result<f64> {
-    row.get("wall_s")
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| Error::Config("the run's CSVs have no number in column wall_s".to_string()))
+/// Field `col` (named `key`, for the error) of `row` as a number.
+fn number<T: std::str::FromStr>(row: &[String], col: usize, key: &str) -> Result<T> {
+    row[col]
+        .parse()
+        .map_err(|_| Error::Config(format!("the run's CSVs have no number in column {key}")))
 }
 
 #[cfg(test)]

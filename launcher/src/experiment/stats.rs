@@ -1,7 +1,9 @@
 //! The numbers of a report: means and standard errors over seeds, learning curves from each
 //! run's `evals.csv` and training-return curves from its `episodes.csv`.
 
-use crate::error::{Error, Result};
+use crate::csv::Csv;
+use crate::error::Result;
+use crate::progress::ActorSteps;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -25,46 +27,6 @@ pub fn mean_se(values: &[f64]) -> Option<MeanSe> {
         (var / n as f64).sqrt()
     });
     Some(MeanSe { mean, se, n })
-}
-
-/// A CSV file with a header, read by column name (the files the launcher writes).
-struct Csv {
-    columns: Vec<String>,
-    rows: Vec<Vec<String>>,
-}
-
-impl Csv {
-    fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(Error::file("read", path))?;
-        let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-        let columns = lines
-            .next()
-            .ok_or_else(|| Error::content(path)("the file is empty"))?
-            .split(',')
-            .map(|c| c.trim().to_string())
-            .collect();
-        // A run killed mid-write can leave a last line cut short: keep only whole rows.
-        let rows = lines
-            .map(|l| {
-                l.split(',')
-                    .map(|c| c.trim().to_string())
-                    .collect::<Vec<_>>()
-            })
-            .collect();
-        Ok(Self { columns, rows })
-    }
-
-    fn column(&self, name: &str, path: &Path) -> Result<usize> {
-        self.columns
-            .iter()
-            .position(|c| c == name)
-            .ok_or_else(|| Error::content(path)(format!("no column {name:?}")))
-    }
-
-    fn whole_rows(&self) -> impl Iterator<Item = &Vec<String>> {
-        let n = self.columns.len();
-        self.rows.iter().filter(move |r| r.len() == n)
-    }
 }
 
 /// One row of `evals.csv`.
@@ -145,22 +107,22 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>> {
     let steps = csv.column("actor_env_steps", path)?;
     let ret = csv.column("return", path)?;
     let end = csv.column("end", path).ok();
-    let mut latest: BTreeMap<String, (u64, u64)> = BTreeMap::new();
+    let mut run_steps = ActorSteps::default();
     let mut out = Vec::new();
     for r in csv.whole_rows() {
-        let (Ok(s), Ok(g)) = (r[steps].parse::<u64>(), r[ret].parse::<f64>()) else {
+        let (Ok(a), Ok(s), Ok(g)) = (
+            r[actor].parse::<u32>(),
+            r[steps].parse::<u64>(),
+            r[ret].parse::<f64>(),
+        ) else {
             continue;
         };
-        let entry = latest.entry(r[actor].clone()).or_insert((0, 0));
-        if s < entry.1 {
-            entry.0 += entry.1;
-        }
-        entry.1 = s;
+        run_steps.record(a, s);
         if end.is_some_and(|c| r[c] == "interrupted") {
             continue;
         }
         out.push(EpisodePoint {
-            run_env_steps: latest.values().map(|(before, now)| before + now).sum(),
+            run_env_steps: run_steps.total(),
             episode_return: g,
         });
     }
