@@ -153,3 +153,200 @@ impl RunConfig {
         self.actor.algorithm
     }
 }
+
+/// The training flags that override the run file (or the defaults); a flag left out leaves
+/// the config as it is. The help texts take their defaults from [`LauncherConfig::default`],
+/// so they cannot drift from what runs.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RunOverrides {
+    #[arg(long, help = format!("Actor processes (default {})", LauncherConfig::default().actors))]
+    pub actors: Option<u32>,
+    #[arg(long, help = format!(
+        "MPC expert processes (default {}; attach more by hand while the run goes on)",
+        LauncherConfig::default().experts
+    ))]
+    pub experts: Option<u32>,
+    /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path; several,
+    /// comma-separated, taken in shuffled rounds of one episode each (multi-world training).
+    #[arg(long)]
+    pub world: Option<Worlds>,
+    /// World(s) the evaluations run on (default: the training worlds).
+    #[arg(long, value_name = "WORLD,...")]
+    pub eval_world: Option<Worlds>,
+    #[arg(long, value_name = "STEPS", help = format!(
+        "Evaluate the current policy every this many env steps (default {}; 0: only at the end)",
+        LauncherConfig::default().eval_every_env_steps
+    ))]
+    pub eval_every: Option<u64>,
+    /// sac, td3 or gps (gps: the MPC drives every episode, so eps0 = 1).
+    #[arg(long)]
+    pub algo: Option<Algorithm>,
+    /// Initial MPC rate (share of episodes driven by the expert).
+    #[arg(long)]
+    pub eps0: Option<f64>,
+    #[arg(long, help = format!(
+        "Environment steps of the whole run (default {})",
+        LauncherConfig::default().env_steps
+    ))]
+    pub steps: Option<u64>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Learner device: cpu, cuda or auto.
+    #[arg(long)]
+    pub device: Option<String>,
+    #[arg(long, value_name = "DIR", help = format!(
+        "Directory under which the run directory is created (default ./{})",
+        LauncherConfig::default().runs_root.display()
+    ))]
+    pub runs_root: Option<PathBuf>,
+    /// Skip the final evaluation.
+    #[arg(long)]
+    pub no_eval: bool,
+    /// Record every transition the learner accepts to this MCAP file (relative paths land in
+    /// the run directory).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+}
+
+impl RunOverrides {
+    /// Sets what the flags say. The algorithm goes before eps0, since choosing gps sets eps0.
+    pub fn apply(self, config: &mut RunConfig) {
+        let l = &mut config.launcher;
+        set(&mut l.actors, self.actors);
+        set(&mut l.experts, self.experts);
+        set(&mut l.env_steps, self.steps);
+        set(&mut l.device, self.device);
+        set(&mut l.runs_root, self.runs_root);
+        if self.no_eval {
+            l.evaluate_at_end = false;
+        }
+        if self.record.is_some() {
+            l.record = self.record;
+        }
+        if self.eval_world.is_some() {
+            l.eval_world = self.eval_world;
+        }
+        set(&mut l.eval_every_env_steps, self.eval_every);
+        let a = &mut config.actor;
+        set(&mut a.world, self.world);
+        if let Some(v) = self.algo {
+            a.set_algorithm(v);
+        }
+        set(&mut a.eps0, self.eps0);
+        set(&mut a.seed, self.seed);
+    }
+}
+
+/// Overrides `field` with the flag's `value`, if the flag was given.
+fn set<T>(field: &mut T, value: Option<T>) {
+    if let Some(v) = value {
+        *field = v;
+    }
+}
+
+/// The flags of `launcher replay` that override its run file.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ReplayOverrides {
+    /// sac, td3 or gps.
+    #[arg(long)]
+    pub algo: Option<Algorithm>,
+    #[arg(long, value_name = "DIR")]
+    pub runs_root: Option<PathBuf>,
+    #[arg(long)]
+    pub no_eval: bool,
+}
+
+impl ReplayOverrides {
+    pub fn apply(self, config: &mut RunConfig) {
+        if let Some(v) = self.runs_root {
+            config.launcher.runs_root = v;
+        }
+        if self.no_eval {
+            config.launcher.evaluate_at_end = false;
+        }
+        if let Some(v) = self.algo {
+            config.actor.set_algorithm(v);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Train {
+        #[command(flatten)]
+        overrides: RunOverrides,
+    }
+
+    #[derive(Parser)]
+    struct Replay {
+        #[command(flatten)]
+        overrides: ReplayOverrides,
+    }
+
+    fn changes<P: Parser>(args: &[&str], apply: impl Fn(P, &mut RunConfig)) -> bool {
+        let parsed = P::try_parse_from([&["launcher"], args].concat()).unwrap();
+        let mut config = RunConfig::default();
+        apply(parsed, &mut config);
+        config != RunConfig::default()
+    }
+
+    #[test]
+    fn every_training_flag_changes_the_config() {
+        let flags: &[&[&str]] = &[
+            &["--actors", "3"],
+            &["--experts", "2"],
+            &["--world", "dynamic"],
+            &["--eval-world", "unseen"],
+            &["--eval-every", "7"],
+            &["--algo", "td3"],
+            &["--eps0", "0.123"],
+            &["--steps", "7"],
+            &["--seed", "98765"],
+            &["--device", "cpu"],
+            &["--runs-root", "/elsewhere"],
+            &["--no-eval"],
+            &["--record", "rec.mcap"],
+        ];
+        for args in flags {
+            assert!(
+                changes(args, |t: Train, c| t.overrides.apply(c)),
+                "{args:?} leaves the config as it is"
+            );
+        }
+        assert!(!changes(&[], |t: Train, c| t.overrides.apply(c)));
+    }
+
+    #[test]
+    fn every_replay_flag_changes_the_config() {
+        let flags: &[&[&str]] = &[
+            &["--algo", "td3"],
+            &["--runs-root", "/elsewhere"],
+            &["--no-eval"],
+        ];
+        for args in flags {
+            assert!(
+                changes(args, |r: Replay, c| r.overrides.apply(c)),
+                "{args:?} leaves the config as it is"
+            );
+        }
+    }
+
+    #[test]
+    fn help_texts_show_the_defaults_in_use() {
+        use clap::CommandFactory;
+        let help = Train::command().render_help().to_string();
+        let d = LauncherConfig::default();
+        for text in [
+            format!("Actor processes (default {})", d.actors),
+            format!("(default {}; attach more", d.experts),
+            format!("whole run (default {})", d.env_steps),
+        ] {
+            assert!(help.contains(&text), "{text:?} not in {help}");
+        }
+    }
+}

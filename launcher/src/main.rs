@@ -3,10 +3,9 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use actor::process::{Algorithm, Worlds};
 use anyhow::{Context, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
-use launcher::config::RunConfig;
+use launcher::config::{ReplayOverrides, RunConfig, RunOverrides};
 use launcher::evaluation;
 use launcher::resume::PriorRun;
 use launcher::run::{FeedPlan, Signals, run_training};
@@ -33,46 +32,8 @@ struct TrainArgs {
     /// Run file with [launcher], [actor], [learner] and [expert] tables; flags override it.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
-    /// Actor processes (default 2).
-    #[arg(long)]
-    actors: Option<u32>,
-    /// MPC expert processes (default 1; attach more by hand while the run goes on).
-    #[arg(long)]
-    experts: Option<u32>,
-    /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path; several,
-    /// comma-separated, taken in shuffled rounds of one episode each (multi-world training).
-    #[arg(long)]
-    world: Option<Worlds>,
-    /// World(s) the evaluations run on (default: the training worlds).
-    #[arg(long, value_name = "WORLD,...")]
-    eval_world: Option<Worlds>,
-    /// Evaluate the current policy every this many env steps (0: only at the end).
-    #[arg(long, value_name = "STEPS")]
-    eval_every: Option<u64>,
-    /// sac, td3 or gps (gps: the MPC drives every episode, so eps0 = 1).
-    #[arg(long)]
-    algo: Option<Algorithm>,
-    /// Initial MPC rate (share of episodes driven by the expert).
-    #[arg(long)]
-    eps0: Option<f64>,
-    /// Environment steps of the whole run (default 30000).
-    #[arg(long)]
-    steps: Option<u64>,
-    #[arg(long)]
-    seed: Option<u64>,
-    /// Learner device: cpu, cuda or auto.
-    #[arg(long)]
-    device: Option<String>,
-    /// Directory under which the run directory is created (default ./runs).
-    #[arg(long, value_name = "DIR")]
-    runs_root: Option<PathBuf>,
-    /// Skip the final evaluation.
-    #[arg(long)]
-    no_eval: bool,
-    /// Record every transition the learner accepts to this MCAP file (relative paths land in
-    /// the run directory).
-    #[arg(long, value_name = "FILE.mcap")]
-    record: Option<PathBuf>,
+    #[command(flatten)]
+    overrides: RunOverrides,
     /// Prefill the replay buffer from these recordings before and while the actors run.
     #[arg(long, value_name = "FILE.mcap")]
     prefill: Vec<PathBuf>,
@@ -88,16 +49,11 @@ enum Command {
         /// Run file (its [learner] and [launcher] tables apply).
         #[arg(long, value_name = "FILE.toml")]
         config: Option<PathBuf>,
-        /// sac, td3 or gps.
-        #[arg(long)]
-        algo: Option<Algorithm>,
         /// World to evaluate the trained policy on (default: the recording's world).
         #[arg(long)]
         world: Option<String>,
-        #[arg(long, value_name = "DIR")]
-        runs_root: Option<PathBuf>,
-        #[arg(long)]
-        no_eval: bool,
+        #[command(flatten)]
+        overrides: ReplayOverrides,
     },
     /// (internal) Feed recordings into run PREFIX's learner; started by the launcher.
     #[command(hide = true)]
@@ -169,11 +125,9 @@ fn main() -> ExitCode {
         Some(Command::Replay {
             mcap,
             config,
-            algo,
             world,
-            runs_root,
-            no_eval,
-        }) => replay(mcap, config, algo, world, runs_root, no_eval),
+            overrides,
+        }) => replay(mcap, config, world, overrides),
         Some(Command::Feed {
             run,
             mcap,
@@ -228,47 +182,7 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         Some(path) => RunConfig::load(path)?,
         None => RunConfig::default(),
     };
-    let l = &mut config.launcher;
-    if let Some(v) = args.actors {
-        l.actors = v;
-    }
-    if let Some(v) = args.experts {
-        l.experts = v;
-    }
-    if let Some(v) = args.steps {
-        l.env_steps = v;
-    }
-    if let Some(v) = args.device {
-        l.device = v;
-    }
-    if let Some(v) = args.runs_root {
-        l.runs_root = v;
-    }
-    if args.no_eval {
-        l.evaluate_at_end = false;
-    }
-    if args.record.is_some() {
-        l.record = args.record;
-    }
-    let a = &mut config.actor;
-    if let Some(v) = args.eval_world {
-        l.eval_world = Some(v);
-    }
-    if let Some(v) = args.eval_every {
-        l.eval_every_env_steps = v;
-    }
-    if let Some(v) = args.world {
-        a.world = v;
-    }
-    if let Some(v) = args.algo {
-        a.set_algorithm(v);
-    }
-    if let Some(v) = args.eps0 {
-        a.eps0 = v;
-    }
-    if let Some(v) = args.seed {
-        a.seed = v;
-    }
+    args.overrides.apply(&mut config);
     let feed = if args.prefill.is_empty() {
         None
     } else {
@@ -355,10 +269,8 @@ fn count_transitions(files: &[PathBuf]) -> anyhow::Result<u64> {
 fn replay(
     files: Vec<PathBuf>,
     config: Option<PathBuf>,
-    algo: Option<Algorithm>,
     world: Option<String>,
-    runs_root: Option<PathBuf>,
-    no_eval: bool,
+    overrides: ReplayOverrides,
 ) -> anyhow::Result<ExitCode> {
     let mut config = match &config {
         Some(path) => RunConfig::load(path)?,
@@ -372,15 +284,7 @@ fn replay(
     l.actors = 0;
     l.experts = 0;
     l.env_steps = total;
-    if let Some(v) = runs_root {
-        l.runs_root = v;
-    }
-    if no_eval {
-        l.evaluate_at_end = false;
-    }
-    if let Some(v) = algo {
-        config.actor.set_algorithm(v);
-    }
+    overrides.apply(&mut config);
     if let Some(w) = world.or(recorded_world) {
         config.actor.world = w.parse().map_err(|e: String| anyhow!(e))?;
     }
