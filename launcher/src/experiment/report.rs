@@ -74,12 +74,37 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf> {
     std::fs::create_dir_all(out).map_err(Error::file("create", out))?;
     let all = jobs(plan, out)?;
     let cells: Vec<CellRuns<'_>> = plan.cells.iter().map(|c| collect(c, &all)).collect();
-    let done = all.iter().filter(|j| j.is_done()).count();
     let mut md = String::new();
     let _ = writeln!(md, "# Experiment report: {}\n", plan.name);
     if !plan.description.is_empty() {
         let _ = writeln!(md, "{}\n", plan.description);
     }
+    write_provenance(&mut md, plan, out, &all, &cells);
+    for group in plan.groups() {
+        let members: Vec<&CellRuns<'_>> = cells
+            .iter()
+            .filter(|c| c.cell.groups.contains(&group))
+            .collect();
+        write_group_table(&mut md, &group, &members);
+        write_success_curve(&mut md, out, &group, &members)?;
+        write_return_curve(&mut md, out, &group, &members)?;
+    }
+    write_not_finished(&mut md, &all);
+    let path = out.join("report.md");
+    std::fs::write(&path, md).map_err(Error::file("write", &path))?;
+    Ok(path)
+}
+
+/// How the numbers came about: the command, how many runs, the compute, the machines and
+/// commits, and what the rates mean.
+fn write_provenance(
+    md: &mut String,
+    plan: &Plan,
+    out: &Path,
+    all: &[Job<'_>],
+    cells: &[CellRuns<'_>],
+) {
+    let done = all.iter().filter(|j| j.is_done()).count();
     let results: Vec<&RunResult> = cells.iter().flat_map(|c| c.results.iter()).collect();
     let commits: BTreeSet<&str> = results.iter().map(|r| r.commit.as_str()).collect();
     let machines: BTreeSet<&str> = results.iter().map(|r| r.machine.as_str()).collect();
@@ -108,133 +133,153 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf> {
             "What these numbers say, cell by cell: [findings.md](findings.md).\n"
         );
     }
+}
 
-    for group in plan.groups() {
-        let members: Vec<&CellRuns<'_>> = cells
-            .iter()
-            .filter(|c| c.cell.groups.contains(&group))
-            .collect();
-        let _ = writeln!(md, "## {group}\n");
-        let _ = writeln!(
-            md,
-            "| cell | policy | trained on | evaluated on | n | success % | collision % | timeout % | paper (s / c / t) | wall min / run |"
-        );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
-        for c in &members {
-            for world in c.cell.eval_world.names() {
-                let name = scenario_name(world);
-                let rates: Vec<&super::runner::FinalRates> = c
-                    .results
+/// The group's table: one row per cell and evaluation world, the paper's figures beside.
+fn write_group_table(md: &mut String, group: &str, members: &[&CellRuns<'_>]) {
+    let _ = writeln!(md, "## {group}\n");
+    let _ = writeln!(
+        md,
+        "| cell | policy | trained on | evaluated on | n | success % | collision % | timeout % | paper (s / c / t) | wall min / run |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+    for c in members {
+        for world in c.cell.eval_world.names() {
+            let name = scenario_name(world);
+            let rates: Vec<&super::runner::FinalRates> = c
+                .results
+                .iter()
+                .flat_map(|r| r.final_eval.iter().filter(|f| f.world == name))
+                .collect();
+            let of = |f: fn(&super::runner::FinalRates) -> f64| {
+                mean_se(&rates.iter().map(|r| f(r)).collect::<Vec<_>>())
+            };
+            let paper = c.cell.paper.map_or("-".into(), |p| {
+                format!("{:.1} / {:.1} / {:.1}", p.success, p.collision, p.timeout)
+            });
+            let wall = mean_se(
+                &c.results
                     .iter()
-                    .flat_map(|r| r.final_eval.iter().filter(|f| f.world == name))
-                    .collect();
-                let of = |f: fn(&super::runner::FinalRates) -> f64| {
-                    mean_se(&rates.iter().map(|r| f(r)).collect::<Vec<_>>())
-                };
-                let paper = c.cell.paper.map_or("-".into(), |p| {
-                    format!("{:.1} / {:.1} / {:.1}", p.success, p.collision, p.timeout)
-                });
-                let wall = mean_se(
-                    &c.results
-                        .iter()
-                        .map(|r| r.wall_s / 60.0)
-                        .collect::<Vec<_>>(),
-                )
-                .map_or("-".into(), |m| format!("{:.1}", m.mean));
-                let _ = writeln!(
-                    md,
-                    "| {} | {} | {} | {} | {} of {} | {} | {} | {} | {} | {} |",
-                    c.cell.name,
-                    c.cell.label,
-                    c.cell.world,
-                    name,
-                    rates.len(),
-                    c.cell.seeds.len(),
-                    pct(of(|r| r.success)),
-                    pct(of(|r| r.collision)),
-                    pct(of(|r| r.timeout)),
-                    paper,
-                    wall
-                );
-            }
-        }
-        md.push('\n');
-        let curve_series: Vec<Series> = members
-            .iter()
-            .flat_map(|c| {
-                let several = c.cell.eval_world.names().len() > 1;
-                c.cell.eval_world.names().iter().map(move |w| {
-                    let world = scenario_name(w);
-                    Series {
-                        label: if several {
-                            format!("{} on {world}", c.cell.name)
-                        } else {
-                            c.cell.name.clone()
-                        },
-                        points: stats::success_curve(
-                            &c.evals,
-                            &world,
-                            c.cell.eval_every_env_steps.max(1),
-                        ),
-                    }
-                })
-            })
-            .filter(|s| !s.points.is_empty())
-            .collect();
-        if !curve_series.is_empty() {
-            let file = format!("curve-{}.png", slug(&group));
-            line_chart(
-                &out.join(&file),
-                &Chart {
-                    title: &format!("{group}: evaluation success"),
-                    x_label: "env steps",
-                    y_label: "success %",
-                    y_range: Some((0.0, 100.0)),
-                    y_scale: 100.0,
-                },
-                &curve_series,
-            )?;
+                    .map(|r| r.wall_s / 60.0)
+                    .collect::<Vec<_>>(),
+            )
+            .map_or("-".into(), |m| format!("{:.1}", m.mean));
             let _ = writeln!(
                 md,
-                "![{group}: evaluation success vs env steps]({file})\n\nEvaluation success (70 goals, mean policy) against env steps; line: mean over seeds, band: ± one standard error.\n"
-            );
-        }
-        let return_series: Vec<Series> = members
-            .iter()
-            .map(|c| Series {
-                label: c.cell.name.clone(),
-                points: stats::return_curve(&c.episodes, (c.cell.env_steps / RETURN_BINS).max(1)),
-            })
-            .filter(|s| !s.points.is_empty())
-            .collect();
-        if !return_series.is_empty() {
-            let file = format!("returns-{}.png", slug(&group));
-            line_chart(
-                &out.join(&file),
-                &Chart {
-                    title: &format!("{group}: training return"),
-                    x_label: "env steps",
-                    y_label: "mean episode return",
-                    y_range: None,
-                    y_scale: 1.0,
-                },
-                &return_series,
-            )?;
-            let _ = writeln!(
-                md,
-                "![{group}: training return vs env steps]({file})\n\nMean return of the episodes that ended in each bin of {} env steps (MPC and policy episodes together, as they enter the buffer), mean ± standard error over seeds.\n",
-                members
-                    .first()
-                    .map_or(0, |c| c.cell.env_steps / RETURN_BINS)
-            );
-        } else {
-            let _ = writeln!(
-                md,
-                "No training return curve: no episode of this group ended within its budget (every one was still running when the run stopped).\n"
+                "| {} | {} | {} | {} | {} of {} | {} | {} | {} | {} | {} |",
+                c.cell.name,
+                c.cell.label,
+                c.cell.world,
+                name,
+                rates.len(),
+                c.cell.seeds.len(),
+                pct(of(|r| r.success)),
+                pct(of(|r| r.collision)),
+                pct(of(|r| r.timeout)),
+                paper,
+                wall
             );
         }
     }
+    md.push('\n');
+}
 
+/// The group's evaluation success against env steps, as a picture, if any run evaluated.
+fn write_success_curve(
+    md: &mut String,
+    out: &Path,
+    group: &str,
+    members: &[&CellRuns<'_>],
+) -> Result<()> {
+    let curve_series: Vec<Series> = members
+        .iter()
+        .flat_map(|c| {
+            let several = c.cell.eval_world.names().len() > 1;
+            c.cell.eval_world.names().iter().map(move |w| {
+                let world = scenario_name(w);
+                Series {
+                    label: if several {
+                        format!("{} on {world}", c.cell.name)
+                    } else {
+                        c.cell.name.clone()
+                    },
+                    points: stats::success_curve(
+                        &c.evals,
+                        &world,
+                        c.cell.eval_every_env_steps.max(1),
+                    ),
+                }
+            })
+        })
+        .filter(|s| !s.points.is_empty())
+        .collect();
+    if !curve_series.is_empty() {
+        let file = format!("curve-{}.png", slug(group));
+        line_chart(
+            &out.join(&file),
+            &Chart {
+                title: &format!("{group}: evaluation success"),
+                x_label: "env steps",
+                y_label: "success %",
+                y_range: Some((0.0, 100.0)),
+                y_scale: 100.0,
+            },
+            &curve_series,
+        )?;
+        let _ = writeln!(
+            md,
+            "![{group}: evaluation success vs env steps]({file})\n\nEvaluation success (70 goals, mean policy) against env steps; line: mean over seeds, band: ± one standard error.\n"
+        );
+    }
+    Ok(())
+}
+
+/// The group's training return against env steps, or why there is none.
+fn write_return_curve(
+    md: &mut String,
+    out: &Path,
+    group: &str,
+    members: &[&CellRuns<'_>],
+) -> Result<()> {
+    let return_series: Vec<Series> = members
+        .iter()
+        .map(|c| Series {
+            label: c.cell.name.clone(),
+            points: stats::return_curve(&c.episodes, (c.cell.env_steps / RETURN_BINS).max(1)),
+        })
+        .filter(|s| !s.points.is_empty())
+        .collect();
+    if !return_series.is_empty() {
+        let file = format!("returns-{}.png", slug(group));
+        line_chart(
+            &out.join(&file),
+            &Chart {
+                title: &format!("{group}: training return"),
+                x_label: "env steps",
+                y_label: "mean episode return",
+                y_range: None,
+                y_scale: 1.0,
+            },
+            &return_series,
+        )?;
+        let _ = writeln!(
+            md,
+            "![{group}: training return vs env steps]({file})\n\nMean return of the episodes that ended in each bin of {} env steps (MPC and policy episodes together, as they enter the buffer), mean ± standard error over seeds.\n",
+            members
+                .first()
+                .map_or(0, |c| c.cell.env_steps / RETURN_BINS)
+        );
+    } else {
+        let _ = writeln!(
+            md,
+            "No training return curve: no episode of this group ended within its budget (every one was still running when the run stopped).\n"
+        );
+    }
+    Ok(())
+}
+
+/// The cell x seed runs still to do.
+fn write_not_finished(md: &mut String, all: &[Job<'_>]) {
     let missing: Vec<String> = all
         .iter()
         .filter(|j| !j.is_done())
@@ -246,9 +291,6 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf> {
     } else {
         let _ = writeln!(md, "{} runs: {}.", missing.len(), missing.join(", "));
     }
-    let path = out.join("report.md");
-    std::fs::write(&path, md).map_err(Error::file("write", &path))?;
-    Ok(path)
 }
 
 /// The scenario name a world's evaluation reports (a path's scenario has its own name).
