@@ -279,36 +279,8 @@ fn run_job(
     let scratch = out
         .join("runs")
         .join(format!("{}-seed-{}", job.cell.name, job.seed));
-    let run_file = scratch.join("plan-run.toml");
     let log_path = scratch.join("launcher.log");
-    let exe = std::env::current_exe()
-        .map_err(|e| Error::Run(format!("cannot find the launcher binary: {e}")))?;
-    let mut command = Command::new(exe);
-    // A run of the same settings that an end of session (or a kill) cut short goes on where it
-    // stopped (`launcher --resume`); anything else starts over in a clean scratch directory.
-    let resumable = std::fs::read_to_string(&run_file).is_ok_and(|t| t == job.config_text)
-        && only_run_dir(&scratch).is_ok_and(|d| !crate::resume::finished(&d));
-    let log = if resumable {
-        let run_dir = only_run_dir(&scratch)?;
-        command.arg("--resume").arg(&run_dir);
-        std::fs::OpenOptions::new()
-            .append(true)
-            .create(true)
-            .open(&log_path)
-    } else {
-        if scratch.exists() {
-            std::fs::remove_dir_all(&scratch).map_err(Error::file("clear", &scratch))?;
-        }
-        std::fs::create_dir_all(&scratch).map_err(Error::file("create", &scratch))?;
-        std::fs::write(&run_file, &job.config_text).map_err(Error::file("write", &run_file))?;
-        command
-            .arg("--config")
-            .arg(&run_file)
-            .arg("--runs-root")
-            .arg(&scratch);
-        std::fs::File::create(&log_path)
-    }
-    .map_err(Error::file("open", &log_path))?;
+    let (mut command, log) = launcher_command(job, &scratch, &log_path)?;
     command
         .stdin(Stdio::null())
         .stdout(log.try_clone().map_err(Error::file("open", &log_path))?)
@@ -336,6 +308,53 @@ fn run_job(
     if let Some(run_wall_s) = finished_wall_s(&run_dir) {
         wall_s = run_wall_s;
     }
+    keep_run_files(job, &run_dir, &log_path)?;
+    record_result(job, provenance, &run_dir, wall_s).map(Some)
+}
+
+/// The `launcher` command of one job, and its log opened for it: `--resume` of the scratch
+/// run when that has the same settings and did not finish, else a fresh run in a cleared
+/// scratch directory.
+fn launcher_command(
+    job: &Job<'_>,
+    scratch: &Path,
+    log_path: &Path,
+) -> Result<(Command, std::fs::File)> {
+    let run_file = scratch.join("plan-run.toml");
+    let exe = std::env::current_exe()
+        .map_err(|e| Error::Run(format!("cannot find the launcher binary: {e}")))?;
+    let mut command = Command::new(exe);
+    // A run of the same settings that an end of session (or a kill) cut short goes on where it
+    // stopped (`launcher --resume`); anything else starts over in a clean scratch directory.
+    let resumable = std::fs::read_to_string(&run_file).is_ok_and(|t| t == job.config_text)
+        && only_run_dir(scratch).is_ok_and(|d| !crate::resume::finished(&d));
+    let log = if resumable {
+        let run_dir = only_run_dir(scratch)?;
+        command.arg("--resume").arg(&run_dir);
+        std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(log_path)
+    } else {
+        if scratch.exists() {
+            std::fs::remove_dir_all(scratch).map_err(Error::file("clear", scratch))?;
+        }
+        std::fs::create_dir_all(scratch).map_err(Error::file("create", scratch))?;
+        std::fs::write(&run_file, &job.config_text).map_err(Error::file("write", &run_file))?;
+        command
+            .arg("--config")
+            .arg(&run_file)
+            .arg("--runs-root")
+            .arg(scratch);
+        std::fs::File::create(log_path)
+    }
+    .map_err(Error::file("open", log_path))?;
+    Ok((command, log))
+}
+
+/// Copies what the report reads (CSVs, final evaluation, log) from the scratch run into the
+/// job's results folder.
+fn keep_run_files(job: &Job<'_>, run_dir: &Path, log_path: &Path) -> Result<()> {
     std::fs::create_dir_all(&job.dir).map_err(Error::file("create", &job.dir))?;
     for name in ["evals.csv", "episodes.csv", "learner.csv", "eval.json"] {
         let from = run_dir.join(name);
@@ -343,8 +362,17 @@ fn run_job(
             std::fs::copy(&from, job.dir.join(name)).map_err(Error::file("copy", &from))?;
         }
     }
-    std::fs::copy(&log_path, job.dir.join("launcher.log"))
-        .map_err(Error::file("copy", &log_path))?;
+    std::fs::copy(log_path, job.dir.join("launcher.log")).map_err(Error::file("copy", log_path))?;
+    Ok(())
+}
+
+/// Writes the job's `config.toml` and then `result.json`, which marks it finished.
+fn record_result(
+    job: &Job<'_>,
+    provenance: &Provenance,
+    run_dir: &Path,
+    wall_s: f64,
+) -> Result<RunResult> {
     let final_eval = read_final_eval(&run_dir.join("eval.json"))?;
     let env_steps = super::stats::read_episodes(&run_dir.join("episodes.csv"))?
         .last()
@@ -365,7 +393,7 @@ fn run_job(
     write_atomically(&job.dir.join("config.toml"), &job.config_text)?;
     let json = serde_json::to_string_pretty(&result).map_err(Error::serialise("a run result"))?;
     write_atomically(&job.dir.join("result.json"), &json)?;
-    Ok(Some(result))
+    Ok(result)
 }
 
 fn wait(child: &mut Child, signals: &Signals) -> Result<std::process::ExitStatus> {
