@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 use actor::process::{ActorConfig, Algorithm, Worlds};
 use serde::{Deserialize, Serialize};
+use shm_types::Device;
 
 /// How the run is laid out.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,8 +33,8 @@ pub struct LauncherConfig {
     pub eval_world: Option<Worlds>,
     /// Evaluate the final policy at the end of the run.
     pub evaluate_at_end: bool,
-    /// Torch device for the learner: cpu, cuda or auto.
-    pub device: String,
+    /// Torch device for the learner (auto: CUDA when libtorch sees a GPU).
+    pub device: Device,
     /// First restart delay of a crashed child, seconds (doubles up to `restart_backoff_max_s`).
     pub restart_backoff_s: f64,
     pub restart_backoff_max_s: f64,
@@ -58,7 +59,7 @@ impl Default for LauncherConfig {
             eval_every_env_steps: 10_000,
             eval_world: None,
             evaluate_at_end: true,
-            device: "auto".into(),
+            device: Device::Auto,
             restart_backoff_s: 0.5,
             restart_backoff_max_s: 10.0,
             max_restarts: 10,
@@ -105,12 +106,6 @@ impl RunConfig {
         }
         if l.env_steps == 0 {
             return Err(Error::Config("launcher.env_steps must be positive".into()));
-        }
-        if !matches!(l.device.as_str(), "cpu" | "cuda" | "auto") {
-            return Err(Error::Config(format!(
-                "launcher.device {:?}: use cpu, cuda or auto",
-                l.device
-            )));
         }
         if self.learner.contains_key("seed") {
             return Err(Error::Config(
@@ -191,9 +186,9 @@ pub struct RunOverrides {
     pub steps: Option<u64>,
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Learner device: cpu, cuda or auto.
-    #[arg(long)]
-    pub device: Option<String>,
+    /// Learner device (auto: CUDA when libtorch sees a GPU).
+    #[arg(long, value_enum)]
+    pub device: Option<Device>,
     #[arg(long, value_name = "DIR", help = format!(
         "Directory under which the run directory is created (default ./{})",
         LauncherConfig::default().runs_root.display()

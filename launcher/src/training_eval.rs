@@ -13,10 +13,8 @@ use std::path::Path;
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
 
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::*;
 use navsim::{EvalReport, Scenario};
-use shm_types::WeightsHeader;
+use shm_types::endpoints::WeightsReceiver;
 use shm_types::policy::ActorNetwork;
 
 use crate::evaluation::MeanPolicy;
@@ -81,7 +79,7 @@ struct Job {
 
 /// Takes the broadcast weights and evaluates them every `every_env_steps` on a worker thread.
 pub struct TrainingEvaluator {
-    weights: Subscriber<ipc::Service, [f32], WeightsHeader>,
+    weights: WeightsReceiver,
     newest: (u64, ActorNetwork),
     every_env_steps: u64,
     next_at: u64,
@@ -95,7 +93,7 @@ impl TrainingEvaluator {
     /// Evaluates on `scenarios` with goal sequence `seed`, every `every_env_steps` (> 0),
     /// from the first multiple of it above `done_env_steps` (a resumed run's steps so far).
     pub fn new(
-        weights: Subscriber<ipc::Service, [f32], WeightsHeader>,
+        weights: WeightsReceiver,
         scenarios: Vec<Scenario>,
         seed: u64,
         every_env_steps: u64,

@@ -8,7 +8,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use learner::checkpoint::{self, ResumeOverrides};
-use shm_types::endpoints::ControlPublisher;
+use shm_types::endpoints::{ControlPublisher, StatusReceiver};
 use shm_types::{ControlCommand, RunNamespace};
 
 const LEARNING_STARTS: u64 = 200;
@@ -355,12 +355,7 @@ fn feed_and_kill_9(run_dir: &Path, config: &Path, args: &[&str], actor_id: u32, 
 fn restart_and_count(run_dir: &Path, config: &Path, args: &[&str]) -> (u64, u64) {
     let ns = RunNamespace::unique("lrnwal");
     let node = ns.node("test-observer").unwrap();
-    let status = ns
-        .learner_status(&node)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let status = StatusReceiver::open(&ns, &node).unwrap();
     let mut learner = spawn_learner(&ns, run_dir, config, args);
     // The first status comes after the learner took what the log holds (and after it can
     // take a signal): a slow start on a loaded machine must not meet SIGTERM half-way.

@@ -2,7 +2,8 @@
 //! every process must agree on.
 //!
 //! iceoryx2 refuses an opener that asks for more than the creator configured, so the QoS lives
-//! here, once, and every process opens its services through these functions. The defaults of
+//! here, once; processes open the services only through the typed endpoints
+//! ([`crate::endpoints`]), which call these crate-private openers. The defaults of
 //! iceoryx2 (two publishers, a buffer of two, twenty nodes) are far too small for a run with
 //! many actors; the limits below are sized for [`MAX_ACTORS`].
 
@@ -12,7 +13,6 @@ use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
-use crate::policy::ActorLayout;
 use crate::{
     ControlMessage, EpisodeSummary, ExpertRequest, ExpertResponse, LearnerStatus, Transition,
     WeightsHeader,
@@ -43,14 +43,14 @@ pub(crate) const EPISODES: &str = "episodes";
 pub(crate) const CONTROL: &str = "control";
 
 /// Publish-subscribe service of payload `T` (and user header `H`) inside a run.
-pub type PubSubService<T, H = ()> = publish_subscribe::PortFactory<ipc::Service, T, H>;
+pub(crate) type PubSubService<T, H = ()> = publish_subscribe::PortFactory<ipc::Service, T, H>;
 /// Event service inside a run.
-pub type EventService = event::PortFactory<ipc::Service>;
+pub(crate) type EventService = event::PortFactory<ipc::Service>;
 /// One expert's request-response service.
-pub type ExpertService =
+pub(crate) type ExpertService =
     request_response::PortFactory<ipc::Service, ExpertRequest, (), ExpertResponse, ()>;
 /// The policy-weights service: an `f32` slice with a [`WeightsHeader`].
-pub type WeightsService = PubSubService<[f32], WeightsHeader>;
+pub(crate) type WeightsService = PubSubService<[f32], WeightsHeader>;
 
 /// Why a namespace or one of its services could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -157,7 +157,7 @@ impl RunNamespace {
     }
 
     /// Transitions from actors to the learner.
-    pub fn transitions(
+    pub(crate) fn transitions(
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<PubSubService<Transition>, NamespaceError> {
@@ -177,7 +177,10 @@ impl RunNamespace {
 
     /// Policy weights from the learner to the actors. History 1: an actor that starts late
     /// receives the latest weights at once.
-    pub fn weights(&self, node: &Node<ipc::Service>) -> Result<WeightsService, NamespaceError> {
+    pub(crate) fn weights(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<WeightsService, NamespaceError> {
         let name = Self::service_name(WEIGHTS);
         node.service_builder(&service_name(&name)?)
             .publish_subscribe::<[f32]>()
@@ -194,7 +197,7 @@ impl RunNamespace {
     }
 
     /// Learner progress and rate-limiter allowance. History 1 for late joiners.
-    pub fn learner_status(
+    pub(crate) fn learner_status(
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<PubSubService<LearnerStatus>, NamespaceError> {
@@ -203,7 +206,7 @@ impl RunNamespace {
     }
 
     /// Finished episodes from actors, for progress and metrics.
-    pub fn episodes(
+    pub(crate) fn episodes(
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<PubSubService<EpisodeSummary>, NamespaceError> {
@@ -212,7 +215,7 @@ impl RunNamespace {
     }
 
     /// Commands from the launcher to every process.
-    pub fn control(
+    pub(crate) fn control(
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<PubSubService<ControlMessage>, NamespaceError> {
@@ -222,7 +225,7 @@ impl RunNamespace {
 
     /// The wake-up event that goes with a data service of the same kind (`"transitions"`,
     /// `"weights"`, `"learner-status"`, `"control"`, `"expert/<id>"`): publish, then notify.
-    pub fn event(
+    pub(crate) fn event(
         &self,
         node: &Node<ipc::Service>,
         kind: &str,
@@ -245,7 +248,7 @@ impl RunNamespace {
     }
 
     /// Expert `id`'s request-response service.
-    pub fn expert(
+    pub(crate) fn expert(
         &self,
         node: &Node<ipc::Service>,
         id: u32,
@@ -339,11 +342,6 @@ impl SmallPubSub {
             .open_or_create()
             .map_err(|e| service_err(&self.name, e))
     }
-}
-
-/// Flat length of the broadcast weights, for a publisher's `initial_max_slice_len`.
-pub fn weights_slice_len() -> usize {
-    ActorLayout::v1().param_count()
 }
 
 fn service_name(name: &str) -> Result<ServiceName, NamespaceError> {

@@ -5,11 +5,12 @@ use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use shm_types::RunNamespace;
 use shm_types::cleanup::leftover_files;
-use shm_types::{ControlMessage, EpisodeSummary, LearnerStatus, RunNamespace, WeightsHeader};
+use shm_types::endpoints::{
+    ControlPublisher, EpisodeReceiver, PortError, StatusReceiver, WeightsReceiver,
+};
 
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
@@ -133,7 +134,7 @@ fn write_child_configs(config: &RunConfig, run_dir: &Path) -> Result<ChildConfig
     })
 }
 
-fn port(e: String) -> Error {
+fn port(e: PortError) -> Error {
     Error::Run(format!("launcher port: {e}"))
 }
 
@@ -141,9 +142,9 @@ fn port(e: String) -> Error {
 /// learner's status for the progress and the metrics. Fields drop in this order, the node
 /// last.
 pub(super) struct Ports {
-    pub control: Publisher<ipc::Service, ControlMessage, ()>,
-    pub episodes: Subscriber<ipc::Service, EpisodeSummary, ()>,
-    pub status: Subscriber<ipc::Service, LearnerStatus, ()>,
+    pub control: ControlPublisher,
+    pub episodes: EpisodeReceiver,
+    pub status: StatusReceiver,
     node: Node<ipc::Service>,
 }
 
@@ -152,42 +153,16 @@ impl Ports {
         let node = namespace
             .node_with_signals(shm_types::LAUNCHER_NODE, SignalHandlingMode::Disabled)
             .map_err(|e| Error::Run(e.to_string()))?;
-        let control = namespace
-            .control(&node)
-            .map_err(|e| Error::Run(e.to_string()))?
-            .publisher_builder()
-            .create()
-            .map_err(|e| port(format!("{e:?}")))?;
-        let episodes = namespace
-            .episodes(&node)
-            .map_err(|e| Error::Run(e.to_string()))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port(format!("{e:?}")))?;
-        let status = namespace
-            .learner_status(&node)
-            .map_err(|e| Error::Run(e.to_string()))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port(format!("{e:?}")))?;
         Ok(Self {
-            control,
-            episodes,
-            status,
+            control: ControlPublisher::open(namespace, &node).map_err(port)?,
+            episodes: EpisodeReceiver::open(namespace, &node).map_err(port)?,
+            status: StatusReceiver::open(namespace, &node).map_err(port)?,
             node,
         })
     }
 
     /// The broadcast weights, for the evaluations during training only.
-    pub fn weights(
-        &self,
-        namespace: &RunNamespace,
-    ) -> Result<Subscriber<ipc::Service, [f32], WeightsHeader>> {
-        namespace
-            .weights(&self.node)
-            .map_err(|e| Error::Run(e.to_string()))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port(format!("{e:?}")))
+    pub fn weights(&self, namespace: &RunNamespace) -> Result<WeightsReceiver> {
+        WeightsReceiver::open(namespace, &self.node).map_err(port)
     }
 }

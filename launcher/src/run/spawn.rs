@@ -61,7 +61,7 @@ pub(super) fn learner(
         "--algo",
         config.algorithm().name(),
         "--device",
-        &l.device,
+        l.device.name(),
         "--max-transitions",
         &max_transitions,
     ]);
@@ -71,7 +71,7 @@ pub(super) fn learner(
         "--resume",
         &learner_dir_s,
         "--device",
-        &l.device,
+        l.device.name(),
         "--max-transitions",
         &max_transitions,
     ]);

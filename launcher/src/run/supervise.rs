@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use shm_types::{ControlCommand, ControlMessage};
+use shm_types::ControlCommand;
 
 use super::Signals;
 use super::setup::{Ports, RunDir};
@@ -156,9 +156,9 @@ impl LiveRun<'_> {
                 self.actor_args.of(id, self.stats.episodes_of(id)),
             );
         }
-        while let Ok(Some(sample)) = self.ports.status.receive() {
-            self.stats.learner = Some(*sample);
-            let _ = self.metrics.learner(&sample);
+        while let Ok(Some(status)) = self.ports.status.receive() {
+            self.stats.learner = Some(status);
+            let _ = self.metrics.learner(&status);
         }
     }
 
@@ -180,10 +180,7 @@ impl LiveRun<'_> {
     /// queued evaluations finish, the ports close and the shared memory goes.
     pub fn shut_down(mut self, signals: &Signals) -> Stopped {
         self.supervisor.stop_restarting();
-        let _ = self
-            .ports
-            .control
-            .send_copy(ControlMessage::new(1, ControlCommand::Stop));
+        let _ = self.ports.control.send(ControlCommand::Stop);
         let signals_at_stop = signals.count();
         let grace = Duration::from_secs_f64(self.l.shutdown_grace_s);
         let stopping = Instant::now();
