@@ -3,9 +3,9 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use actor::process::{Algorithm, Worlds};
+use anyhow::{Context, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
-use launcher::config::RunConfig;
+use launcher::config::{ReplayOverrides, RunConfig, RunOverrides};
 use launcher::evaluation;
 use launcher::resume::PriorRun;
 use launcher::run::{FeedPlan, Signals, run_training};
@@ -32,46 +32,8 @@ struct TrainArgs {
     /// Run file with [launcher], [actor], [learner] and [expert] tables; flags override it.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
-    /// Actor processes (default 2).
-    #[arg(long)]
-    actors: Option<u32>,
-    /// MPC expert processes (default 1; attach more by hand while the run goes on).
-    #[arg(long)]
-    experts: Option<u32>,
-    /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path; several,
-    /// comma-separated, taken in shuffled rounds of one episode each (multi-world training).
-    #[arg(long)]
-    world: Option<Worlds>,
-    /// World(s) the evaluations run on (default: the training worlds).
-    #[arg(long, value_name = "WORLD,...")]
-    eval_world: Option<Worlds>,
-    /// Evaluate the current policy every this many env steps (0: only at the end).
-    #[arg(long, value_name = "STEPS")]
-    eval_every: Option<u64>,
-    /// sac, td3 or gps (gps: the MPC drives every episode, so eps0 = 1).
-    #[arg(long)]
-    algo: Option<Algorithm>,
-    /// Initial MPC rate (share of episodes driven by the expert).
-    #[arg(long)]
-    eps0: Option<f64>,
-    /// Environment steps of the whole run (default 30000).
-    #[arg(long)]
-    steps: Option<u64>,
-    #[arg(long)]
-    seed: Option<u64>,
-    /// Learner device: cpu, cuda or auto.
-    #[arg(long)]
-    device: Option<String>,
-    /// Directory under which the run directory is created (default ./runs).
-    #[arg(long, value_name = "DIR")]
-    runs_root: Option<PathBuf>,
-    /// Skip the final evaluation.
-    #[arg(long)]
-    no_eval: bool,
-    /// Record every transition the learner accepts to this MCAP file (relative paths land in
-    /// the run directory).
-    #[arg(long, value_name = "FILE.mcap")]
-    record: Option<PathBuf>,
+    #[command(flatten)]
+    overrides: RunOverrides,
     /// Prefill the replay buffer from these recordings before and while the actors run.
     #[arg(long, value_name = "FILE.mcap")]
     prefill: Vec<PathBuf>,
@@ -87,16 +49,11 @@ enum Command {
         /// Run file (its [learner] and [launcher] tables apply).
         #[arg(long, value_name = "FILE.toml")]
         config: Option<PathBuf>,
-        /// sac, td3 or gps.
-        #[arg(long)]
-        algo: Option<Algorithm>,
         /// World to evaluate the trained policy on (default: the recording's world).
         #[arg(long)]
         world: Option<String>,
-        #[arg(long, value_name = "DIR")]
-        runs_root: Option<PathBuf>,
-        #[arg(long)]
-        no_eval: bool,
+        #[command(flatten)]
+        overrides: ReplayOverrides,
     },
     /// (internal) Feed recordings into run PREFIX's learner; started by the launcher.
     #[command(hide = true)]
@@ -168,11 +125,9 @@ fn main() -> ExitCode {
         Some(Command::Replay {
             mcap,
             config,
-            algo,
             world,
-            runs_root,
-            no_eval,
-        }) => replay(mcap, config, algo, world, runs_root, no_eval),
+            overrides,
+        }) => replay(mcap, config, world, overrides),
         Some(Command::Feed {
             run,
             mcap,
@@ -196,22 +151,25 @@ fn main() -> ExitCode {
             },
             report,
         ),
-        Some(Command::Clean) => launcher::clean::sweep_dead_runs().map(|swept| {
-            println!("{swept}");
-            ExitCode::SUCCESS
-        }),
+        Some(Command::Clean) => launcher::clean::sweep_dead_runs()
+            .map(|swept| {
+                println!("{swept}");
+                ExitCode::SUCCESS
+            })
+            .context("clean"),
         None => train(cli.train),
     };
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("launcher: error: {e}");
+            // `{:#}` adds the causes, one line: `context: cause`.
+            eprintln!("launcher: error: {e:#}");
             ExitCode::from(2)
         }
     }
 }
 
-fn train(args: TrainArgs) -> Result<ExitCode, String> {
+fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
     if let Some(run_dir) = &args.resume {
         if launcher::resume::finished(run_dir) {
             println!("{} has finished; nothing to resume", run_dir.display());
@@ -224,47 +182,7 @@ fn train(args: TrainArgs) -> Result<ExitCode, String> {
         Some(path) => RunConfig::load(path)?,
         None => RunConfig::default(),
     };
-    let l = &mut config.launcher;
-    if let Some(v) = args.actors {
-        l.actors = v;
-    }
-    if let Some(v) = args.experts {
-        l.experts = v;
-    }
-    if let Some(v) = args.steps {
-        l.env_steps = v;
-    }
-    if let Some(v) = args.device {
-        l.device = v;
-    }
-    if let Some(v) = args.runs_root {
-        l.runs_root = v;
-    }
-    if args.no_eval {
-        l.evaluate_at_end = false;
-    }
-    if args.record.is_some() {
-        l.record = args.record;
-    }
-    let a = &mut config.actor;
-    if let Some(v) = args.eval_world {
-        l.eval_world = Some(v);
-    }
-    if let Some(v) = args.eval_every {
-        l.eval_every_env_steps = v;
-    }
-    if let Some(v) = args.world {
-        a.world = v;
-    }
-    if let Some(v) = args.algo {
-        a.set_algorithm(v);
-    }
-    if let Some(v) = args.eps0 {
-        a.eps0 = v;
-    }
-    if let Some(v) = args.seed {
-        a.seed = v;
-    }
+    args.overrides.apply(&mut config);
     let feed = if args.prefill.is_empty() {
         None
     } else {
@@ -283,8 +201,8 @@ fn finish(
     config: &RunConfig,
     feed: Option<&FeedPlan>,
     resume: Option<&PriorRun>,
-) -> Result<ExitCode, String> {
-    let signals = Signals::install().map_err(|e| format!("cannot install signal handler: {e}"))?;
+) -> anyhow::Result<ExitCode> {
+    let signals = Signals::install().context("cannot install signal handler")?;
     let outcome = run_training(config, feed, resume, &signals)?;
     println!(
         "run {} {} after {} env steps: {}",
@@ -323,12 +241,14 @@ fn finish(
 
 /// Transitions in the recordings, counted by reading them (which also validates them all
 /// before any process starts).
-fn count_transitions(files: &[PathBuf]) -> Result<u64, String> {
+fn count_transitions(files: &[PathBuf]) -> anyhow::Result<u64> {
     let mut total = 0;
     for file in files {
-        let mut reader = transition_log::TranscriptReader::open(file).map_err(|e| e.to_string())?;
+        // Its messages name the file and embed their causes: keep them one line, as they are.
+        let mut reader =
+            transition_log::TranscriptReader::open(file).map_err(|e| anyhow!("{e}"))?;
         for t in reader.by_ref() {
-            t.map_err(|e| e.to_string())?;
+            t.map_err(|e| anyhow!("{e}"))?;
             total += 1;
         }
         let report = reader.report();
@@ -341,7 +261,7 @@ fn count_transitions(files: &[PathBuf]) -> Result<u64, String> {
         }
     }
     if total == 0 {
-        return Err("the recordings hold no transitions".into());
+        bail!("the recordings hold no transitions");
     }
     Ok(total)
 }
@@ -349,11 +269,9 @@ fn count_transitions(files: &[PathBuf]) -> Result<u64, String> {
 fn replay(
     files: Vec<PathBuf>,
     config: Option<PathBuf>,
-    algo: Option<Algorithm>,
     world: Option<String>,
-    runs_root: Option<PathBuf>,
-    no_eval: bool,
-) -> Result<ExitCode, String> {
+    overrides: ReplayOverrides,
+) -> anyhow::Result<ExitCode> {
     let mut config = match &config {
         Some(path) => RunConfig::load(path)?,
         None => RunConfig::default(),
@@ -366,17 +284,9 @@ fn replay(
     l.actors = 0;
     l.experts = 0;
     l.env_steps = total;
-    if let Some(v) = runs_root {
-        l.runs_root = v;
-    }
-    if no_eval {
-        l.evaluate_at_end = false;
-    }
-    if let Some(v) = algo {
-        config.actor.set_algorithm(v);
-    }
+    overrides.apply(&mut config);
     if let Some(w) = world.or(recorded_world) {
-        config.actor.world = w.parse()?;
+        config.actor.world = w.parse().map_err(|e: String| anyhow!(e))?;
     }
     println!("replaying {total} transitions from {} file(s)", files.len());
     finish(
@@ -394,15 +304,15 @@ fn feed(
     files: &[PathBuf],
     prefill: bool,
     summary: Option<&std::path::Path>,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     use transition_log::ReplayStop;
-    let namespace = RunNamespace::new(prefix).map_err(|e| e.to_string())?;
+    let namespace = RunNamespace::new(prefix).map_err(|e| anyhow!("{e}"))?;
     let options = transition_log::ReplayOptions {
         ignore_allowance: prefill,
         ..Default::default()
     };
     let report =
-        transition_log::replay_into_run(&namespace, files, &options).map_err(|e| e.to_string())?;
+        transition_log::replay_into_run(&namespace, files, &options).map_err(|e| anyhow!("{e}"))?;
     let mut lines = Vec::new();
     for f in &report.files {
         let cut = if f.read.recovered_from_truncated {
@@ -437,7 +347,7 @@ fn feed(
     if let Some(path) = summary {
         let mut text = lines.join("\n");
         text.push('\n');
-        std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
     }
     eprintln!(
         "replay: {:?} after {} transitions ({:.0}/s)",
@@ -459,7 +369,7 @@ fn experiment(
     out: Option<PathBuf>,
     selection: launcher::experiment::runner::Selection,
     report_only: bool,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     use launcher::experiment::{Plan, run_plan, write_report};
     let plan = Plan::load(plan_path)?;
     let out = out.unwrap_or_else(|| {
@@ -470,12 +380,11 @@ fn experiment(
             .join(&plan.name)
     });
     if selection.parallel == 0 {
-        return Err("--parallel must be at least 1".into());
+        bail!("--parallel must be at least 1");
     }
     let mut code = ExitCode::SUCCESS;
     if !report_only {
-        let signals =
-            Signals::install().map_err(|e| format!("cannot install signal handler: {e}"))?;
+        let signals = Signals::install().context("cannot install signal handler")?;
         let outcome = run_plan(&plan, &out, &selection, &signals)?;
         println!(
             "plan {}: {} finished now, {} skipped (done before), {} failed{}",
@@ -508,7 +417,7 @@ fn eval(
     worlds: &[String],
     seed: u64,
     render: Option<PathBuf>,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     let policy = evaluation::latest_policy(checkpoint)?;
     let mut rows = Vec::new();
     for world in worlds {

@@ -15,6 +15,9 @@ use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
 use crate::config::RunConfig;
+use crate::csv::Csv;
+use crate::error::{Error, Result};
+use crate::progress::ActorSteps;
 
 /// Written when a run has finished (budget reached, final evaluation done).
 pub const FINISHED_FILE: &str = "finished.json";
@@ -31,21 +34,21 @@ pub struct RunDirLock {
 
 impl RunDirLock {
     /// Takes the lock, or says which run directory is busy.
-    pub fn acquire(run_dir: &Path) -> Result<Self, String> {
+    pub fn acquire(run_dir: &Path) -> Result<Self> {
         let path = run_dir.join(LOCK_FILE);
         let file = File::options()
             .create(true)
             .truncate(false)
             .write(true)
             .open(&path)
-            .map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+            .map_err(Error::file("open", &path))?;
         // SAFETY: flock(2) on a descriptor this function owns.
         let taken = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
         if !taken {
-            return Err(format!(
+            return Err(Error::Run(format!(
                 "{} is in use by a running launcher; stop that one first (or wait for it)",
                 run_dir.display()
-            ));
+            )));
         }
         Ok(Self { _file: file })
     }
@@ -70,26 +73,26 @@ pub fn finished(run_dir: &Path) -> bool {
 }
 
 /// Marks the run finished: a later `--resume` of it trains nothing.
-pub fn mark_finished(run_dir: &Path, env_steps: u64, wall_s: f64) -> Result<(), String> {
+pub fn mark_finished(run_dir: &Path, env_steps: u64, wall_s: f64) -> Result<()> {
     let path = run_dir.join(FINISHED_FILE);
     let text = serde_json::json!({ "env_steps": env_steps, "wall_s": wall_s }).to_string();
-    std::fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
+    std::fs::write(&path, text).map_err(Error::file("write", &path))
 }
 
 /// The config of a stopped run to resume, and what it had done.
-pub fn load(run_dir: &Path) -> Result<(RunConfig, PriorRun), String> {
+pub fn load(run_dir: &Path) -> Result<(RunConfig, PriorRun)> {
     if !run_dir.is_dir() {
-        return Err(format!(
+        return Err(Error::Config(format!(
             "--resume {}: no such run directory",
             run_dir.display()
-        ));
+        )));
     }
     let config_path = run_dir.join(CONFIG_FILE);
     if !config_path.is_file() {
-        return Err(format!(
+        return Err(Error::Config(format!(
             "--resume {}: no {CONFIG_FILE} there: not a run directory the launcher made",
             run_dir.display()
-        ));
+        )));
     }
     let config = RunConfig::load(&config_path)?;
     let prior = PriorRun::read(run_dir)?;
@@ -97,30 +100,37 @@ pub fn load(run_dir: &Path) -> Result<(RunConfig, PriorRun), String> {
 }
 
 impl PriorRun {
-    fn read(run_dir: &Path) -> Result<Self, String> {
+    fn read(run_dir: &Path) -> Result<Self> {
         let mut prior = Self {
             run_dir: run_dir.to_path_buf(),
             ..Self::default()
         };
-        let mut steps_per_actor: BTreeMap<u32, u64> = BTreeMap::new();
-        for row in csv_rows(&run_dir.join("episodes.csv"))? {
-            let actor = field(&row, "actor_id")?;
-            *prior.episodes_per_actor.entry(actor as u32).or_default() += 1;
-            // An actor's step counter restarts with the actor: sum the maxima of its runs.
-            let steps = field(&row, "actor_env_steps")?;
-            let entry = steps_per_actor.entry(actor as u32).or_default();
-            if steps < *entry {
-                prior.env_steps += *entry;
+        let mut steps = ActorSteps::default();
+        let path = run_dir.join("episodes.csv");
+        if let Some(csv) = Csv::read_if_exists(&path)? {
+            let [actor, actor_steps, wall] =
+                ["actor_id", "actor_env_steps", "wall_s"].map(|c| csv.column(c, &path));
+            let (actor, actor_steps, wall) = (actor?, actor_steps?, wall?);
+            for row in csv.whole_rows() {
+                let id = number::<u32>(row, actor, "actor_id")?;
+                *prior.episodes_per_actor.entry(id).or_default() += 1;
+                steps.record(id, number(row, actor_steps, "actor_env_steps")?);
+                prior.wall_s = prior.wall_s.max(number(row, wall, "wall_s")?);
             }
-            *entry = steps;
-            prior.wall_s = prior.wall_s.max(wall(&row)?);
         }
-        prior.env_steps += steps_per_actor.values().sum::<u64>();
-        if let Some(last) = csv_rows(&run_dir.join("learner.csv"))?.last() {
-            let received =
-                field(last, "transitions_accepted")? + field(last, "transitions_rejected")?;
+        prior.env_steps = steps.total();
+        let path = run_dir.join("learner.csv");
+        if let Some(csv) = Csv::read_if_exists(&path)?
+            && let Some(last) = csv.whole_rows().last()
+        {
+            let [accepted, rejected, wall] =
+                ["transitions_accepted", "transitions_rejected", "wall_s"]
+                    .map(|c| csv.column(c, &path));
+            let (accepted, rejected, wall) = (accepted?, rejected?, wall?);
+            let received = number::<u64>(last, accepted, "transitions_accepted")?
+                + number::<u64>(last, rejected, "transitions_rejected")?;
             prior.env_steps = prior.env_steps.max(received);
-            prior.wall_s = prior.wall_s.max(wall(last)?);
+            prior.wall_s = prior.wall_s.max(number(last, wall, "wall_s")?);
         }
         Ok(prior)
     }
@@ -131,45 +141,11 @@ impl PriorRun {
     }
 }
 
-type Row = BTreeMap<String, String>;
-
-fn csv_rows(path: &Path) -> Result<Vec<Row>, String> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
-    };
-    // A launcher killed mid-write can leave a cut-off last line (no newline yet): not a row.
-    let complete = match text.rfind('\n') {
-        Some(end) => &text[..end],
-        None => "",
-    };
-    let mut lines = complete.lines();
-    let Some(header) = lines.next() else {
-        return Ok(Vec::new());
-    };
-    let keys: Vec<&str> = header.split(',').collect();
-    Ok(lines
-        .filter(|l| l.split(',').count() == keys.len())
-        .map(|l| {
-            keys.iter()
-                .zip(l.split(','))
-                .map(|(k, v)| (k.to_string(), v.to_string()))
-                .collect()
-        })
-        .collect())
-}
-
-fn field(row: &Row, key: &str) -> Result<u64, String> {
-    row.get(key)
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| format!("the run's CSVs have no number in column {key}"))
-}
-
-fn wall(row: &Row) -> Result<f64, String> {
-    row.get("wall_s")
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| "the run's CSVs have no number in column wall_s".to_string())
+/// Field `col` (named `key`, for the error) of `row` as a number.
+fn number<T: std::str::FromStr>(row: &[String], col: usize, key: &str) -> Result<T> {
+    row[col]
+        .parse()
+        .map_err(|_| Error::Config(format!("the run's CSVs have no number in column {key}")))
 }
 
 #[cfg(test)]
@@ -205,7 +181,7 @@ mod tests {
     fn a_locked_run_dir_is_refused_until_its_holder_is_gone() {
         let dir = tempfile::tempdir().unwrap();
         let held = RunDirLock::acquire(dir.path()).unwrap();
-        let err = RunDirLock::acquire(dir.path()).unwrap_err();
+        let err = RunDirLock::acquire(dir.path()).unwrap_err().to_string();
         assert!(err.contains("in use"), "{err}");
         drop(held);
         assert!(RunDirLock::acquire(dir.path()).is_ok());
@@ -214,12 +190,12 @@ mod tests {
     #[test]
     fn foreign_directories_are_refused_and_finished_ones_known() {
         let dir = tempfile::tempdir().unwrap();
-        let err = load(dir.path()).unwrap_err();
+        let err = load(dir.path()).unwrap_err().to_string();
         assert!(err.contains("run.toml"), "{err}");
         assert!(!finished(dir.path()));
         mark_finished(dir.path(), 10, 1.5).unwrap();
         assert!(finished(dir.path()));
-        let err = load(&dir.path().join("nope")).unwrap_err();
+        let err = load(&dir.path().join("nope")).unwrap_err().to_string();
         assert!(err.contains("no such run directory"), "{err}");
     }
 }

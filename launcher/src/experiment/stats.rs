@@ -1,6 +1,9 @@
 //! The numbers of a report: means and standard errors over seeds, learning curves from each
 //! run's `evals.csv` and training-return curves from its `episodes.csv`.
 
+use crate::csv::Csv;
+use crate::error::Result;
+use crate::progress::ActorSteps;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -26,47 +29,6 @@ pub fn mean_se(values: &[f64]) -> Option<MeanSe> {
     Some(MeanSe { mean, se, n })
 }
 
-/// A CSV file with a header, read by column name (the files the launcher writes).
-struct Csv {
-    columns: Vec<String>,
-    rows: Vec<Vec<String>>,
-}
-
-impl Csv {
-    fn read(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-        let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-        let columns = lines
-            .next()
-            .ok_or_else(|| format!("{} is empty", path.display()))?
-            .split(',')
-            .map(|c| c.trim().to_string())
-            .collect();
-        // A run killed mid-write can leave a last line cut short: keep only whole rows.
-        let rows = lines
-            .map(|l| {
-                l.split(',')
-                    .map(|c| c.trim().to_string())
-                    .collect::<Vec<_>>()
-            })
-            .collect();
-        Ok(Self { columns, rows })
-    }
-
-    fn column(&self, name: &str, path: &Path) -> Result<usize, String> {
-        self.columns
-            .iter()
-            .position(|c| c == name)
-            .ok_or_else(|| format!("{} has no column {name:?}", path.display()))
-    }
-
-    fn whole_rows(&self) -> impl Iterator<Item = &Vec<String>> {
-        let n = self.columns.len();
-        self.rows.iter().filter(move |r| r.len() == n)
-    }
-}
-
 /// One row of `evals.csv`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalPoint {
@@ -77,7 +39,7 @@ pub struct EvalPoint {
     pub timeout: f64,
 }
 
-pub fn read_evals(path: &Path) -> Result<Vec<EvalPoint>, String> {
+pub fn read_evals(path: &Path) -> Result<Vec<EvalPoint>> {
     let csv = Csv::read(path)?;
     let [steps, world, success, collision, timeout] =
         ["env_steps", "world", "success", "collision", "timeout"].map(|c| csv.column(c, path));
@@ -139,28 +101,28 @@ pub struct EpisodePoint {
 /// step counts (an actor whose count drops was restarted and counts on from its last value).
 /// Episodes the end of the run cut short (`end = interrupted`) place the steps but are not
 /// returned: their returns are of a fraction of an episode.
-pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>, String> {
+pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>> {
     let csv = Csv::read(path)?;
     let actor = csv.column("actor_id", path)?;
     let steps = csv.column("actor_env_steps", path)?;
     let ret = csv.column("return", path)?;
     let end = csv.column("end", path).ok();
-    let mut latest: BTreeMap<String, (u64, u64)> = BTreeMap::new();
+    let mut run_steps = ActorSteps::default();
     let mut out = Vec::new();
     for r in csv.whole_rows() {
-        let (Ok(s), Ok(g)) = (r[steps].parse::<u64>(), r[ret].parse::<f64>()) else {
+        let (Ok(a), Ok(s), Ok(g)) = (
+            r[actor].parse::<u32>(),
+            r[steps].parse::<u64>(),
+            r[ret].parse::<f64>(),
+        ) else {
             continue;
         };
-        let entry = latest.entry(r[actor].clone()).or_insert((0, 0));
-        if s < entry.1 {
-            entry.0 += entry.1;
-        }
-        entry.1 = s;
+        run_steps.record(a, s);
         if end.is_some_and(|c| r[c] == "interrupted") {
             continue;
         }
         out.push(EpisodePoint {
-            run_env_steps: latest.values().map(|(before, now)| before + now).sum(),
+            run_env_steps: run_steps.total(),
             episode_return: g,
         });
     }
