@@ -1,5 +1,6 @@
 //! `actor`: one environment-stepping process of a run (started by the launcher).
 
+use shm_types::cli::Overrides;
 use std::path::PathBuf;
 use std::process::ExitCode;
 

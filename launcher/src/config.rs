@@ -5,6 +5,7 @@
 //! verbatim to those processes (each validates its own), so every process keeps exactly one
 //! config type.
 
+use shm_types::cli::{Overrides, set_if_given};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
@@ -203,15 +204,17 @@ pub struct RunOverrides {
     pub record: Option<PathBuf>,
 }
 
-impl RunOverrides {
+impl Overrides for RunOverrides {
+    type Config = RunConfig;
+
     /// Sets what the flags say. The algorithm goes before eps0, since choosing gps sets eps0.
-    pub fn apply(self, config: &mut RunConfig) {
+    fn apply(self, config: &mut RunConfig) {
         let l = &mut config.launcher;
-        set(&mut l.actors, self.actors);
-        set(&mut l.experts, self.experts);
-        set(&mut l.env_steps, self.steps);
-        set(&mut l.device, self.device);
-        set(&mut l.runs_root, self.runs_root);
+        set_if_given(&mut l.actors, self.actors);
+        set_if_given(&mut l.experts, self.experts);
+        set_if_given(&mut l.env_steps, self.steps);
+        set_if_given(&mut l.device, self.device);
+        set_if_given(&mut l.runs_root, self.runs_root);
         if self.no_eval {
             l.evaluate_at_end = false;
         }
@@ -221,21 +224,14 @@ impl RunOverrides {
         if self.eval_world.is_some() {
             l.eval_world = self.eval_world;
         }
-        set(&mut l.eval_every_env_steps, self.eval_every);
+        set_if_given(&mut l.eval_every_env_steps, self.eval_every);
         let a = &mut config.actor;
-        set(&mut a.world, self.world);
+        set_if_given(&mut a.world, self.world);
         if let Some(v) = self.algo {
             a.set_algorithm(v);
         }
-        set(&mut a.eps0, self.eps0);
-        set(&mut a.seed, self.seed);
-    }
-}
-
-/// Overrides `field` with the flag's `value`, if the flag was given.
-fn set<T>(field: &mut T, value: Option<T>) {
-    if let Some(v) = value {
-        *field = v;
+        set_if_given(&mut a.eps0, self.eps0);
+        set_if_given(&mut a.seed, self.seed);
     }
 }
 
@@ -251,8 +247,10 @@ pub struct ReplayOverrides {
     pub no_eval: bool,
 }
 
-impl ReplayOverrides {
-    pub fn apply(self, config: &mut RunConfig) {
+impl Overrides for ReplayOverrides {
+    type Config = RunConfig;
+
+    fn apply(self, config: &mut RunConfig) {
         if let Some(v) = self.runs_root {
             config.launcher.runs_root = v;
         }
@@ -277,16 +275,9 @@ mod tests {
         overrides: RunOverrides,
     }
 
-    #[derive(Parser)]
-    struct Replay {
-        #[command(flatten)]
-        overrides: ReplayOverrides,
-    }
-
-    fn changes<P: Parser>(args: &[&str], apply: impl Fn(P, &mut RunConfig)) -> bool {
-        let parsed = P::try_parse_from([&["launcher"], args].concat()).unwrap();
-        let mut config = RunConfig::default();
-        apply(parsed, &mut config);
+    fn changes<O: Overrides<Config = RunConfig>>(args: &[&str]) -> bool {
+        let config = shm_types::cli::apply_flags::<O>(RunConfig::default(), args)
+            .unwrap_or_else(|e| panic!("{args:?}: {e}"));
         config != RunConfig::default()
     }
 
@@ -309,11 +300,16 @@ mod tests {
         ];
         for args in flags {
             assert!(
-                changes(args, |t: Train, c| t.overrides.apply(c)),
+                changes::<RunOverrides>(args),
                 "{args:?} leaves the config as it is"
             );
         }
-        assert!(!changes(&[], |t: Train, c| t.overrides.apply(c)));
+        assert!(!changes::<RunOverrides>(&[]));
+        // A new override flag needs a case here.
+        assert_eq!(
+            shm_types::cli::flag_ids::<RunOverrides>().len(),
+            flags.len()
+        );
     }
 
     #[test]
@@ -325,10 +321,14 @@ mod tests {
         ];
         for args in flags {
             assert!(
-                changes(args, |r: Replay, c| r.overrides.apply(c)),
+                changes::<ReplayOverrides>(args),
                 "{args:?} leaves the config as it is"
             );
         }
+        assert_eq!(
+            shm_types::cli::flag_ids::<ReplayOverrides>().len(),
+            flags.len()
+        );
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! `launcher`: train (`launcher --actors 2`), evaluate (`launcher eval`).
 
+use shm_types::cli::Overrides;
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -15,6 +15,7 @@
 //! checkpoints ever carry a `ckpt-` name, so a writer killed at any point (even `kill -9`)
 //! leaves the previous one as the newest usable checkpoint. Older ones are pruned after.
 
+use shm_types::cli::Overrides;
 use std::collections::HashMap;
 use std::fs::{self, File};
 use std::io::{BufReader, BufWriter, Write};

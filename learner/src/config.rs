@@ -3,6 +3,7 @@
 //! A TOML file passed with `--config` may set any subset; unknown keys are an error (a typo must
 //! not silently fall back to a default). Units are in the field names or the doc comments.
 
+use shm_types::cli::{Overrides, set_if_given};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -328,9 +329,11 @@ pub struct ResumeOverrides {
     pub checkpoint_every_updates: Option<u64>,
 }
 
-impl ResumeOverrides {
+impl Overrides for ResumeOverrides {
+    type Config = LearnerConfig;
+
     /// Sets every field that was given; the others keep what `cfg` has.
-    pub fn apply(self, cfg: &mut LearnerConfig) {
+    fn apply(self, cfg: &mut LearnerConfig) {
         let Self {
             device,
             threads,
@@ -339,12 +342,12 @@ impl ResumeOverrides {
             max_transitions,
             checkpoint_every_updates,
         } = self;
-        set(&mut cfg.device, device);
-        set(&mut cfg.threads, threads);
-        set(&mut cfg.matmul_precision, matmul_precision);
-        set(&mut cfg.total_updates, total_updates);
-        set(&mut cfg.max_transitions, max_transitions);
-        set(&mut cfg.checkpoint_every_updates, checkpoint_every_updates);
+        set_if_given(&mut cfg.device, device);
+        set_if_given(&mut cfg.threads, threads);
+        set_if_given(&mut cfg.matmul_precision, matmul_precision);
+        set_if_given(&mut cfg.total_updates, total_updates);
+        set_if_given(&mut cfg.max_transitions, max_transitions);
+        set_if_given(&mut cfg.checkpoint_every_updates, checkpoint_every_updates);
     }
 }
 
@@ -360,23 +363,19 @@ pub struct LearnerOverrides {
     pub resumable: ResumeOverrides,
 }
 
-impl LearnerOverrides {
+impl Overrides for LearnerOverrides {
+    type Config = LearnerConfig;
+
     /// Sets every field that was given; the others keep what `cfg` has.
-    pub fn apply(self, cfg: &mut LearnerConfig) {
+    fn apply(self, cfg: &mut LearnerConfig) {
         let Self {
             algo,
             seed,
             resumable,
         } = self;
-        set(&mut cfg.algo, algo);
-        set(&mut cfg.seed, seed);
+        set_if_given(&mut cfg.algo, algo);
+        set_if_given(&mut cfg.seed, seed);
         resumable.apply(cfg);
-    }
-}
-
-fn set<T>(field: &mut T, value: Option<T>) {
-    if let Some(value) = value {
-        *field = value;
     }
 }
 
@@ -428,24 +427,13 @@ mod tests {
         assert!(toml::from_str::<LearnerConfig>("device = \"gpu\"").is_err());
     }
 
-    #[derive(clap::Parser)]
-    struct Flags {
-        #[command(flatten)]
-        overrides: LearnerOverrides,
-    }
-
     fn overridden(args: &[&str]) -> LearnerConfig {
-        use clap::Parser;
-        let flags = Flags::try_parse_from(std::iter::once("learner").chain(args.iter().copied()))
-            .unwrap_or_else(|e| panic!("{args:?}: {e}"));
-        let mut cfg = LearnerConfig::default();
-        flags.overrides.apply(&mut cfg);
-        cfg
+        shm_types::cli::apply_flags::<LearnerOverrides>(LearnerConfig::default(), args)
+            .unwrap_or_else(|e| panic!("{args:?}: {e}"))
     }
 
     #[test]
     fn each_override_flag_sets_its_own_field_and_nothing_else() {
-        use clap::{CommandFactory, Parser};
         let d = LearnerConfig::default;
         let cases: Vec<(&[&str], LearnerConfig)> = vec![
             (
@@ -503,17 +491,17 @@ mod tests {
         }
         assert_eq!(overridden(&[]), d());
         // A new override flag needs a case here.
-        let flags = Flags::command()
-            .get_arguments()
-            .filter(|a| !matches!(a.get_id().as_str(), "help" | "version"))
-            .count();
-        assert_eq!(flags, cases.len());
+        assert_eq!(
+            shm_types::cli::flag_ids::<LearnerOverrides>().len(),
+            cases.len()
+        );
         // A resume takes only what does not change what is learned.
-        let flags =
-            Flags::try_parse_from(["learner", "--algo", "td3", "--seed", "7", "--threads", "3"])
-                .unwrap();
-        let mut cfg = d();
-        flags.overrides.resumable.apply(&mut cfg);
-        assert_eq!(cfg, LearnerConfig { threads: 3, ..d() });
+        let resumed = |args: &[&str]| shm_types::cli::apply_flags::<ResumeOverrides>(d(), args);
+        assert!(resumed(&["--algo", "td3"]).is_err());
+        assert!(resumed(&["--seed", "7"]).is_err());
+        assert_eq!(
+            resumed(&["--threads", "3"]).unwrap(),
+            LearnerConfig { threads: 3, ..d() }
+        );
     }
 }

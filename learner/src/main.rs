@@ -1,5 +1,6 @@
 //! `learner`: the learner process of an mpcnav run (see the crate docs and README).
 
+use shm_types::cli::Overrides;
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -6,6 +6,45 @@
 
 use std::process::ExitCode;
 
+use clap::Args;
+
+/// A configuration's command-line overrides: a clap [`Args`] struct of `Option`s (and flags),
+/// flattened into a binary's command line and applied onto the configuration its file gave.
+/// Every binary overrides its config this one way, so a flag cannot parse and do nothing
+/// without [`apply_flags`] showing it in that crate's tests.
+pub trait Overrides: Args {
+    type Config;
+    /// Sets every field that was given on the command line; the others keep what `config` has.
+    fn apply(self, config: &mut Self::Config);
+}
+
+/// Parses `flags` (no program name) as `O`'s flags and applies them onto `base`.
+pub fn apply_flags<O: Overrides>(
+    mut base: O::Config,
+    flags: &[&str],
+) -> Result<O::Config, clap::Error> {
+    let command = O::augment_args(clap::Command::new("overrides").no_binary_name(true));
+    let matches = command.try_get_matches_from(flags)?;
+    O::from_arg_matches(&matches)?.apply(&mut base);
+    Ok(base)
+}
+
+/// The ids of `O`'s flags (without help/version), so a test can check that it covers all.
+pub fn flag_ids<O: Overrides>() -> Vec<String> {
+    O::augment_args(clap::Command::new("overrides"))
+        .get_arguments()
+        .map(|a| a.get_id().to_string())
+        .filter(|id| id != "help" && id != "version")
+        .collect()
+}
+
+/// `*field = value` when a value was given: the one line every `apply` is made of.
+pub fn set_if_given<T>(field: &mut T, value: Option<T>) {
+    if let Some(value) = value {
+        *field = value;
+    }
+}
+
 /// Sets up logging (`tracing` to stderr, level from `RUST_LOG`, default `info`; colours only
 /// on a terminal and without `NO_COLOR`; iceoryx2's own log at `warn` unless `IOX2_LOG_LEVEL`
 /// says otherwise), then parses the command line.

@@ -1,6 +1,7 @@
 //! The actor process's configuration: one struct, serde-loadable, with the paper's defaults.
 
 use serde::{Deserialize, Serialize};
+use shm_types::cli::{Overrides, set_if_given};
 
 pub use super::worlds::Worlds;
 
@@ -161,10 +162,12 @@ pub struct ActorOverrides {
     pub max_env_steps: Option<u64>,
 }
 
-impl ActorOverrides {
+impl Overrides for ActorOverrides {
+    type Config = ActorConfig;
+
     /// Sets every field that was given; the others keep what `config` has. The algorithm is
     /// set as given: a GPS schedule must come with it (`validate` says so), not be implied.
-    pub fn apply(self, config: &mut ActorConfig) {
+    fn apply(self, config: &mut ActorConfig) {
         let Self {
             world,
             seed,
@@ -174,21 +177,15 @@ impl ActorOverrides {
             start_run_episode,
             max_env_steps,
         } = self;
-        set(&mut config.world, world);
-        set(&mut config.seed, seed);
-        set(&mut config.algorithm, algorithm);
-        set(&mut config.eps0, eps0);
-        set(&mut config.run_actors, run_actors);
-        set(&mut config.start_run_episode, start_run_episode);
+        set_if_given(&mut config.world, world);
+        set_if_given(&mut config.seed, seed);
+        set_if_given(&mut config.algorithm, algorithm);
+        set_if_given(&mut config.eps0, eps0);
+        set_if_given(&mut config.run_actors, run_actors);
+        set_if_given(&mut config.start_run_episode, start_run_episode);
         if max_env_steps.is_some() {
             config.max_env_steps = max_env_steps;
         }
-    }
-}
-
-fn set<T>(field: &mut T, value: Option<T>) {
-    if let Some(value) = value {
-        *field = value;
     }
 }
 
@@ -235,24 +232,13 @@ mod tests {
         assert!("ppo".parse::<Algorithm>().is_err());
     }
 
-    #[derive(clap::Parser)]
-    struct Flags {
-        #[command(flatten)]
-        overrides: ActorOverrides,
-    }
-
     fn overridden(args: &[&str]) -> ActorConfig {
-        use clap::Parser;
-        let flags = Flags::try_parse_from(std::iter::once("actor").chain(args.iter().copied()))
-            .unwrap_or_else(|e| panic!("{args:?}: {e}"));
-        let mut config = ActorConfig::default();
-        flags.overrides.apply(&mut config);
-        config
+        shm_types::cli::apply_flags::<ActorOverrides>(ActorConfig::default(), args)
+            .unwrap_or_else(|e| panic!("{args:?}: {e}"))
     }
 
     #[test]
     fn each_override_flag_sets_its_own_field_and_nothing_else() {
-        use clap::CommandFactory;
         let d = ActorConfig::default;
         let cases: Vec<(&[&str], ActorConfig)> = vec![
             (
@@ -304,10 +290,9 @@ mod tests {
         }
         assert_eq!(overridden(&[]), d());
         // A new override flag needs a case here.
-        let flags = Flags::command()
-            .get_arguments()
-            .filter(|a| !matches!(a.get_id().as_str(), "help" | "version"))
-            .count();
-        assert_eq!(flags, cases.len());
+        assert_eq!(
+            shm_types::cli::flag_ids::<ActorOverrides>().len(),
+            cases.len()
+        );
     }
 }

@@ -9,7 +9,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use super::{PortError, clear, create_err, io_err, notify};
+use super::{PortError, clear, create_err, io_err, listener, notifier, notify};
 use crate::services::{CONTROL, EPISODES};
 use crate::{ControlCommand, ControlMessage, EpisodeSummary, RunNamespace};
 
@@ -29,11 +29,7 @@ impl ControlPublisher {
             .publisher_builder()
             .create()
             .map_err(create_err(&name, "control publisher"))?;
-        let wake = ns
-            .event(node, CONTROL)?
-            .notifier_builder()
-            .create()
-            .map_err(create_err(&name, "control notifier"))?;
+        let wake = notifier(ns, node, CONTROL)?;
         Ok(Self {
             publisher,
             wake,
@@ -80,11 +76,7 @@ impl ControlReceiver {
             .subscriber_builder()
             .create()
             .map_err(create_err(&name, "control subscriber"))?;
-        let wake = ns
-            .event(node, CONTROL)?
-            .listener_builder()
-            .create()
-            .map_err(create_err(&name, "control listener"))?;
+        let wake = listener(ns, node, CONTROL)?;
         Ok(Self {
             subscriber,
             wake,

@@ -10,7 +10,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 
-use super::{PortError, clear, create_err, io_err, notify};
+use super::{PortError, clear, create_err, io_err, listener, notifier, notify};
 use crate::services::ExpertService;
 use crate::{ExpertRequest, ExpertResponse, MAX_EXPERTS, RunNamespace};
 
@@ -42,11 +42,7 @@ impl ExpertClient {
             .client_builder()
             .create()
             .map_err(create_err(&name, "expert client"))?;
-        let wake = ns
-            .event(node, &wake_event_kind(id))?
-            .notifier_builder()
-            .create()
-            .map_err(create_err(&name, "expert notifier"))?;
+        let wake = notifier(ns, node, &wake_event_kind(id))?;
         Ok(Self {
             _service: service,
             client,
@@ -134,12 +130,7 @@ impl ExpertServer {
                 }
                 continue;
             }
-            let wake = ns
-                .event(node, &wake_event_kind(k))
-                .map_err(PortError::from)?
-                .listener_builder()
-                .create()
-                .map_err(create_err(&name, "expert listener"))?;
+            let wake = listener(ns, node, &wake_event_kind(k))?;
             return Ok(Self {
                 server,
                 wake,

@@ -9,7 +9,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use super::{PortError, clear, create_err, io_err, notify};
+use super::{PortError, clear, create_err, io_err, listener, notifier, notify};
 use crate::policy::ActorLayout;
 use crate::services::{LEARNER_STATUS, WEIGHTS};
 use crate::{LearnerStatus, RunNamespace, WeightsHeader};
@@ -32,11 +32,7 @@ impl StatusPublisher {
             .publisher_builder()
             .create()
             .map_err(create_err(&name, "status publisher"))?;
-        let wake = ns
-            .event(node, LEARNER_STATUS)?
-            .notifier_builder()
-            .create()
-            .map_err(create_err(&name, "status notifier"))?;
+        let wake = notifier(ns, node, LEARNER_STATUS)?;
         Ok(Self { publisher, wake })
     }
 
@@ -67,11 +63,7 @@ impl StatusReceiver {
             .subscriber_builder()
             .create()
             .map_err(create_err(&name, "status subscriber"))?;
-        let wake = ns
-            .event(node, LEARNER_STATUS)?
-            .listener_builder()
-            .create()
-            .map_err(create_err(&name, "status listener"))?;
+        let wake = listener(ns, node, LEARNER_STATUS)?;
         Ok(Self { subscriber, wake })
     }
 
@@ -120,11 +112,7 @@ impl WeightsPublisher {
             .initial_max_slice_len(layout.param_count())
             .create()
             .map_err(create_err(&name, "weights publisher"))?;
-        let wake = ns
-            .event(node, WEIGHTS)?
-            .notifier_builder()
-            .create()
-            .map_err(create_err(&name, "weights notifier"))?;
+        let wake = notifier(ns, node, WEIGHTS)?;
         Ok(Self {
             publisher,
             wake,

@@ -34,10 +34,11 @@ pub use learner::{
 };
 pub use transitions::{TransitionReceiver, TransitionSample, TransitionSender};
 
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 
-use crate::NamespaceError;
+use crate::{NamespaceError, RunNamespace};
 
 /// Why an endpoint could not be opened or used.
 #[derive(Debug, thiserror::Error)]
@@ -81,6 +82,36 @@ fn io_err<E: std::fmt::Debug>(service: &str, action: &'static str) -> impl FnOnc
     }
 }
 
+/// The notifier of the wake event of kind `kind` (`"transitions"`, `"expert/3"`, ...).
+fn notifier(
+    ns: &RunNamespace,
+    node: &Node<ipc::Service>,
+    kind: &str,
+) -> Result<Notifier<ipc::Service>, PortError> {
+    ns.event(node, kind)?
+        .notifier_builder()
+        .create()
+        .map_err(create_err(
+            &RunNamespace::service_name(kind),
+            "wake-event notifier",
+        ))
+}
+
+/// The listener of the wake event of kind `kind`.
+fn listener(
+    ns: &RunNamespace,
+    node: &Node<ipc::Service>,
+    kind: &str,
+) -> Result<Listener<ipc::Service>, PortError> {
+    ns.event(node, kind)?
+        .listener_builder()
+        .create()
+        .map_err(create_err(
+            &RunNamespace::service_name(kind),
+            "wake-event listener",
+        ))
+}
+
 /// A failed wake-up is never fatal: every receiver also wakes on its own timeout.
 fn notify(notifier: &Notifier<ipc::Service>, event: &str) {
     if let Err(e) = notifier.notify() {
@@ -89,6 +120,6 @@ fn notify(notifier: &Notifier<ipc::Service>, event: &str) {
 }
 
 /// Resets a wake event after a wake-up (its content is irrelevant: the data is in the port).
-fn clear(listener: &iceoryx2::port::listener::Listener<ipc::Service>) {
+fn clear(listener: &Listener<ipc::Service>) {
     let _ = listener.try_wait(|_| {});
 }

@@ -8,7 +8,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use super::{PortError, clear, create_err, io_err, notify};
+use super::{PortError, clear, create_err, io_err, listener, notifier, notify};
 use crate::services::{PubSubService, TRANSITIONS};
 use crate::{RunNamespace, TRANSITION_BUFFER, Transition};
 
@@ -30,11 +30,7 @@ impl TransitionSender {
             .publisher_builder()
             .create()
             .map_err(create_err(&name, "transition publisher"))?;
-        let wake = ns
-            .event(node, TRANSITIONS)?
-            .notifier_builder()
-            .create()
-            .map_err(create_err(&name, "transitions notifier"))?;
+        let wake = notifier(ns, node, TRANSITIONS)?;
         Ok(Self { publisher, wake })
     }
 
@@ -72,11 +68,7 @@ impl TransitionReceiver {
             .buffer_size(TRANSITION_BUFFER)
             .create()
             .map_err(create_err(&name, "transition subscriber"))?;
-        let wake = ns
-            .event(node, TRANSITIONS)?
-            .listener_builder()
-            .create()
-            .map_err(create_err(&name, "transitions listener"))?;
+        let wake = listener(ns, node, TRANSITIONS)?;
         Ok(Self {
             service,
             subscriber,
