@@ -39,11 +39,31 @@ impl ScenarioError {
 const FREE_SPACE_GRID_M: f64 = 0.02;
 
 pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
-    let err = |field: String, problem: String| ScenarioError::Invalid {
+    check_numbers(s, file)?;
+    let models = s
+        .obstacles
+        .iter()
+        .enumerate()
+        .map(|(i, o)| check_obstacle(i, o, s.arena.half_size_m, file))
+        .collect::<Result<Vec<_>, _>>()?;
+    check_expert_view(&models, file)?;
+    check_start(s, &models, file)?;
+    check_free_space(s, &models, file)
+}
+
+/// A field of the scenario is wrong: `problem` says how.
+fn invalid(file: &str, field: String, problem: String) -> ScenarioError {
+    ScenarioError::Invalid {
         file: file.to_string(),
         field,
         problem,
-    };
+    }
+}
+
+/// Every number in range: lengths and rates positive, tolerances non-negative, rewards finite,
+/// counts at least 1, and the robot smaller than the arena.
+fn check_numbers(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
+    let err = |field: String, problem: String| invalid(file, field, problem);
     // Strictly positive, finite numbers.
     let positive: [(&str, f64); 9] = [
         ("arena.half_size_m", s.arena.half_size_m),
@@ -113,104 +133,115 @@ pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
         ));
     }
 
-    let mut models = Vec::with_capacity(s.obstacles.len());
-    for (i, o) in s.obstacles.iter().enumerate() {
-        let at = |f: &str| format!("obstacles[{i}].{f}");
-        let (pre, center) = match (&o.circle, &o.rect) {
-            (Some(c), None) => {
-                if !(c.radius_m.is_finite() && c.radius_m > 0.0) {
-                    return Err(err(
-                        at("circle.radius_m"),
-                        format!("must be a finite number > 0 (got {})", c.radius_m),
-                    ));
-                }
-                ("circle", c.center_m)
-            }
-            (None, Some(b)) => {
-                for (k, h) in b.half_extents_m.iter().enumerate() {
-                    if !(h.is_finite() && *h > 0.0) {
-                        return Err(err(
-                            at(&format!("box.half_extents_m[{k}]")),
-                            format!("must be a finite number > 0 (got {h})"),
-                        ));
-                    }
-                }
-                if !b.angle_rad.is_finite() {
-                    return Err(err(at("box.angle_rad"), "must be finite".into()));
-                }
-                ("box", b.center_m)
-            }
-            (Some(_), Some(_)) => {
+    Ok(())
+}
+
+/// One obstacle: exactly one finite shape, a finite motion, inside the arena wherever it moves.
+fn check_obstacle(
+    i: usize,
+    o: &crate::scenario::ObstacleSpec,
+    half: f64,
+    file: &str,
+) -> Result<Obstacle, ScenarioError> {
+    let err = |field: String, problem: String| invalid(file, field, problem);
+    let at = |f: &str| format!("obstacles[{i}].{f}");
+    let (pre, center) = match (&o.circle, &o.rect) {
+        (Some(c), None) => {
+            if !(c.radius_m.is_finite() && c.radius_m > 0.0) {
                 return Err(err(
-                    format!("obstacles[{i}]"),
-                    "has both `circle` and `box`: give exactly one".into(),
+                    at("circle.radius_m"),
+                    format!("must be a finite number > 0 (got {})", c.radius_m),
                 ));
             }
-            (None, None) => {
-                return Err(err(
-                    format!("obstacles[{i}]"),
-                    "has no shape: give `circle = {..}` or `box = {..}`".into(),
-                ));
-            }
-        };
-        if !(center[0].is_finite() && center[1].is_finite()) {
-            return Err(err(at(&format!("{pre}.center_m")), "must be finite".into()));
+            ("circle", c.center_m)
         }
-        match o.motion {
-            crate::scenario::MotionSpec::Static => {}
-            crate::scenario::MotionSpec::Rotate {
-                pivot_m,
-                angular_speed_radps,
-            } => {
-                if !(pivot_m.iter().all(|v| v.is_finite()) && angular_speed_radps.is_finite()) {
+        (None, Some(b)) => {
+            for (k, h) in b.half_extents_m.iter().enumerate() {
+                if !(h.is_finite() && *h > 0.0) {
                     return Err(err(
-                        at("motion.rotate"),
-                        "pivot_m and angular_speed_radps must be finite".into(),
+                        at(&format!("box.half_extents_m[{k}]")),
+                        format!("must be a finite number > 0 (got {h})"),
                     ));
                 }
             }
-            crate::scenario::MotionSpec::Shuttle {
-                to_m,
-                speed_mps,
-                phase_s,
-            } => {
-                if !(to_m.iter().all(|v| v.is_finite()) && phase_s.is_finite()) {
-                    return Err(err(
-                        at("motion.shuttle"),
-                        "to_m and phase_s must be finite".into(),
-                    ));
-                }
-                if !(speed_mps.is_finite() && speed_mps >= 0.0) {
-                    return Err(err(
-                        at("motion.shuttle.speed_mps"),
-                        format!("must be a finite number >= 0 (got {speed_mps})"),
-                    ));
-                }
+            if !b.angle_rad.is_finite() {
+                return Err(err(at("box.angle_rad"), "must be finite".into()));
             }
+            ("box", b.center_m)
         }
-        let model = Obstacle::from_spec(o).expect("exactly one shape was checked above");
-        let (x0, y0, x1, y1) = model.swept_bounds_m();
-        // Small tolerance so an obstacle placed flush against a wall is accepted.
-        let tol = 1e-9;
-        if x0 < -half - tol || y0 < -half - tol || x1 > half + tol || y1 > half + tol {
-            let when = if model.is_moving() {
-                " somewhere along its motion"
-            } else {
-                ""
-            };
+        (Some(_), Some(_)) => {
             return Err(err(
-                at(&format!("{pre}.center_m")),
-                format!(
-                    "obstacle lies outside the arena{when}: it spans x [{x0:.3}, {x1:.3}], y [{y0:.3}, {y1:.3}] but the arena is [-{half}, {half}]^2"
-                ),
+                format!("obstacles[{i}]"),
+                "has both `circle` and `box`: give exactly one".into(),
             ));
         }
-        models.push(model);
+        (None, None) => {
+            return Err(err(
+                format!("obstacles[{i}]"),
+                "has no shape: give `circle = {..}` or `box = {..}`".into(),
+            ));
+        }
+    };
+    if !(center[0].is_finite() && center[1].is_finite()) {
+        return Err(err(at(&format!("{pre}.center_m")), "must be finite".into()));
     }
-
-    // The expert view (one entry per obstacle) must fit one expert request.
-    if models.len() > shm_types::MAX_EXPERT_OBSTACLES {
+    match o.motion {
+        crate::scenario::MotionSpec::Static => {}
+        crate::scenario::MotionSpec::Rotate {
+            pivot_m,
+            angular_speed_radps,
+        } => {
+            if !(pivot_m.iter().all(|v| v.is_finite()) && angular_speed_radps.is_finite()) {
+                return Err(err(
+                    at("motion.rotate"),
+                    "pivot_m and angular_speed_radps must be finite".into(),
+                ));
+            }
+        }
+        crate::scenario::MotionSpec::Shuttle {
+            to_m,
+            speed_mps,
+            phase_s,
+        } => {
+            if !(to_m.iter().all(|v| v.is_finite()) && phase_s.is_finite()) {
+                return Err(err(
+                    at("motion.shuttle"),
+                    "to_m and phase_s must be finite".into(),
+                ));
+            }
+            if !(speed_mps.is_finite() && speed_mps >= 0.0) {
+                return Err(err(
+                    at("motion.shuttle.speed_mps"),
+                    format!("must be a finite number >= 0 (got {speed_mps})"),
+                ));
+            }
+        }
+    }
+    let model = Obstacle::from_spec(o).expect("exactly one shape was checked above");
+    let (x0, y0, x1, y1) = model.swept_bounds_m();
+    // Small tolerance so an obstacle placed flush against a wall is accepted.
+    let tol = 1e-9;
+    if x0 < -half - tol || y0 < -half - tol || x1 > half + tol || y1 > half + tol {
+        let when = if model.is_moving() {
+            " somewhere along its motion"
+        } else {
+            ""
+        };
         return Err(err(
+            at(&format!("{pre}.center_m")),
+            format!(
+                "obstacle lies outside the arena{when}: it spans x [{x0:.3}, {x1:.3}], y [{y0:.3}, {y1:.3}] but the arena is [-{half}, {half}]^2"
+            ),
+        ));
+    }
+    Ok(model)
+}
+
+/// The expert view (one entry per obstacle) must fit one expert request.
+fn check_expert_view(models: &[Obstacle], file: &str) -> Result<(), ScenarioError> {
+    if models.len() > shm_types::MAX_EXPERT_OBSTACLES {
+        return Err(invalid(
+            file,
             "obstacles".into(),
             format!(
                 "{} obstacles, more than the {} an expert request carries: merge boxes that touch into one",
@@ -219,7 +250,13 @@ pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
             ),
         ));
     }
+    Ok(())
+}
 
+/// The start pose: finite, inside the walls and clear of every obstacle's swept region.
+fn check_start(s: &Scenario, models: &[Obstacle], file: &str) -> Result<(), ScenarioError> {
+    let err = |field: String, problem: String| invalid(file, field, problem);
+    let half = s.arena.half_size_m;
     let st = s.robot.start;
     if !(st.x_m.is_finite() && st.y_m.is_finite() && st.theta_rad.is_finite()) {
         return Err(err("robot.start".into(), "must be finite".into()));
@@ -252,8 +289,13 @@ pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
         }
     }
 
-    // Free space for goals: some grid point must keep the goal clearance from the walls and
-    // the obstacles (at t = 0; moving ones move away, static ones never do).
+    Ok(())
+}
+
+/// Free space for goals: some grid point must keep the goal clearance from the walls and the
+/// obstacles (at t = 0; moving ones move away, static ones never do).
+fn check_free_space(s: &Scenario, models: &[Obstacle], file: &str) -> Result<(), ScenarioError> {
+    let half = s.arena.half_size_m;
     let states: Vec<_> = models.iter().map(|m| m.state_at(0.0)).collect();
     let need = s.task.goal_clearance_m;
     let n = (2.0 * half / FREE_SPACE_GRID_M).ceil() as usize;
@@ -265,7 +307,8 @@ pub(crate) fn validate(s: &Scenario, file: &str) -> Result<(), ScenarioError> {
         })
     });
     if !free {
-        return Err(err(
+        return Err(invalid(
+            file,
             "obstacles".into(),
             format!(
                 "no free space left for goals: no point keeps task.goal_clearance_m = {} m from the walls and obstacles",
