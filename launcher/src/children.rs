@@ -38,8 +38,8 @@ pub struct ChildSpec {
     pub role: Role,
     pub program: PathBuf,
     pub args: Vec<String>,
-    /// Arguments used instead of `args` on a restart when `resume_if` exists (the learner
-    /// resumes from its checkpoint).
+    /// Arguments used instead of `args` on a restart when the directory holds a complete
+    /// checkpoint ([`holds_a_checkpoint`]: the learner resumes from it).
     pub restart_args: Option<(PathBuf, Vec<String>)>,
     pub log: PathBuf,
     /// Whether a death is worth a restart (a feeder would replay its files again: no).
@@ -152,7 +152,7 @@ impl Supervisor {
             {
                 child.restart_at = None;
                 let args = match &child.spec.restart_args {
-                    Some((resume_if, args)) if resume_if.exists() => args.clone(),
+                    Some((checkpoints, args)) if holds_a_checkpoint(checkpoints) => args.clone(),
                     _ => child.spec.args.clone(),
                 };
                 match spawn(&child.spec, &args) {
@@ -311,5 +311,38 @@ fn describe(status: ExitStatus) -> String {
         (Some(code), _) => format!("exit code {code}"),
         (None, Some(sig)) => format!("killed by signal {sig}"),
         _ => "unknown status".into(),
+    }
+}
+
+/// Whether the learner's checkpoint directory holds a complete checkpoint, so that a restarted
+/// learner can resume from it. The learner writes each checkpoint under a hidden `.tmp-` name
+/// and renames it to `ckpt-...` when it is whole (`learner/src/checkpoint.rs`): a learner killed
+/// during its first checkpoint leaves the directory with only the hidden one, and must then be
+/// restarted fresh (it takes its transitions back from the write-ahead log), not resumed from
+/// nothing, which fails at every try.
+pub fn holds_a_checkpoint(dir: &std::path::Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|entries| {
+        entries
+            .flatten()
+            .any(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::holds_a_checkpoint;
+
+    #[test]
+    fn a_checkpoint_still_being_written_is_not_one_to_resume_from() {
+        let dir = tempfile::tempdir().unwrap();
+        let checkpoints = dir.path().join("checkpoints");
+        assert!(!holds_a_checkpoint(&checkpoints), "no directory yet");
+        std::fs::create_dir_all(checkpoints.join(".tmp-ckpt-000000000500-1-42")).unwrap();
+        assert!(
+            !holds_a_checkpoint(&checkpoints),
+            "only a checkpoint cut off mid-write"
+        );
+        std::fs::create_dir_all(checkpoints.join("ckpt-000000000500-1")).unwrap();
+        assert!(holds_a_checkpoint(&checkpoints));
     }
 }

@@ -162,9 +162,13 @@ fn a_learner_killed_while_recording_comes_back_and_records_on_in_a_new_segment()
     let prefix = launcher.prefix();
     let run_dir = launcher.run_dir();
     let checkpoints = run_dir.join("learner").join("checkpoints");
-    // After a checkpoint (every 500 updates here), so the restart resumes from it.
+    // After a complete checkpoint (every 500 updates here), so the restart resumes from it: one
+    // still being written is a hidden `.tmp-` directory (a kill then means a fresh restart).
     wait_until(Duration::from_secs(200), "a learner checkpoint", || {
-        std::fs::read_dir(&checkpoints).is_ok_and(|mut d| d.next().is_some())
+        std::fs::read_dir(&checkpoints).is_ok_and(|d| {
+            d.flatten()
+                .any(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))
+        })
     });
     let learners = pids_with_args(&["learner", &prefix]);
     assert_eq!(learners.len(), 1, "{learners:?}");

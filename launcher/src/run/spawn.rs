@@ -95,7 +95,7 @@ pub(super) fn learner(
     // A resumed run's learner comes back from its checkpoint (and its write-ahead log); one
     // that never wrote a checkpoint starts as it did and takes the log alone.
     let checkpoints = dir.learner_dir.join("checkpoints");
-    if resume.is_some() && checkpoints.exists() {
+    if resume.is_some() && crate::children::holds_a_checkpoint(&checkpoints) {
         learner_args = resume_args.clone();
     }
     start(
