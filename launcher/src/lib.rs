@@ -10,6 +10,7 @@
 //! runs left behind go at the next start ([`clean`]). It never links libtorch: it reads
 //! policies from the learner's libtorch-free `policy.bin`.
 
+pub mod actor_steps;
 pub mod children;
 pub mod clean;
 pub mod config;

@@ -14,10 +14,10 @@ use std::fs::File;
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
+use crate::actor_steps::ActorSteps;
 use crate::config::RunConfig;
 use crate::csv::Csv;
 use crate::error::{Error, Result};
-use crate::progress::ActorSteps;
 
 /// Written when a run has finished (budget reached, final evaluation done).
 pub const FINISHED_FILE: &str = "finished.json";
