@@ -43,7 +43,7 @@ impl ControlPublisher {
         self.publisher
             .send_copy(ControlMessage::new(self.sent, command))
             .map_err(io_err(
-                &RunNamespace::service_name(CONTROL),
+                || RunNamespace::service_name(CONTROL),
                 "sending a command",
             ))?;
         notify(&self.wake, CONTROL);
@@ -89,7 +89,7 @@ impl ControlReceiver {
     pub fn receive(&self) -> Result<ControlCommands, PortError> {
         let mut commands = ControlCommands::default();
         while let Some(message) = self.subscriber.receive().map_err(io_err(
-            &RunNamespace::service_name(CONTROL),
+            || RunNamespace::service_name(CONTROL),
             "receiving commands",
         ))? {
             if self.last_sequence.get() == Some(message.sequence) {
@@ -145,7 +145,7 @@ impl EpisodePublisher {
             .send_copy(episode)
             .map(|_| ())
             .map_err(io_err(
-                &RunNamespace::service_name(EPISODES),
+                || RunNamespace::service_name(EPISODES),
                 "sending an episode",
             ))
     }
@@ -175,7 +175,7 @@ impl EpisodeReceiver {
             .receive()
             .map(|sample| sample.map(|s| *s))
             .map_err(io_err(
-                &RunNamespace::service_name(EPISODES),
+                || RunNamespace::service_name(EPISODES),
                 "receiving episodes",
             ))
     }

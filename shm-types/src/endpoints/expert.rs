@@ -63,7 +63,7 @@ impl ExpertClient {
         request: &ExpertRequest,
     ) -> Result<Option<PendingExpertResponse>, PortError> {
         let pending = self.client.send_copy(*request).map_err(io_err(
-            &RunNamespace::expert_service_name(self.id),
+            || RunNamespace::expert_service_name(self.id),
             "sending an expert request",
         ))?;
         if pending.number_of_server_connections() == 0 {
@@ -150,7 +150,7 @@ impl ExpertServer {
     /// The next request, if one is waiting.
     pub fn receive(&self) -> Result<Option<ActiveExpertRequest>, PortError> {
         self.server.receive().map_err(io_err(
-            &RunNamespace::expert_service_name(self.id),
+            || RunNamespace::expert_service_name(self.id),
             "receiving expert requests",
         ))
     }

@@ -39,7 +39,7 @@ impl StatusPublisher {
     /// Publishes one status, then wakes every producer waiting for its allowance.
     pub fn publish(&self, status: &LearnerStatus) -> Result<(), PortError> {
         self.publisher.send_copy(*status).map_err(io_err(
-            &RunNamespace::service_name(LEARNER_STATUS),
+            || RunNamespace::service_name(LEARNER_STATUS),
             "sending the learner status",
         ))?;
         notify(&self.wake, LEARNER_STATUS);
@@ -73,7 +73,7 @@ impl StatusReceiver {
             .receive()
             .map(|sample| sample.map(|s| *s))
             .map_err(io_err(
-                &RunNamespace::service_name(LEARNER_STATUS),
+                || RunNamespace::service_name(LEARNER_STATUS),
                 "receiving the learner status",
             ))
     }
@@ -137,12 +137,12 @@ impl WeightsPublisher {
         let mut sample = self
             .publisher
             .loan_slice_uninit(weights.len())
-            .map_err(io_err(&name, "loaning a weights sample"))?;
+            .map_err(io_err(|| name.clone(), "loaning a weights sample"))?;
         *sample.user_header_mut() = WeightsHeader::new(version, updates, &self.layout);
         sample
             .write_from_slice(weights)
             .send()
-            .map_err(io_err(&name, "sending the weights"))?;
+            .map_err(io_err(|| name.clone(), "sending the weights"))?;
         notify(&self.wake, WEIGHTS);
         Ok(())
     }
@@ -169,7 +169,7 @@ impl WeightsReceiver {
     /// The next version in arrival order, if one is waiting.
     pub fn receive(&self) -> Result<Option<WeightsSample>, PortError> {
         self.subscriber.receive().map_err(io_err(
-            &RunNamespace::service_name(WEIGHTS),
+            || RunNamespace::service_name(WEIGHTS),
             "receiving weights",
         ))
     }

@@ -72,11 +72,14 @@ fn create_err<E: std::fmt::Debug>(
     }
 }
 
-/// Maps an iceoryx2 send/receive error of `service` to a [`PortError`].
-fn io_err<E: std::fmt::Debug>(service: &str, action: &'static str) -> impl FnOnce(E) -> PortError {
-    let service = service.to_string();
+/// Maps an iceoryx2 send/receive error of a service to a [`PortError`]. The name is made only
+/// when there is an error: sends and receives are the hot path (one per transition).
+fn io_err<E: std::fmt::Debug>(
+    service: impl FnOnce() -> String,
+    action: &'static str,
+) -> impl FnOnce(E) -> PortError {
     move |e| PortError::Io {
-        service,
+        service: service(),
         action,
         reason: format!("{e:?}"),
     }

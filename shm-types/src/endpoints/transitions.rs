@@ -39,7 +39,7 @@ impl TransitionSender {
     /// backlog far below that. Returns how many subscribers got it (0: no learner connected).
     pub fn send(&self, transition: Transition) -> Result<usize, PortError> {
         self.publisher.send_copy(transition).map_err(io_err(
-            &RunNamespace::service_name(TRANSITIONS),
+            || RunNamespace::service_name(TRANSITIONS),
             "publishing a transition",
         ))
     }
@@ -79,7 +79,7 @@ impl TransitionReceiver {
     /// The next transition, if one is waiting.
     pub fn receive(&self) -> Result<Option<TransitionSample>, PortError> {
         self.subscriber.receive().map_err(io_err(
-            &RunNamespace::service_name(TRANSITIONS),
+            || RunNamespace::service_name(TRANSITIONS),
             "receiving transitions",
         ))
     }
