@@ -4,6 +4,8 @@
 
 use tch::Tensor;
 
+use crate::host;
+
 #[derive(Debug)]
 pub struct Adam {
     pub lr: f64,
@@ -35,16 +37,34 @@ impl Adam {
         }
     }
 
-    /// One step: `param -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`, with both sides of
-    /// the division scaled by `-bc1 / lr` so it is one in-place `addcdiv_`.
+    /// One step: `param -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`; one pass over host
+    /// memory on the CPU ([`host::adam`]), elsewhere tensor ops with both sides of the
+    /// division scaled by `-bc1 / lr` so the last is one in-place `addcdiv_`.
     pub fn step(&mut self, param: &Tensor, grad: &Tensor) {
         tch::no_grad(|| {
             self.step += 1;
             let t = self.step as i32;
-            let _ = self.m.lerp_(grad, 1.0 - self.beta1);
-            let _ = self.v.lerp_(&grad.square(), 1.0 - self.beta2);
             let bc1 = 1.0 - self.beta1.powi(t);
             let bc2_sqrt = (1.0 - self.beta2.powi(t)).sqrt();
+            let tensors = [param, grad, &self.m, &self.v];
+            if host::usable(&tensors) && tensors.iter().all(|t| t.numel() == param.numel()) {
+                host::assert_disjoint(&tensors);
+                let k = host::AdamStep {
+                    one_minus_beta1: (1.0 - self.beta1) as f32,
+                    one_minus_beta2: (1.0 - self.beta2) as f32,
+                    step_size: (self.lr / bc1) as f32,
+                    bias_correction2_sqrt: bc2_sqrt as f32,
+                    eps: self.eps as f32,
+                };
+                // SAFETY: all four pass `usable` and are pairwise disjoint (checked above).
+                unsafe {
+                    let (m, v) = (host::slice_mut(&self.m), host::slice_mut(&self.v));
+                    host::adam(host::slice_mut(param), host::slice(grad), m, v, &k);
+                }
+                return;
+            }
+            let _ = self.m.lerp_(grad, 1.0 - self.beta1);
+            let _ = self.v.lerp_(&grad.square(), 1.0 - self.beta2);
             let scale = -bc1 / self.lr;
             // sqrt of the smallest normal float rather than of an exact 0 (a weight that never
             // received gradient): the result differs by 1e-19, MKL's sqrt took ~10x longer on

@@ -3,7 +3,9 @@
 //!
 //! - **Matrix-product precision** (`LearnerConfig::matmul_precision`), libtorch's global
 //!   switch, set through a few lines of C++ (`cpp/matmul_precision.cpp`) because tch does not
-//!   bind it.
+//!   bind it. [`Bf16Units`] says at start-up which path that gives on this CPU: `medium` is
+//!   bfloat16 only where the CPU has AMX-BF16 or AVX512-BF16; elsewhere oneDNN keeps float32
+//!   (checked on an AVX2-only AMD EPYC: `medium` products equal `highest`'s to 3.6e-7).
 //! - **Denormal floats** are flushed to zero (`LearnerConfig::flush_denormals`). Adam's second
 //!   moment of a weight that stops receiving gradient (a dead ReLU unit) decays by 0.999 per
 //!   update and becomes subnormal after some 10^5 updates; x86 handles subnormals in microcode,
@@ -16,6 +18,88 @@
 //!   instead of 20k) and spent ~13 % of a bfloat16 update consolidating free lists (perf).
 
 use crate::config::MatmulPrecision;
+
+/// The CPU's units for bfloat16 matrix products, which `matmul_precision = "medium"` uses
+/// through oneDNN; read once with `cpuid` at start-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Bf16Units {
+    /// Intel AMX tiles with bfloat16 (Sapphire Rapids and later): ~4x float32's products here.
+    pub amx: bool,
+    /// AVX-512 BF16 dot products (Cooper Lake, Zen 4 and later): ~2x float32 at best.
+    pub avx512: bool,
+}
+
+impl Bf16Units {
+    /// This CPU's.
+    #[cfg(target_arch = "x86_64")]
+    pub fn detect() -> Self {
+        use std::arch::x86_64::__cpuid_count;
+        // SAFETY: `cpuid` exists on every x86_64 CPU; leaf 7 is below the maximum leaf on any
+        // CPU with AVX-512 or AMX, and reads as zeros (nothing present) on older ones.
+        let (max_leaf, leaf7, leaf7_1) = unsafe {
+            (
+                __cpuid_count(0, 0).eax,
+                __cpuid_count(7, 0),
+                __cpuid_count(7, 1),
+            )
+        };
+        if max_leaf < 7 {
+            return Self {
+                amx: false,
+                avx512: false,
+            };
+        }
+        Self {
+            // CPUID.(EAX=7,ECX=0):EDX[22] AMX-BF16; CPUID.(EAX=7,ECX=1):EAX[5] AVX512_BF16.
+            amx: leaf7.edx & (1 << 22) != 0,
+            avx512: leaf7_1.eax & (1 << 5) != 0,
+        }
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    pub fn detect() -> Self {
+        Self {
+            amx: false,
+            avx512: false,
+        }
+    }
+
+    /// Which path the learner's matrix products take on this CPU at `precision`, for the log:
+    /// what runs in which precision, and a warning when `medium` cannot help.
+    pub fn describe(self, precision: MatmulPrecision) -> (tracing::Level, String) {
+        let rest = "weights, gradients, Adam moments and activations stay float32";
+        match precision {
+            MatmulPrecision::Highest | MatmulPrecision::High => (
+                tracing::Level::INFO,
+                format!(
+                    "CPU matrix products in float32 (matmul_precision = {}); bfloat16 units: {}",
+                    precision.name(),
+                    self.name()
+                ),
+            ),
+            MatmulPrecision::Medium if self.amx || self.avx512 => (
+                tracing::Level::INFO,
+                format!(
+                    "CPU matrix products in bfloat16 on {} with float32 accumulation (matmul_precision = medium); {rest}",
+                    self.name()
+                ),
+            ),
+            MatmulPrecision::Medium => (
+                tracing::Level::WARN,
+                "matmul_precision = medium asks for bfloat16 matrix products, but this CPU has neither AMX-BF16 nor AVX512-BF16: oneDNN keeps them in float32 (no speed-up); use highest".to_owned(),
+            ),
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match (self.amx, self.avx512) {
+            (true, true) => "AMX-BF16 and AVX512-BF16",
+            (true, false) => "AMX-BF16",
+            (false, true) => "AVX512-BF16",
+            (false, false) => "none",
+        }
+    }
+}
 
 /// libtorch did not take the configured matrix-product precision (the C++ side threw).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -73,6 +157,49 @@ fn flush_denormals_to_zero() {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    /// The log names the path for every combination, and warns exactly when `medium` meets a
+    /// CPU without bfloat16 units.
+    #[test]
+    fn describes_the_path_of_every_precision() {
+        let none = Bf16Units {
+            amx: false,
+            avx512: false,
+        };
+        let amx = Bf16Units {
+            amx: true,
+            avx512: true,
+        };
+        let (level, text) = amx.describe(MatmulPrecision::Medium);
+        assert_eq!(level, tracing::Level::INFO);
+        assert!(text.contains("bfloat16 on AMX-BF16"), "{text}");
+        let (level, text) = none.describe(MatmulPrecision::Medium);
+        assert_eq!(level, tracing::Level::WARN);
+        assert!(text.contains("float32"), "{text}");
+        for units in [none, amx] {
+            let (level, text) = units.describe(MatmulPrecision::Highest);
+            assert_eq!(level, tracing::Level::INFO);
+            assert!(text.contains("in float32"), "{text}");
+        }
+    }
+
+    /// `cpuid` agrees with the kernel's reading of the same bits.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn detection_agrees_with_proc_cpuinfo() {
+        let Ok(info) = std::fs::read_to_string("/proc/cpuinfo") else {
+            return;
+        };
+        let Some(flags) = info.lines().find(|l| l.starts_with("flags")) else {
+            return;
+        };
+        let has = |f: &str| flags.split_whitespace().any(|w| w == f);
+        let units = Bf16Units::detect();
+        assert_eq!(units.amx, has("amx_bf16"), "{flags}");
+        assert_eq!(units.avx512, has("avx512_bf16"), "{flags}");
+    }
+
     /// After flushing, a product that would be subnormal is exactly zero on this thread.
     #[cfg(target_arch = "x86_64")]
     #[test]

@@ -28,6 +28,7 @@ pub mod config;
 pub mod cpu;
 pub mod error;
 pub mod gps;
+pub mod host;
 pub mod ingest;
 pub mod nets;
 pub mod process;

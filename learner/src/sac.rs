@@ -20,9 +20,10 @@ use tch::{Device, Kind, Tensor};
 use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
 use crate::config::{Algorithm, LearnerConfig};
+use crate::host;
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
 use crate::replay::{Batch, ReplayBuffer};
-use crate::sac_grad::{ActorNet, ActorSample, TwinNet};
+use crate::sac_grad::{ActorNet, ActorSample, TwinNet, TwinValues};
 
 pub struct Sac {
     gamma: f64,
@@ -154,15 +155,50 @@ impl Sac {
         alpha: &Tensor,
     ) -> [Tensor; 2] {
         let n = &self.nets;
-        let q_next = n.critic_target.q(&b.next_observation, &next.action).min();
-        let y = &b.reward + (1.0 - &b.done) * self.gamma * (q_next - alpha * &next.log_prob);
+        let q_next = n.critic_target.q(&b.next_observation, &next.action);
         let q = n.critic.q(&b.observation, &b.action);
-        let errors = [&q.q[0] - &y, &q.q[1] - &y];
         let scale = 2.0 / b.observation.size()[0] as f64;
-        let d_q = [&errors[0] * scale, &errors[1] * scale];
+        let (errors, d_q) = self.td_errors(b, &q, &q_next, &next.log_prob, alpha, scale);
         n.critic
             .backward(&q, [&d_q[0], &d_q[1]], Some(&n.critic_grad), false);
         errors
+    }
+
+    /// Each critic's `Q_i(s, a) - y` and `scale` times it, for the soft Bellman target `y`.
+    fn td_errors(
+        &self,
+        b: &TensorBatch,
+        q: &TwinValues,
+        q_next: &TwinValues,
+        log_prob_next: &Tensor,
+        alpha: &Tensor,
+        scale: f64,
+    ) -> ([Tensor; 2], [Tensor; 2]) {
+        let inputs = [&q.q[0], &q.q[1], &q_next.q[0], &q_next.q[1], log_prob_next];
+        if host::usable(&inputs) && host::usable(&[&b.reward, &b.done, alpha]) {
+            let rows = b.reward.size()[0];
+            let [e0, e1, d0, d1] = [0; 4].map(|_| host::output(&[rows, 1]));
+            // SAFETY: the inputs pass `usable` and are only read; the outputs are fresh.
+            unsafe {
+                let bellman = host::Bellman {
+                    q: [host::slice(&q.q[0]), host::slice(&q.q[1])],
+                    q_next_target: [host::slice(&q_next.q[0]), host::slice(&q_next.q[1])],
+                    log_prob_next: host::slice(log_prob_next),
+                    reward: host::slice(&b.reward),
+                    done: host::slice(&b.done),
+                    alpha: host::slice(alpha)[0],
+                    gamma: self.gamma as f32,
+                };
+                let errors = [host::slice_mut(&e0), host::slice_mut(&e1)];
+                let d_q = [host::slice_mut(&d0), host::slice_mut(&d1)];
+                host::twin_td_errors(&bellman, scale as f32, errors, d_q);
+            }
+            return ([e0, e1], [d0, d1]);
+        }
+        let y = &b.reward + (1.0 - &b.done) * self.gamma * (q_next.min() - alpha * log_prob_next);
+        let errors = [&q.q[0] - &y, &q.q[1] - &y];
+        let d_q = [&errors[0] * scale, &errors[1] * scale];
+        (errors, d_q)
     }
 
     /// Writes into `actor_grad` the gradient of `mean (alpha log pi(a~|s) - min_i Q_i(s, a~))`
@@ -171,22 +207,40 @@ impl Sac {
     pub fn actor_gradient(&self, b: &TensorBatch, pi: &ActorSample, alpha: &Tensor) -> Tensor {
         let n = &self.nets;
         let q = n.critic.q(&b.observation, &pi.action);
-        // d/dQ_i of -mean(min(Q_1, Q_2)): -1/B on whichever critic is smaller, per sample.
-        let inv_b = 1.0 / b.observation.size()[0] as f64;
-        let first = q.q[0].le_tensor(&q.q[1]).to_kind(Kind::Float) * -inv_b;
-        let second = -(&first) - inv_b;
+        let (d_q, q_min) = min_q_gradient(&q);
         let d_action = n
             .critic
-            .backward(&q, [&first, &second], None, true)
+            .backward(&q, [&d_q[0], &d_q[1]], None, true)
             .expect("the action gradient was requested");
+        let inv_b = 1.0 / b.observation.size()[0] as f64;
         n.actor
             .sample_backward(pi, &d_action, &(alpha * inv_b), &n.actor_grad);
-        q.min()
+        q_min
     }
 
     pub fn alpha(&self) -> f64 {
         self.log_alpha.exp().double_value(&[0])
     }
+}
+
+/// d/dQ_i of `-mean(min(Q_1, Q_2))` (`-1/B` on whichever critic is smaller, per sample), and
+/// the minimum.
+fn min_q_gradient(q: &TwinValues) -> ([Tensor; 2], Tensor) {
+    if host::usable(&[&q.q[0], &q.q[1]]) {
+        let rows = q.q[0].size()[0];
+        let [d0, d1, q_min] = [0; 3].map(|_| host::output(&[rows, 1]));
+        // SAFETY: the inputs pass `usable` and are only read; the outputs are fresh.
+        unsafe {
+            let d_q = [host::slice_mut(&d0), host::slice_mut(&d1)];
+            let q = [host::slice(&q.q[0]), host::slice(&q.q[1])];
+            host::min_q_gradient(q, d_q, host::slice_mut(&q_min));
+        }
+        return ([d0, d1], q_min);
+    }
+    let inv_b = 1.0 / q.q[0].size()[0] as f64;
+    let first = q.q[0].le_tensor(&q.q[1]).to_kind(Kind::Float) * -inv_b;
+    let second = -(&first) - inv_b;
+    ([first, second], q.min())
 }
 
 impl Agent for Sac {

@@ -21,6 +21,7 @@ use shm_types::policy::{ActorLayout, LOG_STD_MAX, LOG_STD_MIN, LinearSlot};
 use shm_types::{ACT_DIM, HIDDEN, OBS_DIM};
 use tch::{Kind, Tensor};
 
+use crate::host;
 use crate::nets::{TwinSlot, squashed_log_prob, twin_slots};
 
 /// A dense layer's weight `[out, in]` and bias `[out]`, as views into a flat tensor.
@@ -48,6 +49,17 @@ impl Dense {
         self.bias.addmm(x, &self.weight.tr())
     }
 
+    /// `relu(x W^T + b)`; on the host the bias and the activation are one pass after `mm`.
+    fn forward_relu(&self, x: &Tensor) -> Tensor {
+        if !host::usable(&[&self.bias]) {
+            return relu(self.forward(x));
+        }
+        let z = x.mm(&self.weight.tr());
+        // SAFETY: `z` is fresh (a product's output) and `bias` passes `usable`.
+        unsafe { host::add_bias_relu_in_place(host::slice_mut(&z), host::slice(&self.bias)) };
+        z
+    }
+
     /// Writes this layer's gradient for the output gradient `dz` `[B, out]` and input `x`
     /// `[B, in]` into `grad`; `ones` is `[1, B]` of ones (the bias gradient `ones dz` is then
     /// one product written in place, like the weight's).
@@ -67,6 +79,19 @@ fn relu(mut z: Tensor) -> Tensor {
     z
 }
 
+/// ReLU's backward for the layer output `h` and the gradient `d` with respect to it (`d` is
+/// consumed: on the host it is masked in place).
+fn relu_backward(h: &Tensor, d: Tensor) -> Tensor {
+    if host::usable(&[h, &d]) && h.size() == d.size() {
+        host::assert_disjoint(&[h, &d]);
+        // SAFETY: both pass `usable`, are disjoint, and only `d` is written.
+        unsafe { host::relu_backward_in_place(host::slice_mut(&d), host::slice(h)) };
+        d
+    } else {
+        h.threshold_backward(&d, 0.0)
+    }
+}
+
 /// The actor's layers over a flat tensor in `ActorLayout::v1()` (parameters or gradient).
 #[derive(Debug)]
 pub struct ActorNet {
@@ -83,7 +108,6 @@ pub struct ActorSample {
     h1: Tensor,
     h2: Tensor,
     log_std_unclamped: Tensor,
-    log_std: Tensor,
     std: Tensor,
     noise: Tensor,
     /// `tanh(mean + std * noise)`, `[B, ACT_DIM]`.
@@ -101,7 +125,6 @@ impl ActorSample {
             h1: r(&self.h1),
             h2: r(&self.h2),
             log_std_unclamped: r(&self.log_std_unclamped),
-            log_std: r(&self.log_std),
             std: r(&self.std),
             noise: r(&self.noise),
             action: r(&self.action),
@@ -125,21 +148,37 @@ impl ActorNet {
     /// A reparameterised sample `tanh(mean + std * noise)` with its log density; the same
     /// function as `nets::Actor::sample`.
     pub fn sample(&self, obs: &Tensor, noise: &Tensor) -> ActorSample {
-        let h1 = relu(self.fc1.forward(obs));
-        let h2 = relu(self.fc2.forward(&h1));
+        let h1 = self.fc1.forward_relu(obs);
+        let h2 = self.fc2.forward_relu(&h1);
         let mean = self.mean.forward(&h2);
         let log_std_unclamped = self.log_std.forward(&h2);
-        let log_std = log_std_unclamped.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
-        let std = log_std.exp();
-        let pre = mean.addcmul(&std, noise);
-        let action = pre.tanh();
-        let log_prob = squashed_log_prob(noise, &log_std, &pre);
+        let (std, action, log_prob) = if host::usable(&[&mean, &log_std_unclamped, noise]) {
+            let rows = mean.size()[0];
+            let [std, action] = [0; 2].map(|_| host::output(&[rows, ACT_DIM as i64]));
+            let log_prob = host::output(&[rows, 1]);
+            // SAFETY: the inputs pass `usable`; the outputs are fresh, so nothing aliases them.
+            unsafe {
+                let out = host::SquashedSample {
+                    std: host::slice_mut(&std),
+                    action: host::slice_mut(&action),
+                    log_prob: host::slice_mut(&log_prob),
+                };
+                let (mean, raw) = (host::slice(&mean), host::slice(&log_std_unclamped));
+                host::squashed_gaussian(ACT_DIM, mean, raw, host::slice(noise), out);
+            }
+            (std, action, log_prob)
+        } else {
+            let log_std = log_std_unclamped.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
+            let std = log_std.exp();
+            let pre = mean.addcmul(&std, noise);
+            let log_prob = squashed_log_prob(noise, &log_std, &pre);
+            (std, pre.tanh(), log_prob)
+        };
         ActorSample {
             obs: obs.shallow_clone(),
             h1,
             h2,
             log_std_unclamped,
-            log_std,
             std,
             noise: noise.shallow_clone(),
             action,
@@ -157,23 +196,61 @@ impl ActorNet {
         d_log_prob: &Tensor,
         grad: &ActorNet,
     ) {
-        // With u = mean + std * noise and a = tanh(u): da/du = 1 - a^2, and the density's
-        // -log(1 - tanh(u)^2) term has d/du = 2 tanh(u) = 2 a.
-        let d_pre = d_action * (1.0 - s.action.square()) + &s.action * (d_log_prob * 2.0);
-        // log std enters through u (du/dlog_std = std * noise) and directly (-1); the clamp
-        // passes the gradient inside [min, max], bounds included, like torch.clamp.
-        let inside = s.log_std.eq_tensor(&s.log_std_unclamped);
-        let d_log_std = ((&d_pre * &s.std * &s.noise) - d_log_prob) * inside;
+        let (d_pre, d_log_std) = squashed_backward(s, d_action, d_log_prob);
         let ones = ones_row(s.obs.size()[0], &s.obs);
         Dense::write_grad(&grad.mean, &d_pre, &s.h2, &ones);
         Dense::write_grad(&grad.log_std, &d_log_std, &s.h2, &ones);
         let mut dh2 = d_pre.mm(&self.mean.weight);
         let _ = dh2.addmm_(&d_log_std, &self.log_std.weight);
-        let dz2 = s.h2.threshold_backward(&dh2, 0.0);
+        let dz2 = relu_backward(&s.h2, dh2);
         Dense::write_grad(&grad.fc2, &dz2, &s.h1, &ones);
-        let dz1 = s.h1.threshold_backward(&dz2.mm(&self.fc2.weight), 0.0);
+        let dz1 = relu_backward(&s.h1, dz2.mm(&self.fc2.weight));
         Dense::write_grad(&grad.fc1, &dz1, &s.obs, &ones);
     }
+}
+
+/// The gradients with respect to the mean head's and the log-std head's outputs, from those
+/// with respect to the sample's action (`[B, ACT_DIM]`) and log density (one value, `[1]`).
+fn squashed_backward(s: &ActorSample, d_action: &Tensor, d_log_prob: &Tensor) -> (Tensor, Tensor) {
+    let inputs = [
+        d_action,
+        d_log_prob,
+        &s.action,
+        &s.std,
+        &s.noise,
+        &s.log_std_unclamped,
+    ];
+    if host::usable(&inputs) && d_log_prob.numel() == 1 {
+        let shape = s.action.size();
+        let [d_pre, d_log_std] = [0; 2].map(|_| host::output(&shape));
+        // SAFETY: the inputs pass `usable` and are only read; the outputs are fresh.
+        unsafe {
+            host::squashed_gaussian_backward(
+                host::slice(d_action),
+                host::slice(d_log_prob)[0],
+                host::slice(&s.action),
+                host::slice(&s.std),
+                host::slice(&s.noise),
+                host::slice(&s.log_std_unclamped),
+                host::SquashedGradient {
+                    d_pre: host::slice_mut(&d_pre),
+                    d_log_std_raw: host::slice_mut(&d_log_std),
+                },
+            );
+        }
+        return (d_pre, d_log_std);
+    }
+    // With u = mean + std * noise and a = tanh(u): da/du = 1 - a^2, and the density's
+    // -log(1 - tanh(u)^2) term has d/du = 2 tanh(u) = 2 a.
+    let d_pre = d_action * (1.0 - s.action.square()) + &s.action * (d_log_prob * 2.0);
+    // log std enters through u (du/dlog_std = std * noise) and directly (-1); the clamp
+    // passes the gradient inside [min, max], bounds included, like torch.clamp.
+    let raw = &s.log_std_unclamped;
+    let inside = raw
+        .ge(LOG_STD_MIN as f64)
+        .logical_and(&raw.le(LOG_STD_MAX as f64));
+    let d_log_std = ((&d_pre * &s.std * &s.noise) - d_log_prob) * inside;
+    (d_pre, d_log_std)
 }
 
 /// Both critics' layers over a flat tensor in the twin layout of `crate::nets` (parameters,
@@ -242,8 +319,8 @@ impl TwinNet {
 
     pub fn q(&self, obs: &Tensor, action: &Tensor) -> TwinValues {
         let x = Tensor::cat(&[obs, action], 1);
-        let h1 = relu(self.fc1.forward(&x));
-        let h2: [Tensor; 2] = std::array::from_fn(|c| relu(self.fc2[c].forward(&half(&h1, c))));
+        let h1 = self.fc1.forward_relu(&x);
+        let h2: [Tensor; 2] = std::array::from_fn(|c| self.fc2[c].forward_relu(&half(&h1, c)));
         let q = std::array::from_fn(|c| self.out[c].forward(&h2[c]));
         TwinValues { x, h1, h2, q }
     }
@@ -266,7 +343,7 @@ impl TwinNet {
             if let (Some(g), Some(ones)) = (grad, &ones) {
                 Dense::write_grad(&g.out[c], d_q, &v.h2[c], ones);
             }
-            let dz2 = v.h2[c].threshold_backward(&d_q.mm(&self.out[c].weight), 0.0);
+            let dz2 = relu_backward(&v.h2[c], d_q.mm(&self.out[c].weight));
             if let (Some(g), Some(ones)) = (grad, &ones) {
                 Dense::write_grad(&g.fc2[c], &dz2, &h1, ones);
             }
@@ -275,7 +352,7 @@ impl TwinNet {
                 &self.fc2[c].weight,
             );
         }
-        let dz1 = v.h1.threshold_backward(&dh1, 0.0);
+        let dz1 = relu_backward(&v.h1, dh1);
         if let (Some(g), Some(ones)) = (grad, &ones) {
             Dense::write_grad(&g.fc1, &dz1, &v.x, ones);
         }

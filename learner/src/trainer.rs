@@ -93,6 +93,14 @@ impl Trainer {
         cfg.validate()?;
         let device = resolve_device(cfg.device)?;
         crate::cpu::tune(cfg.flush_denormals, cfg.matmul_precision)?;
+        if device == Device::Cpu {
+            let (level, path) = crate::cpu::Bf16Units::detect().describe(cfg.matmul_precision);
+            if level == tracing::Level::WARN {
+                tracing::warn!("{path}");
+            } else {
+                tracing::info!("{path}");
+            }
+        }
         tch::set_num_threads(cfg.threads as i32);
         let limiter = RateLimiter::new(
             cfg.update_to_data_ratio,

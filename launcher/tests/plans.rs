@@ -1,0 +1,41 @@
+//! Every plan shipped in `experiments/` loads and validates (each cell's run file checked as
+//! `launcher --config` would), so a plan that a session starts hours later cannot fail on a
+//! typo, and the parity plan's two cells really differ in their matrix-product precision.
+
+use std::path::Path;
+
+use launcher::experiment::plan::Plan;
+
+#[test]
+fn every_shipped_plan_validates() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+    let mut plans = 0;
+    for entry in std::fs::read_dir(&dir).expect("experiments/ exists") {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let plan = Plan::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(!plan.cells.is_empty(), "{}", path.display());
+            plans += 1;
+        }
+    }
+    assert!(plans >= 3, "found {plans} plans in {}", dir.display());
+}
+
+#[test]
+fn the_parity_plan_compares_float32_with_bfloat16_products() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/parity.toml");
+    let plan = Plan::load(&path).unwrap();
+    let precisions: Vec<_> = plan
+        .cells
+        .iter()
+        .map(|c| {
+            c.config(1).learner["matmul_precision"]
+                .as_str()
+                .map(str::to_owned)
+        })
+        .collect();
+    assert_eq!(
+        precisions,
+        [Some("highest".to_owned()), Some("medium".to_owned())]
+    );
+}
