@@ -81,6 +81,8 @@ pub enum StateError {
         found: Vec<i64>,
         expected: Vec<i64>,
     },
+    #[error("checkpoint tensor {tensor} holds {reason}, which no training writes")]
+    Value { tensor: String, reason: String },
 }
 
 /// Builds the configured algorithm with freshly initialised networks.
@@ -126,8 +128,20 @@ pub fn load_adam(
 ) -> Result<(), StateError> {
     load_into(state, &format!("{prefix}.m"), &adam.m)?;
     load_into(state, &format!("{prefix}.v"), &adam.v)?;
-    let step = take(state, &format!("{prefix}.step"))?;
-    adam.step = step.int64_value(&[0]) as u64;
+    let name = format!("{prefix}.step");
+    let step = take(state, &name)?;
+    if step.size() != [1] {
+        return Err(StateError::Shape {
+            tensor: name,
+            found: step.size(),
+            expected: vec![1],
+        });
+    }
+    let value = step.to_kind(Kind::Int64).int64_value(&[0]);
+    adam.step = u64::try_from(value).map_err(|_| StateError::Value {
+        tensor: name,
+        reason: format!("a step count of {value}"),
+    })?;
     Ok(())
 }
 
@@ -153,4 +167,33 @@ fn take(state: &mut HashMap<String, Tensor>, name: &str) -> Result<Tensor, State
     state.remove(name).ok_or_else(|| StateError::Missing {
         tensor: name.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A malformed step tensor is a one-line error, not a panic inside libtorch.
+    #[test]
+    fn a_malformed_adam_step_is_an_error() {
+        let param = Tensor::zeros([3], (Kind::Float, Device::Cpu));
+        let saved = Adam::new(&param, 1e-3);
+        let mut adam = Adam::new(&param, 1e-3);
+        let state = |step: Tensor| {
+            let mut out = vec![];
+            save_adam(&mut out, "opt", &saved);
+            out.retain(|(name, _)| name != "opt.step");
+            out.push(("opt.step".to_owned(), step));
+            out.into_iter().collect::<HashMap<_, _>>()
+        };
+        let mut empty = state(Tensor::from_slice::<i64>(&[]));
+        let err = load_adam(&mut empty, "opt", &mut adam).unwrap_err();
+        assert!(matches!(err, StateError::Shape { .. }), "{err}");
+        let mut negative = state(Tensor::from_slice(&[-5i64]));
+        let err = load_adam(&mut negative, "opt", &mut adam).unwrap_err();
+        assert!(err.to_string().contains("a step count of -5"), "{err}");
+        let mut fine = state(Tensor::from_slice(&[42i64]));
+        load_adam(&mut fine, "opt", &mut adam).unwrap();
+        assert_eq!(adam.step, 42);
+    }
 }

@@ -34,15 +34,13 @@ impl Bf16Units {
     #[cfg(target_arch = "x86_64")]
     pub fn detect() -> Self {
         use std::arch::x86_64::__cpuid_count;
-        // SAFETY: `cpuid` exists on every x86_64 CPU; leaf 7 is below the maximum leaf on any
-        // CPU with AVX-512 or AMX, and reads as zeros (nothing present) on older ones.
-        let (max_leaf, leaf7, leaf7_1) = unsafe {
-            (
-                __cpuid_count(0, 0).eax,
-                __cpuid_count(7, 0),
-                __cpuid_count(7, 1),
-            )
-        };
+        // Above the maximum leaf (subleaf) a CPU answers with other data, not zeros: check
+        // leaf 0's maximum leaf and leaf 7's maximum subleaf before reading them.
+        let (max_leaf, leaf7, leaf7_1) = (
+            __cpuid_count(0, 0).eax,
+            __cpuid_count(7, 0),
+            __cpuid_count(7, 1),
+        );
         if max_leaf < 7 {
             return Self {
                 amx: false,
@@ -52,7 +50,7 @@ impl Bf16Units {
         Self {
             // CPUID.(EAX=7,ECX=0):EDX[22] AMX-BF16; CPUID.(EAX=7,ECX=1):EAX[5] AVX512_BF16.
             amx: leaf7.edx & (1 << 22) != 0,
-            avx512: leaf7_1.eax & (1 << 5) != 0,
+            avx512: leaf7.eax >= 1 && leaf7_1.eax & (1 << 5) != 0,
         }
     }
 

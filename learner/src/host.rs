@@ -161,35 +161,6 @@ fn relu_backward_loop(d: &mut [f32], h: &[f32]) {
     }
 }
 
-/// `z <- relu(z + bias)` for `z` of rows of `bias.len()` (row-major): a layer's bias and
-/// activation in the one pass after its product (libtorch's `addmm` first copies the bias into
-/// every row, and `relu_` is another pass). A NaN stays NaN, as in `torch.relu`.
-pub fn add_bias_relu_in_place(z: &mut [f32], bias: &[f32]) {
-    assert!(!bias.is_empty() && z.len() % bias.len() == 0);
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just now).
-        return unsafe { add_bias_relu_avx2(z, bias) };
-    }
-    add_bias_relu_loop(z, bias)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn add_bias_relu_avx2(z: &mut [f32], bias: &[f32]) {
-    add_bias_relu_loop(z, bias)
-}
-
-#[inline(always)]
-fn add_bias_relu_loop(z: &mut [f32], bias: &[f32]) {
-    for row in z.chunks_exact_mut(bias.len()) {
-        for (z, &b) in row.iter_mut().zip(bias) {
-            let v = *z + b;
-            *z = if v < 0.0 { 0.0 } else { v };
-        }
-    }
-}
-
 /// The squashed Gaussian's outputs for `B` rows of `ACT_DIM` (row-major).
 pub struct SquashedSample<'a> {
     pub std: &'a mut [f32],
@@ -383,20 +354,6 @@ mod tests {
         // SAFETY: distinct CPU tensors.
         unsafe { relu_backward_in_place(slice_mut(&d), slice(&h)) };
         assert_eq!(max_abs_diff(&d, &want), 0.0);
-    }
-
-    #[test]
-    fn bias_and_relu_equal_addmm_then_relu() {
-        let (x, w, b) = (randn(&[40, 16]), randn(&[24, 16]), randn(&[24]));
-        let want = b.addmm(&x, &w.tr()).relu();
-        let z = x.mm(&w.tr());
-        // SAFETY: distinct CPU tensors, `z` fresh.
-        unsafe { add_bias_relu_in_place(slice_mut(&z), slice(&b)) };
-        assert!(max_abs_diff(&z, &want) < 1e-5);
-        let nan = Tensor::from_slice(&[f32::NAN, -1.0]);
-        // SAFETY: as above.
-        unsafe { add_bias_relu_in_place(slice_mut(&nan), slice(&Tensor::from_slice(&[0.0f32]))) };
-        assert!(f64::is_nan(nan.double_value(&[0])) && nan.double_value(&[1]) == 0.0);
     }
 
     #[test]

@@ -14,8 +14,10 @@
 //!
 //! Every hyperparameter lives in [`config::LearnerConfig`]. Networks are flat tensors
 //! ([`nets`]) trained by a checkpointable Adam ([`adam`]); SAC's gradients are written out by
-//! hand for speed ([`sac_grad`], tested against autograd), and [`cpu`] holds the process-wide
-//! settings the update speed depends on (denormals, matmul precision, the allocator).
+//! hand for speed ([`sac_grad`], tested against autograd), [`host`] runs the elementwise rest
+//! of an update as single loops over host memory on the CPU, and [`cpu`] holds the
+//! process-wide settings the update speed depends on (denormals, matmul precision, the
+//! allocator) and says which precision the matrix products get on this CPU.
 //!
 //! Each module says what failed in its own error type (`config::ConfigError`,
 //! `checkpoint::CheckpointError`, `wal::WalError`, ...); [`Error`] gathers them for the

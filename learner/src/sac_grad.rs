@@ -49,17 +49,6 @@ impl Dense {
         self.bias.addmm(x, &self.weight.tr())
     }
 
-    /// `relu(x W^T + b)`; on the host the bias and the activation are one pass after `mm`.
-    fn forward_relu(&self, x: &Tensor) -> Tensor {
-        if !host::usable(&[&self.bias]) {
-            return relu(self.forward(x));
-        }
-        let z = x.mm(&self.weight.tr());
-        // SAFETY: `z` is fresh (a product's output) and `bias` passes `usable`.
-        unsafe { host::add_bias_relu_in_place(host::slice_mut(&z), host::slice(&self.bias)) };
-        z
-    }
-
     /// Writes this layer's gradient for the output gradient `dz` `[B, out]` and input `x`
     /// `[B, in]` into `grad`; `ones` is `[1, B]` of ones (the bias gradient `ones dz` is then
     /// one product written in place, like the weight's).
@@ -148,8 +137,8 @@ impl ActorNet {
     /// A reparameterised sample `tanh(mean + std * noise)` with its log density; the same
     /// function as `nets::Actor::sample`.
     pub fn sample(&self, obs: &Tensor, noise: &Tensor) -> ActorSample {
-        let h1 = self.fc1.forward_relu(obs);
-        let h2 = self.fc2.forward_relu(&h1);
+        let h1 = relu(self.fc1.forward(obs));
+        let h2 = relu(self.fc2.forward(&h1));
         let mean = self.mean.forward(&h2);
         let log_std_unclamped = self.log_std.forward(&h2);
         let (std, action, log_prob) = if host::usable(&[&mean, &log_std_unclamped, noise]) {
@@ -319,8 +308,8 @@ impl TwinNet {
 
     pub fn q(&self, obs: &Tensor, action: &Tensor) -> TwinValues {
         let x = Tensor::cat(&[obs, action], 1);
-        let h1 = self.fc1.forward_relu(&x);
-        let h2: [Tensor; 2] = std::array::from_fn(|c| self.fc2[c].forward_relu(&half(&h1, c)));
+        let h1 = relu(self.fc1.forward(&x));
+        let h2: [Tensor; 2] = std::array::from_fn(|c| relu(self.fc2[c].forward(&half(&h1, c))));
         let q = std::array::from_fn(|c| self.out[c].forward(&h2[c]));
         TwinValues { x, h1, h2, q }
     }

@@ -89,6 +89,16 @@ pub enum ReplayError {
     Ipc { run: String, detail: String },
 }
 
+impl ReplayError {
+    /// Wraps a port failure with the run it happened in.
+    fn ipc(ns: &RunNamespace) -> impl Fn(shm_types::endpoints::PortError) -> Self + Copy + '_ {
+        |e| Self::Ipc {
+            run: ns.prefix().to_string(),
+            detail: e.to_string(),
+        }
+    }
+}
+
 /// The feeder: one more producer on the run's transition service, behind the learner's
 /// allowance like any actor.
 struct Feeder<'a> {
@@ -102,10 +112,7 @@ struct Feeder<'a> {
 
 impl<'a> Feeder<'a> {
     fn open(ns: &RunNamespace, options: &'a ReplayOptions) -> Result<Self, ReplayError> {
-        let ipc = |e: shm_types::endpoints::PortError| ReplayError::Ipc {
-            run: ns.prefix().to_string(),
-            detail: e.to_string(),
-        };
+        let ipc = ReplayError::ipc(ns);
         let node = ns
             .node(&options.node_name)
             .map_err(|e| ipc(shm_types::endpoints::PortError::from(e)))?;
@@ -236,10 +243,7 @@ pub fn replay_into_run(
     let mut refused_before: Option<[u64; REJECTION_REASONS]> = None;
     for reader in &mut readers {
         let (mut file, stop) =
-            replay_file(reader, &mut feeder, &mut report).map_err(|e| ReplayError::Ipc {
-                run: ns.prefix().to_string(),
-                detail: e.to_string(),
-            })?;
+            replay_file(reader, &mut feeder, &mut report).map_err(ReplayError::ipc(ns))?;
         if let Some(stop) = stop {
             report.stop = stop;
             report.files.push(file);
