@@ -374,7 +374,10 @@ fn a_recorded_run_replays_into_a_fresh_learner_and_bad_files_are_refused() {
 fn gps_on_two_worlds_is_driven_by_the_mpc_in_both_and_evaluated_on_an_unseen_one() {
     let _serial = serial();
     let scratch = Scratch::new("worlds");
-    let run_file = write_run_file(&scratch.0, 3000, 2, 1, 0.25);
+    // 5000 steps: the MPC drives every episode and, since it plans around boxes as boxes, no
+    // longer collides in these worlds, so episodes run to the worlds' 1000-step limit; two
+    // finished episodes per actor need 2000 steps each.
+    let run_file = write_run_file(&scratch.0, 5000, 2, 1, 0.25);
     let mut launcher = Launcher::start(
         &run_file,
         &[
