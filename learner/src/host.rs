@@ -9,8 +9,10 @@
 //! the gradient a product just produced instead of allocating another `[B, 256]` tensor.
 //!
 //! Every kernel has its tensor twin (the libtorch expression it replaces, kept for other
-//! devices); the tests below check each against its twin, and `crate::sac`'s tests check the
-//! whole gradient against autograd.
+//! devices). The tests below check each kernel against the same expression written out in the
+//! test (not by calling the twin in `crate::sac` / `crate::sac_grad`), and `crate::sac`'s tests
+//! check the whole gradient against autograd through the kernels; the twins themselves run
+//! only on other devices and are not exercised by the CPU tests.
 
 use shm_types::policy::{LOG_STD_MAX, LOG_STD_MIN};
 use tch::{Device, Kind, Tensor};
