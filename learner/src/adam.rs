@@ -89,6 +89,10 @@ mod tests {
     /// libtorch's own Adam is the independent reference.
     #[test]
     fn matches_libtorch_adam_over_many_steps() {
+        crate::host::on_both_paths(matches_libtorch_adam);
+    }
+
+    fn matches_libtorch_adam(path: &str) {
         let vs = nn::VarStore::new(Device::Cpu);
         let reference = vs.root().var("w", &[50], nn::Init::Const(0.0));
         tch::no_grad(|| {
@@ -111,7 +115,7 @@ mod tests {
             adam.step(&ours, &grad);
         }
         let diff = (&reference - &ours).abs().max().double_value(&[]);
-        assert!(diff < 1e-5, "max difference {diff}");
+        assert!(diff < 1e-5, "{path}: max difference {diff}");
         assert_eq!(adam.step, 30);
     }
 }

@@ -10,9 +10,10 @@
 //!
 //! Every kernel has its tensor twin (the libtorch expression it replaces, kept for other
 //! devices). The tests below check each kernel against the same expression written out in the
-//! test (not by calling the twin in `crate::sac` / `crate::sac_grad`), and `crate::sac`'s tests
-//! check the whole gradient against autograd through the kernels; the twins themselves run
-//! only on other devices and are not exercised by the CPU tests.
+//! test (not by calling the twin in `crate::sac` / `crate::sac_grad`); `crate::sac`'s and
+//! `crate::adam`'s tests check the whole gradient against autograd (and Adam against
+//! libtorch's) twice, through the kernels and through the twins ([`with_tensor_twins`] makes a
+//! CPU test take the path another device takes), so neither path can drift unseen.
 
 use shm_types::policy::{LOG_STD_MAX, LOG_STD_MIN};
 use tch::{Device, Kind, Tensor};
@@ -20,9 +21,35 @@ use tch::{Device, Kind, Tensor};
 /// Whether every tensor is a contiguous float32 tensor in host memory, which the kernels
 /// here read and write directly.
 pub fn usable(tensors: &[&Tensor]) -> bool {
+    #[cfg(test)]
+    if TENSOR_TWINS_ONLY.get() {
+        return false;
+    }
     tensors
         .iter()
         .all(|t| t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous())
+}
+
+#[cfg(test)]
+thread_local! {
+    static TENSOR_TWINS_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` (on this thread) with every kernel replaced by its tensor twin, as on a device other
+/// than the CPU.
+#[cfg(test)]
+pub fn with_tensor_twins<R>(f: impl FnOnce() -> R) -> R {
+    TENSOR_TWINS_ONLY.set(true);
+    let result = f();
+    TENSOR_TWINS_ONLY.set(false);
+    result
+}
+
+/// `f` through the kernels, then through their tensor twins.
+#[cfg(test)]
+pub fn on_both_paths(f: impl Fn(&str)) {
+    f("host kernels");
+    with_tensor_twins(|| f("tensor twins"));
 }
 
 /// The elements of `t`.

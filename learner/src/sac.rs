@@ -444,6 +444,10 @@ mod tests {
 
     #[test]
     fn hand_written_critic_gradient_equals_autograd() {
+        crate::host::on_both_paths(critic_gradient_equals_autograd);
+    }
+
+    fn critic_gradient_equals_autograd(path: &str) {
         let sac = sac_for_gradients();
         let b = rich_batch(64, 21);
         let mut rng = ChaCha12Rng::seed_from_u64(12);
@@ -471,11 +475,15 @@ mod tests {
             .sum(Kind::Float);
         let want = autograd(&loss, &sac.critic.theta);
         let err = relative_error(&sac.critic_grad, &want);
-        assert!(err < 1e-5, "critic gradient relative error {err}");
+        assert!(err < 1e-5, "{path}: critic gradient relative error {err}");
     }
 
     #[test]
     fn hand_written_actor_gradient_equals_autograd() {
+        crate::host::on_both_paths(actor_gradient_equals_autograd);
+    }
+
+    fn actor_gradient_equals_autograd(path: &str) {
         let sac = sac_for_gradients();
         let b = rich_batch(64, 22);
         let mut rng = ChaCha12Rng::seed_from_u64(13);
@@ -498,14 +506,14 @@ mod tests {
         let share = clamped.mean(Kind::Float).double_value(&[]);
         assert!((0.02..0.98).contains(&share), "clamped share {share}");
         // Same forward values as the autograd networks...
-        assert!(relative_error(&pi.action, &a) < 1e-6);
-        assert!(relative_error(&pi.log_prob, &logp) < 1e-5);
+        assert!(relative_error(&pi.action, &a) < 1e-6, "{path}");
+        assert!(relative_error(&pi.log_prob, &logp) < 1e-5, "{path}");
         let q = sac.critic.q(&b.observation, &a).amin(0, false);
-        assert!(relative_error(&q_min, &q) < 1e-5);
+        assert!(relative_error(&q_min, &q) < 1e-5, "{path}");
         // ... and the same gradient.
         let loss = (&alpha * logp - q).mean(Kind::Float);
         let want = autograd(&loss, &sac.actor.theta);
         let err = relative_error(&sac.actor_grad, &want);
-        assert!(err < 1e-5, "actor gradient relative error {err}");
+        assert!(err < 1e-5, "{path}: actor gradient relative error {err}");
     }
 }
