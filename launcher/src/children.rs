@@ -18,6 +18,8 @@ pub enum Role {
     Actor(u32),
     /// Replays recorded transitions into the learner.
     Feeder,
+    /// Bridges the run to other hosts (`--listen`, `--join`).
+    Gateway,
 }
 
 impl Role {
@@ -28,6 +30,7 @@ impl Role {
             Role::Expert(id) => format!("expert-{id}"),
             Role::Actor(id) => format!("actor-{id}"),
             Role::Feeder => "feeder".into(),
+            Role::Gateway => "gateway".into(),
         }
     }
 }

@@ -47,6 +47,12 @@ pub struct LauncherConfig {
     pub shutdown_grace_s: f64,
     /// Record every accepted transition to this MCAP file (relative: inside the run directory).
     pub record: Option<PathBuf>,
+    /// Accept actor hosts on this Zenoh endpoint (`tcp/HOST:PORT`; `launcher --join` on the
+    /// actor hosts). A non-loopback address needs `secret_file`.
+    pub listen: Option<String>,
+    /// File whose first line is the shared secret of `listen` / `--join` (the same file on
+    /// every host).
+    pub secret_file: Option<PathBuf>,
 }
 
 impl Default for LauncherConfig {
@@ -67,6 +73,8 @@ impl Default for LauncherConfig {
             progress_interval_s: 10.0,
             shutdown_grace_s: 4.0,
             record: None,
+            listen: None,
+            secret_file: None,
         }
     }
 }
@@ -108,6 +116,19 @@ impl RunConfig {
         if l.env_steps == 0 {
             return Err(Error::Config("launcher.env_steps must be positive".into()));
         }
+        match &l.listen {
+            // The gateway would refuse it too, but only after the learner started.
+            Some(endpoint) => gateway::LinkConfig::new(endpoint, l.secret_file.as_deref())
+                .and_then(|link| link.check_listen())
+                .map_err(|e| Error::Config(format!("launcher.listen: {e}")))?,
+            None if l.secret_file.is_some() => {
+                return Err(Error::Config(
+                    "launcher.secret_file is the secret of launcher.listen (--listen), which is not set"
+                        .into(),
+                ));
+            }
+            None => {}
+        }
         if self.learner.contains_key("seed") {
             return Err(Error::Config(
                 "learner.seed: the run has one seed, actor.seed (--seed); it also seeds the learner"
@@ -142,6 +163,15 @@ impl RunConfig {
         } else {
             name
         }
+    }
+
+    /// The learner's `max_actors` (its table's, else the learner's default): remote actors'
+    /// ids stay below it.
+    pub fn learner_max_actors(&self) -> u32 {
+        self.learner
+            .get("max_actors")
+            .and_then(toml::Value::as_integer)
+            .map_or(shm_types::MAX_ACTORS as u32, |n| n as u32)
     }
 
     /// The algorithm every process of the run agrees on.
@@ -202,6 +232,13 @@ pub struct RunOverrides {
     /// the run directory).
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Accept actor hosts (`launcher --join`) on this Zenoh endpoint, e.g. tcp/127.0.0.1:7447;
+    /// a non-loopback address needs --secret-file. With --actors 0 this host only learns.
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    pub listen: Option<String>,
+    /// File whose first line is the shared secret of --listen / --join (the same on every host).
+    #[arg(long, value_name = "FILE")]
+    pub secret_file: Option<PathBuf>,
 }
 
 impl Overrides for RunOverrides {
@@ -220,6 +257,12 @@ impl Overrides for RunOverrides {
         }
         if self.record.is_some() {
             l.record = self.record;
+        }
+        if self.listen.is_some() {
+            l.listen = self.listen;
+        }
+        if self.secret_file.is_some() {
+            l.secret_file = self.secret_file;
         }
         if self.eval_world.is_some() {
             l.eval_world = self.eval_world;
@@ -297,6 +340,8 @@ mod tests {
             &["--runs-root", "/elsewhere"],
             &["--no-eval"],
             &["--record", "rec.mcap"],
+            &["--listen", "tcp/127.0.0.1:7447"],
+            &["--secret-file", "secret.txt"],
         ];
         for args in flags {
             assert!(

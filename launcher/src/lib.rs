@@ -18,6 +18,7 @@ pub mod csv;
 pub mod error;
 pub mod evaluation;
 pub mod experiment;
+pub mod join;
 pub mod progress;
 pub mod resume;
 pub mod run;

@@ -38,6 +38,10 @@ struct TrainArgs {
     /// Prefill the replay buffer from these recordings before and while the actors run.
     #[arg(long, value_name = "FILE.mcap")]
     prefill: Vec<PathBuf>,
+    /// Be an actor host of the run that `launcher --listen` runs at this endpoint: run
+    /// --actors actors and --experts experts here, with the learner host's settings.
+    #[arg(long, value_name = "tcp/HOST:PORT", conflicts_with_all = ["config", "prefill"])]
+    join: Option<String>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -179,6 +183,9 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         let (config, prior) = launcher::resume::load(run_dir)?;
         return finish(&config, None, Some(&prior));
     }
+    if let Some(endpoint) = args.join {
+        return join(endpoint, args.overrides);
+    }
     let mut config = match &args.config {
         Some(path) => RunConfig::load(path)?,
         None => RunConfig::default(),
@@ -195,6 +202,49 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         })
     };
     finish(&config, feed.as_ref(), None)
+}
+
+/// An actor host: the flags that are this host's to choose, and none that the learner host
+/// defines (they would parse and do nothing).
+fn join(endpoint: String, overrides: RunOverrides) -> anyhow::Result<ExitCode> {
+    let defaults = RunConfig::default();
+    let mut config = defaults.clone();
+    let RunOverrides {
+        actors,
+        experts,
+        runs_root,
+        secret_file,
+        ..
+    } = overrides.clone();
+    overrides.apply(&mut config);
+    // Everything but the host's own flags must still be the default.
+    let mut theirs = config.clone();
+    theirs.launcher.actors = defaults.launcher.actors;
+    theirs.launcher.experts = defaults.launcher.experts;
+    theirs.launcher.runs_root = defaults.launcher.runs_root.clone();
+    theirs.launcher.secret_file = None;
+    if theirs != defaults {
+        bail!(
+            "--join takes the run's settings from the learner host; only --actors, --experts, --runs-root and --secret-file apply here"
+        );
+    }
+    let l = &config.launcher;
+    let plan = launcher::join::JoinPlan {
+        endpoint,
+        actors: actors.unwrap_or(l.actors),
+        experts: experts.unwrap_or(l.experts),
+        secret_file,
+        runs_root: runs_root.unwrap_or_else(|| l.runs_root.clone()),
+        launcher: l.clone(),
+    };
+    let signals = Signals::install().context("cannot install signal handler")?;
+    let outcome = launcher::join::run_joined(&plan, &signals)?;
+    println!("run directory: {}", outcome.run_dir.display());
+    Ok(if outcome.interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// Runs the training and prints its outcome and evaluation table.

@@ -104,6 +104,9 @@ pub fn run_training(
     if let Some(plan) = feed {
         spawn::feeder(&mut supervisor, plan, &dir)?;
     }
+    if let Some(endpoint) = &l.listen {
+        spawn::listening_gateway(&mut supervisor, config, endpoint, &dir, &bins)?;
+    }
     spawn::experts(&mut supervisor, l, &dir, &bins)?;
     let stats = resume.map_or_else(RunStats::default, RunStats::resumed);
     let actor_args = ActorArgs::new(&dir, l);
@@ -132,9 +135,10 @@ pub fn run_training(
 /// What the config alone can tell before anything is created.
 fn check(config: &RunConfig, feed: Option<&FeedPlan>) -> Result<()> {
     config.validate()?;
-    if config.launcher.actors == 0 && feed.is_none() {
+    if config.launcher.actors == 0 && feed.is_none() && config.launcher.listen.is_none() {
         return Err(Error::Config(
-            "launcher.actors must be at least 1 (or replay recordings)".into(),
+            "launcher.actors must be at least 1 (or replay recordings, or --listen for actor hosts)"
+                .into(),
         ));
     }
     Ok(())
@@ -195,6 +199,9 @@ fn announce(config: &RunConfig, dir: &RunDir, resume: Option<&PriorRun>) {
     println!("  directory: {}", dir.path.display());
     if config.launcher.actors > 0 {
         println!("  attach another expert: mpc-expert --run {prefix}");
+    }
+    if let Some(endpoint) = &config.launcher.listen {
+        println!("  actor hosts join with: launcher --join {endpoint} --actors N");
     }
 }
 

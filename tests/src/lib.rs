@@ -18,7 +18,7 @@ pub fn bin_dir() -> PathBuf {
         .and_then(Path::parent)
         .expect("<target>/<profile>/deps layout")
         .to_path_buf();
-    for bin in ["launcher", "actor", "learner", "mpc-expert"] {
+    for bin in ["launcher", "actor", "learner", "mpc-expert", "gateway"] {
         assert!(
             dir.join(bin).is_file(),
             "{} is missing: build the binaries first (`make test` does: cargo build --workspace --bins)",

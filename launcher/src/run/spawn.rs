@@ -139,6 +139,49 @@ pub(super) fn feeder(sup: &mut Supervisor, plan: &FeedPlan, dir: &RunDir) -> Res
     )
 }
 
+/// The learner host's gateway, which accepts actor hosts on `endpoint` and hands them the
+/// run's actor and expert configs.
+pub(super) fn listening_gateway(
+    sup: &mut Supervisor,
+    config: &RunConfig,
+    endpoint: &str,
+    dir: &RunDir,
+    bins: &Path,
+) -> Result<()> {
+    let l = &config.launcher;
+    let mut args = common(&dir.prefix, &[]);
+    args.insert(0, "listen".to_string());
+    args.extend([
+        "--endpoint".to_string(),
+        endpoint.to_string(),
+        "--run-dir".to_string(),
+        dir.path.display().to_string(),
+        "--local-actors".to_string(),
+        l.actors.to_string(),
+        "--max-actors".to_string(),
+        config.learner_max_actors().to_string(),
+        "--actor-config".to_string(),
+        dir.files.actor.display().to_string(),
+    ]);
+    if let Some(path) = &dir.files.expert {
+        args.extend(["--expert-config".to_string(), path.display().to_string()]);
+    }
+    if let Some(path) = &l.secret_file {
+        args.extend(["--secret-file".to_string(), path.display().to_string()]);
+    }
+    start(
+        sup,
+        ChildSpec {
+            role: Role::Gateway,
+            program: bins.join("gateway"),
+            args,
+            restart_args: None,
+            log: dir.logs.join("gateway.log"),
+            restartable: true,
+        },
+    )
+}
+
 /// The MPC experts the launcher starts itself.
 pub(super) fn experts(
     sup: &mut Supervisor,

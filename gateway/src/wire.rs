@@ -1,0 +1,533 @@
+//! What crosses the link between hosts, byte for byte.
+//!
+//! Shared memory carries `#[repr(C)]` structs in place; a network carries bytes between
+//! machines that may differ in endianness and padding, so every payload is written field by
+//! field, little-endian, and read back with its length checked. Codes (action source, flags,
+//! episode end) travel raw: the learner validates them on arrival exactly as it does for a
+//! local actor, so a remote actor's bad transition is counted, not hidden.
+//!
+//! A change to any message here, or to a payload of `shm-types` that one carries, bumps
+//! [`SCHEMA`]: the join handshake refuses a peer of another schema with one line.
+
+use shm_types::{ACT_DIM, EpisodeSummary, LearnerStatus, OBS_DIM, REJECTION_REASONS, Transition};
+
+/// Version of everything in this module. The handshake compares it first.
+pub const SCHEMA: u32 = 1;
+
+/// Why bytes from the link could not be read.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WireError {
+    #[error("{what}: message ends after {got} bytes, {need} needed")]
+    Short {
+        what: &'static str,
+        got: usize,
+        need: usize,
+    },
+    #[error("{what}: {extra} bytes after the end of the message")]
+    Trailing { what: &'static str, extra: usize },
+    #[error("{what}: text is not UTF-8")]
+    Text { what: &'static str },
+    #[error("{what}: unknown tag {tag}")]
+    Tag { what: &'static str, tag: u8 },
+}
+
+/// Appends little-endian fields to a buffer.
+#[derive(Default)]
+pub struct Writer(Vec<u8>);
+
+impl Writer {
+    pub fn with_capacity(bytes: usize) -> Self {
+        Self(Vec::with_capacity(bytes))
+    }
+    pub fn u8(&mut self, v: u8) {
+        self.0.push(v);
+    }
+    pub fn u32(&mut self, v: u32) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    pub fn u64(&mut self, v: u64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    pub fn f32(&mut self, v: f32) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    pub fn f32s(&mut self, v: &[f32]) {
+        for &x in v {
+            self.f32(x);
+        }
+    }
+    pub fn text(&mut self, s: &str) {
+        self.u32(s.len() as u32);
+        self.0.extend_from_slice(s.as_bytes());
+    }
+    pub fn into_bytes(self) -> Vec<u8> {
+        self.0
+    }
+}
+
+/// Reads little-endian fields, failing on a short message.
+pub struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+    what: &'static str,
+}
+
+impl<'a> Reader<'a> {
+    pub fn new(bytes: &'a [u8], what: &'static str) -> Self {
+        Self { bytes, at: 0, what }
+    }
+    fn take<const N: usize>(&mut self) -> Result<[u8; N], WireError> {
+        let end = self.at + N;
+        let chunk = self.bytes.get(self.at..end).ok_or(WireError::Short {
+            what: self.what,
+            got: self.bytes.len(),
+            need: end,
+        })?;
+        self.at = end;
+        Ok(chunk.try_into().expect("chunk has N bytes"))
+    }
+    pub fn u8(&mut self) -> Result<u8, WireError> {
+        Ok(self.take::<1>()?[0])
+    }
+    pub fn u32(&mut self) -> Result<u32, WireError> {
+        Ok(u32::from_le_bytes(self.take()?))
+    }
+    pub fn u64(&mut self) -> Result<u64, WireError> {
+        Ok(u64::from_le_bytes(self.take()?))
+    }
+    pub fn f32(&mut self) -> Result<f32, WireError> {
+        Ok(f32::from_le_bytes(self.take()?))
+    }
+    pub fn f32_array<const N: usize>(&mut self) -> Result<[f32; N], WireError> {
+        let mut out = [0.0; N];
+        for x in &mut out {
+            *x = self.f32()?;
+        }
+        Ok(out)
+    }
+    pub fn text(&mut self) -> Result<String, WireError> {
+        let len = self.u32()? as usize;
+        let end = self.at + len;
+        let chunk = self.bytes.get(self.at..end).ok_or(WireError::Short {
+            what: self.what,
+            got: self.bytes.len(),
+            need: end,
+        })?;
+        self.at = end;
+        String::from_utf8(chunk.to_vec()).map_err(|_| WireError::Text { what: self.what })
+    }
+    /// Bytes not read yet.
+    pub fn remaining(&self) -> usize {
+        self.bytes.len() - self.at
+    }
+    /// Fails unless every byte was read.
+    pub fn finish(self) -> Result<(), WireError> {
+        match self.remaining() {
+            0 => Ok(()),
+            extra => Err(WireError::Trailing {
+                what: self.what,
+                extra,
+            }),
+        }
+    }
+}
+
+/// Encoded size of one transition.
+pub const TRANSITION_BYTES: usize = (2 * OBS_DIM + ACT_DIM + 1) * 4 + 4 + 8 + 4 + 3 + 8;
+
+pub fn put_transition(w: &mut Writer, t: &Transition) {
+    w.f32s(&t.observation);
+    w.f32s(&t.next_observation);
+    w.f32s(&t.action);
+    w.f32(t.reward);
+    w.u32(t.actor_id);
+    w.u64(t.episode);
+    w.u32(t.step);
+    w.u8(t.terminal);
+    w.u8(t.truncated);
+    w.u8(t.source);
+    w.u64(t.policy_version);
+}
+
+pub fn get_transition(r: &mut Reader) -> Result<Transition, WireError> {
+    let observation = r.f32_array()?;
+    let next_observation = r.f32_array()?;
+    let action = r.f32_array()?;
+    let reward = r.f32()?;
+    let actor_id = r.u32()?;
+    let episode = r.u64()?;
+    let step = r.u32()?;
+    let (terminal, truncated, source) = (r.u8()?, r.u8()?, r.u8()?);
+    let policy_version = r.u64()?;
+    let mut t = Transition::new(
+        actor_id,
+        episode,
+        step,
+        observation,
+        action,
+        reward,
+        next_observation,
+        false,
+        false,
+        shm_types::ActionSource::Policy,
+        policy_version,
+    );
+    // Raw codes: the learner's validation decides about them.
+    (t.terminal, t.truncated, t.source) = (terminal, truncated, source);
+    Ok(t)
+}
+
+pub fn put_episode(w: &mut Writer, e: &EpisodeSummary) {
+    w.u64(e.episode);
+    w.u64(e.actor_env_steps);
+    w.u64(e.policy_version);
+    w.u32(e.actor_id);
+    w.u32(e.steps);
+    w.u32(e.goals_reached);
+    w.u32(e.expert_fallbacks);
+    w.f32(e.episode_return);
+    w.f32(e.expert_latency_p50_us);
+    w.f32(e.mpc_rate);
+    w.u8(e.source);
+    w.u8(e.end);
+    w.u8(e.world);
+}
+
+pub fn get_episode(r: &mut Reader) -> Result<EpisodeSummary, WireError> {
+    // Field by field into a default: the reserved bytes are private to shm-types.
+    let mut e = EpisodeSummary::default();
+    e.episode = r.u64()?;
+    e.actor_env_steps = r.u64()?;
+    e.policy_version = r.u64()?;
+    e.actor_id = r.u32()?;
+    e.steps = r.u32()?;
+    e.goals_reached = r.u32()?;
+    e.expert_fallbacks = r.u32()?;
+    e.episode_return = r.f32()?;
+    e.expert_latency_p50_us = r.f32()?;
+    e.mpc_rate = r.f32()?;
+    e.source = r.u8()?;
+    e.end = r.u8()?;
+    e.world = r.u8()?;
+    Ok(e)
+}
+
+/// The learner's status, as the learner host saw it.
+pub fn encode_status(s: &LearnerStatus) -> Vec<u8> {
+    let mut w = Writer::with_capacity(128);
+    for v in [
+        s.published_unix_ns,
+        s.updates,
+        s.transitions_accepted,
+        s.transitions_rejected,
+        s.transitions_allowed,
+        s.buffer_len,
+        s.policy_version,
+    ] {
+        w.u64(v);
+    }
+    for v in [s.updates_per_s, s.alpha, s.critic_loss, s.actor_loss] {
+        w.f32(v);
+    }
+    w.u8(s.finished);
+    for v in s.rejected_by_reason {
+        w.u64(v);
+    }
+    w.into_bytes()
+}
+
+pub fn decode_status(bytes: &[u8]) -> Result<LearnerStatus, WireError> {
+    let mut r = Reader::new(bytes, "learner status");
+    let mut s = LearnerStatus::default();
+    s.published_unix_ns = r.u64()?;
+    s.updates = r.u64()?;
+    s.transitions_accepted = r.u64()?;
+    s.transitions_rejected = r.u64()?;
+    s.transitions_allowed = r.u64()?;
+    s.buffer_len = r.u64()?;
+    s.policy_version = r.u64()?;
+    s.updates_per_s = r.f32()?;
+    s.alpha = r.f32()?;
+    s.critic_loss = r.f32()?;
+    s.actor_loss = r.f32()?;
+    s.finished = r.u8()?;
+    let mut by_reason = [0; REJECTION_REASONS];
+    for v in &mut by_reason {
+        *v = r.u64()?;
+    }
+    s.rejected_by_reason = by_reason;
+    r.finish()?;
+    Ok(s)
+}
+
+/// One version of the policy weights: version, update count, then the flat parameters.
+pub fn encode_weights(version: u64, updates: u64, params: &[f32]) -> Vec<u8> {
+    let mut w = Writer::with_capacity(20 + 4 * params.len());
+    w.u64(version);
+    w.u64(updates);
+    w.u32(params.len() as u32);
+    w.f32s(params);
+    w.into_bytes()
+}
+
+/// Decoded weights: version, updates, parameters.
+pub struct Weights {
+    pub version: u64,
+    pub updates: u64,
+    pub params: Vec<f32>,
+}
+
+pub fn decode_weights(bytes: &[u8]) -> Result<Weights, WireError> {
+    let mut r = Reader::new(bytes, "weights");
+    let version = r.u64()?;
+    let updates = r.u64()?;
+    let count = r.u32()? as usize;
+    if r.remaining() != 4 * count {
+        return Err(WireError::Short {
+            what: "weights",
+            got: bytes.len(),
+            need: 20 + 4 * count,
+        });
+    }
+    let params = bytes[20..]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+        .collect();
+    Ok(Weights {
+        version,
+        updates,
+        params,
+    })
+}
+
+/// What an actor host sends, in order, over its one reliable stream: the transitions and the
+/// finished episodes its actors published since the previous batch.
+///
+/// `(epoch, seq)` make delivery exactly-once across a dropped link: a gateway draws a fresh
+/// `epoch` when it starts and numbers its batches 0, 1, 2, ...; it keeps every batch until
+/// the learner host acknowledges it and sends the unacknowledged ones again after a silence.
+/// The learner host takes batch `seq` only when it is the next one it expects for that
+/// (host, epoch), so a batch sent twice is published once and a gap is never skipped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Batch {
+    pub epoch: u64,
+    pub seq: u64,
+    pub transitions: Vec<Transition>,
+    pub episodes: Vec<EpisodeSummary>,
+}
+
+impl Batch {
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = Writer::with_capacity(24 + self.transitions.len() * TRANSITION_BYTES + 64 * 4);
+        w.u64(self.epoch);
+        w.u64(self.seq);
+        w.u32(self.transitions.len() as u32);
+        for t in &self.transitions {
+            put_transition(&mut w, t);
+        }
+        w.u32(self.episodes.len() as u32);
+        for e in &self.episodes {
+            put_episode(&mut w, e);
+        }
+        w.into_bytes()
+    }
+
+    pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
+        let mut r = Reader::new(bytes, "transition batch");
+        let epoch = r.u64()?;
+        let seq = r.u64()?;
+        let n = r.u32()? as usize;
+        // A corrupt count must not allocate gigabytes before the length check fails.
+        let mut transitions = Vec::with_capacity(n.min(r.remaining() / TRANSITION_BYTES));
+        for _ in 0..n {
+            transitions.push(get_transition(&mut r)?);
+        }
+        let m = r.u32()? as usize;
+        let mut episodes = Vec::with_capacity(m.min(r.remaining() / 8));
+        for _ in 0..m {
+            episodes.push(get_episode(&mut r)?);
+        }
+        r.finish()?;
+        Ok(Self {
+            epoch,
+            seq,
+            transitions,
+            episodes,
+        })
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.transitions.is_empty() && self.episodes.is_empty()
+    }
+}
+
+/// The learner host's acknowledgement: every batch of `epoch` below `next_seq` is taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ack {
+    pub epoch: u64,
+    pub next_seq: u64,
+}
+
+impl Ack {
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = Writer::with_capacity(16);
+        w.u64(self.epoch);
+        w.u64(self.next_seq);
+        w.into_bytes()
+    }
+    pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
+        let mut r = Reader::new(bytes, "acknowledgement");
+        let ack = Self {
+            epoch: r.u64()?,
+            next_seq: r.u64()?,
+        };
+        r.finish()?;
+        Ok(ack)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_types::{ActionSource, EpisodeEnd};
+
+    fn transition(i: u32) -> Transition {
+        let mut obs = [0.0; OBS_DIM];
+        obs.iter_mut()
+            .enumerate()
+            .for_each(|(k, x)| *x = k as f32 * 0.5 - i as f32);
+        let mut t = Transition::new(
+            i,
+            7 + u64::from(i),
+            i * 3,
+            obs,
+            [0.25, -1.0],
+            -100.0,
+            obs.map(|x| x + 1.0),
+            i.is_multiple_of(2),
+            i.is_multiple_of(3),
+            ActionSource::Mpc,
+            u64::MAX - u64::from(i),
+        );
+        t.source = 9; // an unknown code travels as it is
+        t
+    }
+
+    fn episode(i: u32) -> EpisodeSummary {
+        let mut e = EpisodeSummary::new(
+            i,
+            40 + u64::from(i),
+            ActionSource::Policy,
+            EpisodeEnd::Stuck,
+            321,
+            2,
+            f32::NAN,
+            9_000,
+            12,
+        );
+        e.expert_fallbacks = 5;
+        e.mpc_rate = 0.3;
+        e.world = 4;
+        e
+    }
+
+    #[test]
+    fn a_batch_reads_back_as_written() {
+        let batch = Batch {
+            epoch: 0xdead_beef,
+            seq: 41,
+            transitions: (0..5).map(transition).collect(),
+            episodes: (0..2).map(episode).collect(),
+        };
+        let bytes = batch.encode();
+        assert_eq!(bytes.len(), 24 + 5 * TRANSITION_BYTES + 2 * 55);
+        let back = Batch::decode(&bytes).unwrap();
+        assert_eq!(back.transitions, batch.transitions);
+        assert_eq!(back.epoch, batch.epoch);
+        assert_eq!(back.seq, batch.seq);
+        // NaN != NaN: compare the episodes bit for bit.
+        for (a, b) in back.episodes.iter().zip(&batch.episodes) {
+            assert_eq!(a.episode_return.to_bits(), b.episode_return.to_bits());
+            assert_eq!(
+                (a.actor_id, a.steps, a.world, a.end),
+                (b.actor_id, b.steps, b.world, b.end)
+            );
+            assert_eq!(
+                (a.expert_fallbacks, a.mpc_rate),
+                (b.expert_fallbacks, b.mpc_rate)
+            );
+        }
+    }
+
+    #[test]
+    fn every_truncation_and_every_extra_byte_is_refused() {
+        let bytes = Batch {
+            epoch: 1,
+            seq: 2,
+            transitions: vec![transition(1)],
+            episodes: vec![episode(1)],
+        }
+        .encode();
+        for len in 0..bytes.len() {
+            assert!(Batch::decode(&bytes[..len]).is_err(), "length {len}");
+        }
+        let mut longer = bytes.clone();
+        longer.push(0);
+        assert_eq!(
+            Batch::decode(&longer),
+            Err(WireError::Trailing {
+                what: "transition batch",
+                extra: 1
+            })
+        );
+    }
+
+    #[test]
+    fn a_huge_count_fails_without_allocating_it() {
+        let mut w = Writer::default();
+        w.u64(1);
+        w.u64(0);
+        w.u32(u32::MAX);
+        assert!(matches!(
+            Batch::decode(&w.into_bytes()),
+            Err(WireError::Short { .. })
+        ));
+    }
+
+    #[test]
+    fn status_and_weights_read_back() {
+        let mut s = LearnerStatus::default();
+        (s.published_unix_ns, s.updates, s.transitions_accepted) = (123, 4, 5);
+        (s.transitions_rejected, s.transitions_allowed, s.buffer_len) = (6, 7, 8);
+        (s.policy_version, s.updates_per_s, s.alpha) = (9, 1.5, 0.2);
+        (s.critic_loss, s.actor_loss, s.rejected_by_reason) = (3.0, -1.0, [1, 2, 3, 4, 5]);
+        s.set_finished(true);
+        assert_eq!(decode_status(&encode_status(&s)).unwrap(), s);
+
+        let params: Vec<f32> = (0..1000).map(|i| i as f32 / 7.0).collect();
+        let w = decode_weights(&encode_weights(3, 99, &params)).unwrap();
+        assert_eq!((w.version, w.updates), (3, 99));
+        assert_eq!(w.params, params);
+        let bytes = encode_weights(3, 99, &params);
+        assert!(decode_weights(&bytes[..bytes.len() - 1]).is_err());
+    }
+
+    #[test]
+    fn the_encoding_covers_every_byte_of_the_shared_memory_layout() {
+        // Transition has no padding: every byte of its layout is a field, and the wire form
+        // holds them all (the u8 reserve is the one byte left out). A field added to the
+        // struct fails this test until the codec (and SCHEMA) follow.
+        assert_eq!(TRANSITION_BYTES + 1, std::mem::size_of::<Transition>());
+        assert_eq!(
+            encode_status(&LearnerStatus::default()).len() + 7,
+            std::mem::size_of::<LearnerStatus>()
+        );
+        let mut w = Writer::default();
+        put_episode(&mut w, &EpisodeSummary::default());
+        // 5 reserved bytes and 4 of trailing alignment.
+        assert_eq!(
+            w.into_bytes().len() + 5 + 4,
+            std::mem::size_of::<EpisodeSummary>()
+        );
+    }
+}

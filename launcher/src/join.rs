@@ -1,0 +1,396 @@
+//! `launcher --join tcp/LEARNER:7447 --actors N --experts M`: an actor host of a run whose
+//! learner runs on another machine.
+//!
+//! The host runs its own shared-memory run (a fresh prefix, a run directory of its own) with
+//! its actors, its experts and one gateway, which joins the learner host and writes the
+//! welcome: the actor ids this host's actors take, and the run's actor and expert configs,
+//! verbatim, so the actor host decides nothing the learner host defines. The launcher starts
+//! the gateway first, the experts and actors once the welcome is there, restarts what dies,
+//! and stops everything and exits 0 when the gateway reports that the learner host ended the
+//! run (130 on a signal).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime};
+
+use gateway::actor_host::{JOIN_TIMEOUT, Joined};
+use iceoryx2::prelude::*;
+use shm_types::endpoints::{ControlPublisher, StatusReceiver};
+use shm_types::{ControlCommand, RunNamespace};
+
+use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
+use crate::config::LauncherConfig;
+use crate::error::{Error, Result};
+use crate::run::{Signals, bin_dir};
+
+/// What an actor host is told on its command line; everything else comes from the learner
+/// host.
+#[derive(Debug, Clone)]
+pub struct JoinPlan {
+    /// The learner host's endpoint.
+    pub endpoint: String,
+    pub actors: u32,
+    pub experts: u32,
+    pub secret_file: Option<PathBuf>,
+    pub runs_root: PathBuf,
+    /// Restart policy and shutdown grace, as in a local run.
+    pub launcher: LauncherConfig,
+}
+
+/// How the joined run ended.
+#[derive(Debug)]
+pub struct JoinOutcome {
+    pub run_dir: PathBuf,
+    /// The learner host's run.
+    pub run: Option<String>,
+    pub interrupted: bool,
+}
+
+/// Runs this host's part of a remote run until the learner host ends it or a signal comes.
+pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
+    if plan.actors == 0 {
+        return Err(Error::Config("--join needs --actors of at least 1".into()));
+    }
+    // The run directory and shared memory are the owner's only, as in a local run.
+    // SAFETY: umask(2) only changes this process's file-mode creation mask.
+    unsafe {
+        libc::umask(0o077);
+    }
+    let namespace = RunNamespace::unique("join");
+    let dir = create_dir(&plan.runs_root)?;
+    let logs = dir.join("logs");
+    std::fs::create_dir_all(&logs).map_err(Error::file("create", &logs))?;
+    let ports = HostPorts::open(&namespace)?;
+
+    let l = &plan.launcher;
+    let mut supervisor = Supervisor::new(
+        Duration::from_secs_f64(l.restart_backoff_s),
+        Duration::from_secs_f64(l.restart_backoff_max_s),
+        l.max_restarts,
+    );
+    let bins = bin_dir();
+    let prefix = namespace.prefix().to_string();
+    let mut gateway_args = vec![
+        "join".to_string(),
+        "--run".into(),
+        prefix.clone(),
+        "--endpoint".into(),
+        plan.endpoint.clone(),
+        "--run-dir".into(),
+        dir.display().to_string(),
+        "--actors".into(),
+        plan.actors.to_string(),
+        "--host-token".into(),
+        host_token().to_string(),
+    ];
+    if let Some(path) = &plan.secret_file {
+        gateway_args.extend(["--secret-file".into(), path.display().to_string()]);
+    }
+    let gateway_log = logs.join("gateway.log");
+    supervisor
+        .start(ChildSpec {
+            role: Role::Gateway,
+            program: bins.join("gateway"),
+            args: gateway_args,
+            restart_args: None,
+            log: gateway_log.clone(),
+            restartable: true,
+        })
+        .map_err(|e| Error::Child(format!("cannot start the gateway: {e}")))?;
+    println!("joining {} (log: {})", plan.endpoint, gateway_log.display());
+
+    let mut host = Host {
+        supervisor,
+        ports,
+        namespace,
+        dir,
+    };
+    let joined = match wait_for_welcome(&mut host.supervisor, &host.dir, &gateway_log, signals) {
+        Ok(Some(joined)) => joined,
+        Ok(None) => return host.finish(l, signals, None, true, None),
+        Err(e) => {
+            host.finish(l, signals, None, false, None)?;
+            return Err(e);
+        }
+    };
+    println!(
+        "joined run {} as host {}: actors {}..{}, run directory {}",
+        joined.run,
+        joined.host_id,
+        joined.first_actor_id,
+        joined.first_actor_id + plan.actors,
+        host.dir.display()
+    );
+    if let Err(e) = start_experts_and_actors(
+        &mut host.supervisor,
+        plan,
+        &joined,
+        &prefix,
+        &host.dir,
+        &bins,
+    ) {
+        host.finish(l, signals, Some(joined), false, None)?;
+        return Err(e);
+    }
+
+    let mut interrupted = false;
+    let mut failed = None;
+    let mut last_line = Instant::now();
+    loop {
+        for event in host.supervisor.poll() {
+            match event {
+                ChildEvent::Finished(Role::Gateway) => {
+                    println!("the learner host ended run {}", joined.run);
+                    return host.finish(l, signals, Some(joined), false, None);
+                }
+                ChildEvent::Finished(_) => {}
+                ChildEvent::Died {
+                    role,
+                    status,
+                    after,
+                } => tracing::warn!(
+                    "{} died ({status}); restarting in {:.1} s",
+                    role.name(),
+                    after.as_secs_f64()
+                ),
+                ChildEvent::Restarted { role, pid } => {
+                    tracing::info!("{} restarted (pid {pid})", role.name())
+                }
+                ChildEvent::GaveUp(role) => {
+                    failed = Some(format!(
+                        "{} keeps dying; see {}",
+                        role.name(),
+                        host.dir
+                            .join("logs")
+                            .join(format!("{}.log", role.name()))
+                            .display()
+                    ));
+                }
+            }
+        }
+        if failed.is_some() {
+            break;
+        }
+        if signals.count() > 0 {
+            interrupted = true;
+            break;
+        }
+        let mut latest = None;
+        while let Ok(Some(s)) = host.ports.status.receive() {
+            latest = Some(s);
+        }
+        if let Some(s) = latest
+            && last_line.elapsed() >= Duration::from_secs_f64(l.progress_interval_s)
+        {
+            last_line = Instant::now();
+            println!(
+                "run {}: learner {} updates, {} transitions accepted (all hosts), policy v{}",
+                joined.run, s.updates, s.transitions_accepted, s.policy_version
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    host.finish(l, signals, Some(joined), interrupted, failed)
+}
+
+/// The launcher's own ports on the host's run: Stop to the children, the learner's status (as
+/// the gateway republishes it) for progress. The node drops last.
+struct HostPorts {
+    control: ControlPublisher,
+    status: StatusReceiver,
+    _node: Node<ipc::Service>,
+}
+
+impl HostPorts {
+    fn open(namespace: &RunNamespace) -> Result<Self> {
+        // The launcher's node name: an expert attached by hand watches it to learn the run ended.
+        let node = namespace
+            .node_with_signals(shm_types::LAUNCHER_NODE, SignalHandlingMode::Disabled)
+            .map_err(|e| Error::Run(e.to_string()))?;
+        let port = |e: shm_types::endpoints::PortError| Error::Run(e.to_string());
+        Ok(Self {
+            control: ControlPublisher::open(namespace, &node).map_err(port)?,
+            status: StatusReceiver::open(namespace, &node).map_err(port)?,
+            _node: node,
+        })
+    }
+}
+
+/// Everything this host's run holds.
+struct Host {
+    supervisor: Supervisor,
+    ports: HostPorts,
+    namespace: RunNamespace,
+    dir: PathBuf,
+}
+
+impl Host {
+    /// Stop to every child, then SIGTERM, then kill after the grace period; the launcher's ports
+    /// close before the run's shared memory goes.
+    fn finish(
+        mut self,
+        l: &LauncherConfig,
+        signals: &Signals,
+        joined: Option<Joined>,
+        interrupted: bool,
+        failed: Option<String>,
+    ) -> Result<JoinOutcome> {
+        self.supervisor.stop_restarting();
+        let _ = self.ports.control.send(ControlCommand::Stop);
+        let grace = Duration::from_secs_f64(l.shutdown_grace_s);
+        let at_stop = signals.count();
+        let left = self
+            .supervisor
+            .wait_all(grace, || signals.count() > at_stop.max(1));
+        if !left.is_empty() {
+            self.supervisor.signal_all(libc::SIGTERM);
+            self.supervisor.wait_all(Duration::from_secs(1), || false);
+        }
+        self.supervisor.kill_all();
+        drop(self.ports);
+        if let Err(e) = self.namespace.remove_files() {
+            tracing::warn!("could not remove the run's shared-memory files: {e}");
+        }
+        if let Some(reason) = failed {
+            return Err(Error::Child(reason));
+        }
+        Ok(JoinOutcome {
+            run_dir: self.dir,
+            run: joined.map(|j| j.run),
+            interrupted,
+        })
+    }
+}
+
+/// Waits for the gateway's welcome; a gateway that dies before it is the join's answer (its
+/// last log line says why: refused, unreachable). `None`: a signal came first.
+fn wait_for_welcome(
+    supervisor: &mut Supervisor,
+    dir: &Path,
+    log: &Path,
+    signals: &Signals,
+) -> Result<Option<Joined>> {
+    let deadline = Instant::now() + JOIN_TIMEOUT + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        if signals.count() > 0 {
+            return Ok(None);
+        }
+        if let Some(joined) = Joined::read(dir).map_err(|e| Error::Run(e.to_string()))? {
+            return Ok(Some(joined));
+        }
+        for event in supervisor.poll() {
+            if let ChildEvent::Died { .. } | ChildEvent::Finished(_) = event {
+                supervisor.kill_all();
+                return Err(Error::Child(last_error_line(log)));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    supervisor.kill_all();
+    Err(Error::Child(format!(
+        "the gateway did not join within {:?}; see {}",
+        JOIN_TIMEOUT,
+        log.display()
+    )))
+}
+
+fn start_experts_and_actors(
+    supervisor: &mut Supervisor,
+    plan: &JoinPlan,
+    joined: &Joined,
+    prefix: &str,
+    dir: &Path,
+    bins: &Path,
+) -> Result<()> {
+    let logs = dir.join("logs");
+    let logs = logs.as_path();
+    let expert_params = dir.join("expert.json");
+    let has_params = std::fs::metadata(&expert_params).is_ok_and(|m| m.len() > 0);
+    for id in 0..plan.experts {
+        let mut args = vec![
+            "--run".to_string(),
+            prefix.to_string(),
+            "--id".into(),
+            id.to_string(),
+        ];
+        if has_params {
+            args.extend(["--params".into(), expert_params.display().to_string()]);
+        }
+        start(
+            supervisor,
+            Role::Expert(id),
+            bins.join("mpc-expert"),
+            args,
+            logs,
+        )?;
+    }
+    for i in 0..plan.actors {
+        let id = joined.first_actor_id + i;
+        let args = vec![
+            "--run".to_string(),
+            prefix.to_string(),
+            "--id".into(),
+            id.to_string(),
+            "--config".into(),
+            dir.join("actor.toml").display().to_string(),
+            "--actors".into(),
+            joined.run_actors.to_string(),
+        ];
+        start(supervisor, Role::Actor(id), bins.join("actor"), args, logs)?;
+    }
+    Ok(())
+}
+
+fn start(
+    supervisor: &mut Supervisor,
+    role: Role,
+    program: PathBuf,
+    args: Vec<String>,
+    logs: &Path,
+) -> Result<()> {
+    supervisor
+        .start(ChildSpec {
+            role,
+            program,
+            args,
+            restart_args: None,
+            log: logs.join(format!("{}.log", role.name())),
+            restartable: true,
+        })
+        .map(|_| ())
+        .map_err(|e| Error::Child(format!("cannot start {}: {e}", role.name())))
+}
+
+/// The gateway's own one-line error (`gateway: error: ...`), else where its log is.
+fn last_error_line(log: &Path) -> String {
+    std::fs::read_to_string(log)
+        .ok()
+        .and_then(|text| {
+            text.lines()
+                .rev()
+                .find(|l| l.starts_with("gateway: error: "))
+                .map(|l| l.trim_start_matches("gateway: error: ").to_string())
+        })
+        .unwrap_or_else(|| format!("the gateway stopped before joining; see {}", log.display()))
+}
+
+/// `runs/<UTC time>-joined-<pid>/`.
+fn create_dir(runs_root: &Path) -> Result<PathBuf> {
+    use std::os::unix::fs::PermissionsExt;
+    let stamp = humantime::format_rfc3339_seconds(SystemTime::now())
+        .to_string()
+        .replace(':', "-");
+    let dir = runs_root.join(format!("{stamp}-joined-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)
+        .and_then(|()| std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)))
+        .map_err(Error::file("create run directory", &dir))?;
+    Ok(dir)
+}
+
+/// Identifies this launcher's host to the learner host for the launcher's lifetime, so a
+/// restarted gateway gets its actor ids back.
+fn host_token() -> u64 {
+    let nanos = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    nanos ^ (u64::from(std::process::id()) << 32)
+}

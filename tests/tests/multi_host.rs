@@ -1,0 +1,297 @@
+//! Two "hosts" on one machine: a learner host (`launcher --listen`) and an actor host
+//! (`launcher --join`), each with its own run prefix and run directory, joined over Zenoh on
+//! 127.0.0.1. Traffic goes to loopback only; every wait has a deadline.
+
+use std::collections::HashSet;
+use std::path::Path;
+use std::time::Duration;
+
+use tests::{
+    Launcher, Scratch, kill9, pids_with_args, read_csv, serial, wait_until, write_run_file,
+};
+
+/// A loopback port nothing listens on now.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+fn write_secret(dir: &Path, name: &str, secret: &str) -> String {
+    let path = dir.join(name);
+    std::fs::write(&path, format!("{secret}\n")).expect("write secret");
+    path.display().to_string()
+}
+
+/// (actor, episode, step) of every transition the learner recorded.
+fn recorded_keys(file: &Path) -> Vec<(u32, u64, u32)> {
+    let reader = transition_log::TranscriptReader::open(file).expect("open the recording");
+    reader
+        .map(|t| {
+            let t = t.expect("a readable transition");
+            (t.actor_id, t.episode, t.step)
+        })
+        .collect()
+}
+
+#[test]
+fn all_transitions_come_from_a_joined_host_whose_gateway_survives_a_kill() {
+    let _serial = serial();
+    let scratch = Scratch::new("join");
+    let run_file = write_run_file(&scratch.0, 2500, 0, 0, 0.5);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let secret = write_secret(&scratch.0, "secret", "loopback-test-secret");
+    let mut learner_host = Launcher::start(
+        &run_file,
+        &[
+            "--listen",
+            &endpoint,
+            "--secret-file",
+            &secret,
+            "--no-eval",
+            "--record",
+            "rec.mcap",
+        ],
+    );
+    learner_host.wait_line("actor hosts join with", Duration::from_secs(30));
+    let learner_dir = learner_host.run_dir();
+    let joined_root = scratch.0.join("joined");
+    let joined_root_s = joined_root.display().to_string();
+    let mut actor_host = Launcher::start_with(&[
+        "--join",
+        &endpoint,
+        "--actors",
+        "2",
+        "--experts",
+        "1",
+        "--secret-file",
+        &secret,
+        "--runs-root",
+        &joined_root_s,
+    ]);
+    let line = actor_host.wait_line("joined run", Duration::from_secs(60));
+    assert!(line.contains("actors 0..2"), "{line}");
+
+    // Kill the actor host's gateway once the learner has taken some remote transitions; the
+    // actor host's launcher restarts it and the run goes on.
+    let episodes_csv = learner_dir.join("episodes.csv");
+    wait_until(
+        Duration::from_secs(120),
+        "remote episodes on the learner host",
+        || read_csv(&episodes_csv).len() >= 2,
+    );
+    let gateways = pids_with_args(&["gateway", "join", &joined_root_s]);
+    assert_eq!(gateways.len(), 1, "one joined gateway: {gateways:?}");
+    kill9(gateways[0]);
+    wait_until(Duration::from_secs(30), "a new gateway", || {
+        pids_with_args(&["gateway", "join", &joined_root_s])
+            .iter()
+            .any(|p| *p != gateways[0])
+    });
+
+    assert_eq!(
+        learner_host.wait_exit(Duration::from_secs(300)),
+        Some(0),
+        "learner host; stderr in {}",
+        learner_host.stderr_log.display()
+    );
+    assert_eq!(
+        actor_host.wait_exit(Duration::from_secs(30)),
+        Some(0),
+        "the actor host exits 0 when the learner host ends the run; stderr in {}",
+        actor_host.stderr_log.display()
+    );
+    assert!(
+        actor_host
+            .stdout
+            .iter()
+            .any(|l| l.contains("the learner host ended run")),
+        "{:#?}",
+        actor_host.stdout
+    );
+
+    // Every transition the learner accepted came from the joined host's two actors, and none
+    // was accepted twice (a resent batch is taken once).
+    let keys = recorded_keys(&learner_dir.join("rec.mcap"));
+    assert!(
+        keys.len() >= 2500,
+        "the budget counts the remote steps: {}",
+        keys.len()
+    );
+    let actors: HashSet<u32> = keys.iter().map(|k| k.0).collect();
+    assert_eq!(actors, HashSet::from([0, 1]));
+    let unique: HashSet<_> = keys.iter().collect();
+    assert_eq!(unique.len(), keys.len(), "a transition was accepted twice");
+    // The learner host's progress and CSVs saw the remote episodes.
+    let rows = read_csv(&episodes_csv);
+    assert!(
+        rows.iter()
+            .any(|r| r.get("actor_id").is_some_and(|a| a == "1")),
+        "{rows:?}"
+    );
+    let log = std::fs::read_to_string(learner_dir.join("logs/gateway.log")).unwrap_or_default();
+    assert!(log.contains("an actor host joined"), "{log}");
+}
+
+/// The learner host's gateway killed mid-run is a dropped link for the actor host: its actors
+/// pause, its gateway's Zenoh client reconnects to the restarted one, which knows the host
+/// from the roster file, and the run finishes.
+#[test]
+fn a_restarted_learner_host_gateway_takes_the_actor_host_back() {
+    let _serial = serial();
+    let scratch = Scratch::new("join-relisten");
+    let run_file = write_run_file(&scratch.0, 2500, 0, 0, 0.5);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut learner_host = Launcher::start(
+        &run_file,
+        &["--listen", &endpoint, "--no-eval", "--record", "rec.mcap"],
+    );
+    learner_host.wait_line("actor hosts join with", Duration::from_secs(30));
+    let learner_dir = learner_host.run_dir();
+    let joined_root = scratch.0.join("joined");
+    let joined_root_s = joined_root.display().to_string();
+    let mut actor_host = Launcher::start_with(&[
+        "--join",
+        &endpoint,
+        "--actors",
+        "2",
+        "--experts",
+        "1",
+        "--runs-root",
+        &joined_root_s,
+    ]);
+    actor_host.wait_line("joined run", Duration::from_secs(60));
+    let learner_dir_s = learner_dir.display().to_string();
+    let accepted = || {
+        read_csv(&learner_dir.join("learner.csv"))
+            .last()
+            .and_then(|r| r.get("transitions_accepted")?.parse::<u64>().ok())
+            .unwrap_or(0)
+    };
+    wait_until(Duration::from_secs(120), "remote transitions", || {
+        accepted() > 500
+    });
+    let listening = pids_with_args(&["gateway", "listen", &learner_dir_s]);
+    assert_eq!(listening.len(), 1, "{listening:?}");
+    kill9(listening[0]);
+    let before = accepted();
+    wait_until(
+        Duration::from_secs(60),
+        "remote transitions after the restart",
+        || accepted() > before + 200,
+    );
+    assert_eq!(learner_host.wait_exit(Duration::from_secs(300)), Some(0));
+    assert_eq!(actor_host.wait_exit(Duration::from_secs(30)), Some(0));
+    let log = std::fs::read_to_string(
+        std::fs::read_dir(&joined_root)
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path()
+            .join("logs/gateway.log"),
+    )
+    .unwrap();
+    assert!(
+        log.contains("actors paused") && log.contains("actors resume"),
+        "{log}"
+    );
+    // Batches in flight at the kill may be taken twice (the old gateway took them, its
+    // acknowledgement died with it): at most what one batch holds.
+    let keys = recorded_keys(&learner_dir.join("rec.mcap"));
+    let unique: HashSet<_> = keys.iter().collect();
+    assert!(
+        keys.len() - unique.len() <= 512,
+        "{} taken twice",
+        keys.len() - unique.len()
+    );
+}
+
+#[test]
+fn a_peer_with_the_wrong_secret_is_refused_in_one_line() {
+    let _serial = serial();
+    let scratch = Scratch::new("join-secret");
+    let run_file = write_run_file(&scratch.0, 100_000, 0, 0, 0.5);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let right = write_secret(&scratch.0, "right", "the-right-secret");
+    let wrong = write_secret(&scratch.0, "wrong", "not-the-secret");
+    let mut learner_host = Launcher::start(
+        &run_file,
+        &["--listen", &endpoint, "--secret-file", &right, "--no-eval"],
+    );
+    learner_host.wait_line("actor hosts join with", Duration::from_secs(30));
+    let joined_root = scratch.0.join("joined").display().to_string();
+    let mut intruder = Launcher::start_with(&[
+        "--join",
+        &endpoint,
+        "--actors",
+        "1",
+        "--experts",
+        "0",
+        "--secret-file",
+        &wrong,
+        "--runs-root",
+        &joined_root,
+    ]);
+    let code = intruder.wait_exit(Duration::from_secs(60));
+    assert_eq!(code, Some(2));
+    let stderr = std::fs::read_to_string(&intruder.stderr_log).unwrap();
+    let error: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("launcher: error:"))
+        .collect();
+    assert_eq!(error.len(), 1, "{stderr}");
+    assert!(error[0].contains("--secret-file"), "{}", error[0]);
+    // No actor ever started on the intruder's side, and the learner host runs on.
+    assert!(pids_with_args(&["actor", "--run", "mpcnav_join"]).is_empty());
+    assert!(learner_host.child.try_wait().unwrap().is_none());
+    learner_host.signal(libc::SIGINT);
+    assert_eq!(learner_host.wait_exit(Duration::from_secs(60)), Some(130));
+}
+
+#[test]
+fn an_open_listen_address_without_a_secret_and_training_flags_on_an_actor_host_are_refused() {
+    let scratch = Scratch::new("join-flags");
+    let root = scratch.0.join("runs").display().to_string();
+    for (args, needle) in [
+        (
+            vec![
+                "--listen",
+                "tcp/0.0.0.0:7447",
+                "--actors",
+                "0",
+                "--runs-root",
+                &root,
+            ],
+            "--secret-file",
+        ),
+        (
+            vec![
+                "--join",
+                "tcp/127.0.0.1:7447",
+                "--world",
+                "dynamic",
+                "--runs-root",
+                &root,
+            ],
+            "learner host",
+        ),
+    ] {
+        let mut launcher = Launcher::start_with(&args);
+        assert_eq!(
+            launcher.wait_exit(Duration::from_secs(30)),
+            Some(2),
+            "{args:?}"
+        );
+        let stderr = std::fs::read_to_string(&launcher.stderr_log).unwrap();
+        let errors: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.starts_with("launcher: error:"))
+            .collect();
+        assert_eq!(errors.len(), 1, "{args:?}: {stderr}");
+        assert!(errors[0].contains(needle), "{args:?}: {}", errors[0]);
+    }
+    // Nothing was started: no run directory either.
+    assert!(!scratch.0.join("runs").exists());
+}
