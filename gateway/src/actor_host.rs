@@ -32,7 +32,9 @@ use crate::{Error, zenoh_err};
 pub const LINK_TIMEOUT: Duration = Duration::from_secs(1);
 /// No acknowledgement for this long: send every unacknowledged batch again.
 pub const RESEND_AFTER: Duration = Duration::from_millis(500);
-/// How long a join waits for an answer before it gives up.
+/// How long a gateway tries to reach the learner host before it gives up.
+pub const CONNECT_PATIENCE: Duration = Duration::from_secs(15);
+/// How long a join waits for an answer once connected.
 pub const JOIN_TIMEOUT: Duration = Duration::from_secs(20);
 /// A batch is sealed at this many transitions or after [`BATCH_WINDOW`], whichever is first.
 const BATCH_TRANSITIONS: usize = 512;
@@ -77,7 +79,7 @@ pub struct JoinReport {
 
 /// Joins the learner host, writes the welcome, and bridges until the run ends.
 pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
-    let session = options.link.connect()?;
+    let session = options.link.connect(CONNECT_PATIENCE)?;
     let welcome = ask_to_join(&session, &options)?;
     write_welcome(&options.run_dir, &welcome)?;
     tracing::info!(

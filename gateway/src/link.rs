@@ -91,14 +91,13 @@ impl LinkConfig {
         open(config, &format!("listen on {}", self.endpoint))
     }
 
-    /// An actor host's session: a client of the learner host.
-    pub fn connect(&self) -> Result<zenoh::Session, LinkError> {
+    /// An actor host's session: a client of the learner host, tried for up to `patience`
+    /// (an actor host may start before its learner host, or while that one restarts). Zenoh
+    /// cannot tell a refused secret from an absent listener, so both wait it out.
+    pub fn connect(&self, patience: std::time::Duration) -> Result<zenoh::Session, LinkError> {
         let mut config = base_config("client")?;
-        set(
-            &mut config,
-            "connect/endpoints",
-            &format!("[{:?}]", self.endpoint),
-        )?;
+        let endpoints = format!("[{:?}]", self.endpoint);
+        set(&mut config, "connect/endpoints", &endpoints)?;
         if let Some(secret) = &self.secret {
             set(
                 &mut config,
@@ -111,13 +110,18 @@ impl LinkConfig {
                 &format!("{secret:?}"),
             )?;
         }
-        open(
-            config,
-            &format!(
-                "reach a learner host at {}: refused or unreachable (is `launcher --listen` running there, with the same --secret-file?)",
-                self.endpoint
-            ),
-        )
+        let action = format!(
+            "reach a learner host at {} within {patience:?}: refused or unreachable (is `launcher --listen` running there, with the same --secret-file?)",
+            self.endpoint
+        );
+        let deadline = std::time::Instant::now() + patience;
+        loop {
+            match open(config.clone(), &action) {
+                Ok(session) => return Ok(session),
+                Err(e) if std::time::Instant::now() >= deadline => return Err(e),
+                Err(_) => std::thread::sleep(std::time::Duration::from_millis(250)),
+            }
+        }
     }
 }
 

@@ -12,7 +12,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
-use gateway::actor_host::{JOIN_TIMEOUT, Joined};
+use gateway::actor_host::{CONNECT_PATIENCE, JOIN_TIMEOUT, Joined};
 use iceoryx2::prelude::*;
 use shm_types::endpoints::{ControlPublisher, StatusReceiver};
 use shm_types::{ControlCommand, RunNamespace};
@@ -269,7 +269,8 @@ fn wait_for_welcome(
     log: &Path,
     signals: &Signals,
 ) -> Result<Option<Joined>> {
-    let deadline = Instant::now() + JOIN_TIMEOUT + Duration::from_secs(10);
+    let patience = CONNECT_PATIENCE + JOIN_TIMEOUT + Duration::from_secs(10);
+    let deadline = Instant::now() + patience;
     while Instant::now() < deadline {
         if signals.count() > 0 {
             return Ok(None);
@@ -287,8 +288,7 @@ fn wait_for_welcome(
     }
     supervisor.kill_all();
     Err(Error::Child(format!(
-        "the gateway did not join within {:?}; see {}",
-        JOIN_TIMEOUT,
+        "the gateway did not join within {patience:?}; see {}",
         log.display()
     )))
 }

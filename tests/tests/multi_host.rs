@@ -3,7 +3,7 @@
 //! 127.0.0.1. Traffic goes to loopback only; every wait has a deadline.
 
 use std::collections::HashSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use tests::{
@@ -35,85 +35,124 @@ fn recorded_keys(file: &Path) -> Vec<(u32, u64, u32)> {
         .collect()
 }
 
+/// A learner host with `local_actors` actors of its own (and an expert if it has any),
+/// recording what it accepts, and an actor host with two actors and one expert joined to it;
+/// the secret file goes to both when given.
+struct TwoHosts {
+    learner_host: Launcher,
+    learner_dir: PathBuf,
+    actor_host: Launcher,
+    /// The actor host's runs root (its run directory is the one entry below it).
+    joined_root: PathBuf,
+}
+
+impl TwoHosts {
+    fn start(scratch: &Scratch, steps: u64, local_actors: u32, secret: Option<&str>) -> Self {
+        let experts = local_actors.min(1);
+        let run_file = write_run_file(&scratch.0, steps, local_actors, experts, 0.5);
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let secret_args: Vec<&str> = secret.map_or(vec![], |s| vec!["--secret-file", s]);
+        let mut args = vec!["--listen", &endpoint, "--no-eval", "--record", "rec.mcap"];
+        args.extend(&secret_args);
+        let mut learner_host = Launcher::start(&run_file, &args);
+        learner_host.wait_line("actor hosts join with", Duration::from_secs(30));
+        let learner_dir = learner_host.run_dir();
+        let joined_root = scratch.0.join("joined");
+        let root = joined_root.display().to_string();
+        let mut args = vec!["--join", &endpoint, "--actors", "2", "--experts", "1"];
+        args.extend(["--runs-root", &root]);
+        args.extend(&secret_args);
+        let mut actor_host = Launcher::start_with(&args);
+        let line = actor_host.wait_line("joined run", Duration::from_secs(60));
+        let ids = format!("actors {local_actors}..{}", local_actors + 2);
+        assert!(line.contains(&ids), "{line}");
+        Self {
+            learner_host,
+            learner_dir,
+            actor_host,
+            joined_root,
+        }
+    }
+
+    /// Both launchers exit 0: the learner host at its budget, the actor host after it.
+    fn wait_finished(&mut self) {
+        assert_eq!(
+            self.learner_host.wait_exit(Duration::from_secs(300)),
+            Some(0),
+            "learner host; stderr in {}",
+            self.learner_host.stderr_log.display()
+        );
+        assert_eq!(
+            self.actor_host.wait_exit(Duration::from_secs(30)),
+            Some(0),
+            "the actor host exits 0 when the learner host ends the run; stderr in {}",
+            self.actor_host.stderr_log.display()
+        );
+        assert!(
+            self.actor_host
+                .stdout
+                .iter()
+                .any(|l| l.contains("the learner host ended run")),
+            "{:#?}",
+            self.actor_host.stdout
+        );
+    }
+
+    /// The pids of the gateway whose command line names `dir` (`listen` or `join`).
+    fn gateways(role: &str, dir: &Path) -> Vec<u32> {
+        pids_with_args(&["gateway", role, &dir.display().to_string()])
+    }
+
+    /// The actor host's gateway log.
+    fn joined_gateway_log(&self) -> String {
+        let dir = std::fs::read_dir(&self.joined_root)
+            .expect("the actor host's runs root")
+            .flatten()
+            .next()
+            .expect("its run directory")
+            .path();
+        std::fs::read_to_string(dir.join("logs/gateway.log")).unwrap_or_default()
+    }
+
+    /// Transitions the learner has accepted, from its CSV.
+    fn accepted(&self) -> u64 {
+        read_csv(&self.learner_dir.join("learner.csv"))
+            .last()
+            .and_then(|r| r.get("transitions_accepted")?.parse().ok())
+            .unwrap_or(0)
+    }
+
+    /// (actor, episode, step) of every transition the learner recorded.
+    fn recorded(&self) -> Vec<(u32, u64, u32)> {
+        recorded_keys(&self.learner_dir.join("rec.mcap"))
+    }
+}
+
 #[test]
 fn all_transitions_come_from_a_joined_host_whose_gateway_survives_a_kill() {
     let _serial = serial();
     let scratch = Scratch::new("join");
-    let run_file = write_run_file(&scratch.0, 2500, 0, 0, 0.5);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let secret = write_secret(&scratch.0, "secret", "loopback-test-secret");
-    let mut learner_host = Launcher::start(
-        &run_file,
-        &[
-            "--listen",
-            &endpoint,
-            "--secret-file",
-            &secret,
-            "--no-eval",
-            "--record",
-            "rec.mcap",
-        ],
-    );
-    learner_host.wait_line("actor hosts join with", Duration::from_secs(30));
-    let learner_dir = learner_host.run_dir();
-    let joined_root = scratch.0.join("joined");
-    let joined_root_s = joined_root.display().to_string();
-    let mut actor_host = Launcher::start_with(&[
-        "--join",
-        &endpoint,
-        "--actors",
-        "2",
-        "--experts",
-        "1",
-        "--secret-file",
-        &secret,
-        "--runs-root",
-        &joined_root_s,
-    ]);
-    let line = actor_host.wait_line("joined run", Duration::from_secs(60));
-    assert!(line.contains("actors 0..2"), "{line}");
+    let mut hosts = TwoHosts::start(&scratch, 2500, 0, Some(&secret));
 
     // Kill the actor host's gateway once the learner has taken some remote transitions; the
     // actor host's launcher restarts it and the run goes on.
-    let episodes_csv = learner_dir.join("episodes.csv");
-    wait_until(
-        Duration::from_secs(120),
-        "remote episodes on the learner host",
-        || read_csv(&episodes_csv).len() >= 2,
-    );
-    let gateways = pids_with_args(&["gateway", "join", &joined_root_s]);
+    wait_until(Duration::from_secs(120), "remote transitions", || {
+        hosts.accepted() > 500
+    });
+    let gateways = TwoHosts::gateways("join", &hosts.joined_root);
     assert_eq!(gateways.len(), 1, "one joined gateway: {gateways:?}");
     kill9(gateways[0]);
     wait_until(Duration::from_secs(30), "a new gateway", || {
-        pids_with_args(&["gateway", "join", &joined_root_s])
+        TwoHosts::gateways("join", &hosts.joined_root)
             .iter()
             .any(|p| *p != gateways[0])
     });
-
-    assert_eq!(
-        learner_host.wait_exit(Duration::from_secs(300)),
-        Some(0),
-        "learner host; stderr in {}",
-        learner_host.stderr_log.display()
-    );
-    assert_eq!(
-        actor_host.wait_exit(Duration::from_secs(30)),
-        Some(0),
-        "the actor host exits 0 when the learner host ends the run; stderr in {}",
-        actor_host.stderr_log.display()
-    );
-    assert!(
-        actor_host
-            .stdout
-            .iter()
-            .any(|l| l.contains("the learner host ended run")),
-        "{:#?}",
-        actor_host.stdout
-    );
+    hosts.wait_finished();
 
     // Every transition the learner accepted came from the joined host's two actors, and none
     // was accepted twice (a resent batch is taken once).
-    let keys = recorded_keys(&learner_dir.join("rec.mcap"));
+    let keys = hosts.recorded();
     assert!(
         keys.len() >= 2500,
         "the budget counts the remote steps: {}",
@@ -124,13 +163,16 @@ fn all_transitions_come_from_a_joined_host_whose_gateway_survives_a_kill() {
     let unique: HashSet<_> = keys.iter().collect();
     assert_eq!(unique.len(), keys.len(), "a transition was accepted twice");
     // The learner host's progress and CSVs saw the remote episodes.
-    let rows = read_csv(&episodes_csv);
+    let rows = read_csv(&hosts.learner_dir.join("episodes.csv"));
     assert!(
-        rows.iter()
-            .any(|r| r.get("actor_id").is_some_and(|a| a == "1")),
+        !rows.is_empty()
+            && rows
+                .iter()
+                .all(|r| r["actor_id"] == "0" || r["actor_id"] == "1"),
         "{rows:?}"
     );
-    let log = std::fs::read_to_string(learner_dir.join("logs/gateway.log")).unwrap_or_default();
+    let log =
+        std::fs::read_to_string(hosts.learner_dir.join("logs/gateway.log")).unwrap_or_default();
     assert!(log.contains("an actor host joined"), "{log}");
 }
 
@@ -141,70 +183,61 @@ fn all_transitions_come_from_a_joined_host_whose_gateway_survives_a_kill() {
 fn a_restarted_learner_host_gateway_takes_the_actor_host_back() {
     let _serial = serial();
     let scratch = Scratch::new("join-relisten");
-    let run_file = write_run_file(&scratch.0, 2500, 0, 0, 0.5);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut learner_host = Launcher::start(
-        &run_file,
-        &["--listen", &endpoint, "--no-eval", "--record", "rec.mcap"],
-    );
-    learner_host.wait_line("actor hosts join with", Duration::from_secs(30));
-    let learner_dir = learner_host.run_dir();
-    let joined_root = scratch.0.join("joined");
-    let joined_root_s = joined_root.display().to_string();
-    let mut actor_host = Launcher::start_with(&[
-        "--join",
-        &endpoint,
-        "--actors",
-        "2",
-        "--experts",
-        "1",
-        "--runs-root",
-        &joined_root_s,
-    ]);
-    actor_host.wait_line("joined run", Duration::from_secs(60));
-    let learner_dir_s = learner_dir.display().to_string();
-    let accepted = || {
-        read_csv(&learner_dir.join("learner.csv"))
-            .last()
-            .and_then(|r| r.get("transitions_accepted")?.parse::<u64>().ok())
-            .unwrap_or(0)
-    };
+    let mut hosts = TwoHosts::start(&scratch, 2500, 0, None);
     wait_until(Duration::from_secs(120), "remote transitions", || {
-        accepted() > 500
+        hosts.accepted() > 500
     });
-    let listening = pids_with_args(&["gateway", "listen", &learner_dir_s]);
+    let listening = TwoHosts::gateways("listen", &hosts.learner_dir);
     assert_eq!(listening.len(), 1, "{listening:?}");
     kill9(listening[0]);
-    let before = accepted();
+    let before = hosts.accepted();
     wait_until(
         Duration::from_secs(60),
         "remote transitions after the restart",
-        || accepted() > before + 200,
+        || hosts.accepted() > before + 200,
     );
-    assert_eq!(learner_host.wait_exit(Duration::from_secs(300)), Some(0));
-    assert_eq!(actor_host.wait_exit(Duration::from_secs(30)), Some(0));
-    let log = std::fs::read_to_string(
-        std::fs::read_dir(&joined_root)
-            .unwrap()
-            .next()
-            .unwrap()
-            .unwrap()
-            .path()
-            .join("logs/gateway.log"),
-    )
-    .unwrap();
+    hosts.wait_finished();
+    let log = hosts.joined_gateway_log();
     assert!(
         log.contains("actors paused") && log.contains("actors resume"),
         "{log}"
     );
     // Batches in flight at the kill may be taken twice (the old gateway took them, its
     // acknowledgement died with it): at most what one batch holds.
-    let keys = recorded_keys(&learner_dir.join("rec.mcap"));
+    let keys = hosts.recorded();
     let unique: HashSet<_> = keys.iter().collect();
-    assert!(
-        keys.len() - unique.len() <= 512,
-        "{} taken twice",
-        keys.len() - unique.len()
+    let twice = keys.len() - unique.len();
+    assert!(twice <= 512, "{twice} taken twice");
+}
+
+/// An actor host that dies whole (its launcher killed: its children follow) costs the learner
+/// host its steps, never its run: the local actor finishes the budget.
+#[test]
+fn a_dead_actor_host_never_blocks_the_learner_host() {
+    let _serial = serial();
+    let scratch = Scratch::new("join-dead");
+    let mut hosts = TwoHosts::start(&scratch, 2500, 1, None);
+    wait_until(Duration::from_secs(120), "remote transitions", || {
+        hosts.accepted() > 500
+    });
+    kill9(hosts.actor_host.child.id());
+    wait_until(
+        Duration::from_secs(30),
+        "the actor host's processes gone",
+        || TwoHosts::gateways("join", &hosts.joined_root).is_empty(),
+    );
+    assert_eq!(
+        hosts.learner_host.wait_exit(Duration::from_secs(300)),
+        Some(0),
+        "stderr in {}",
+        hosts.learner_host.stderr_log.display()
+    );
+    let keys = hosts.recorded();
+    let actors: HashSet<u32> = keys.iter().map(|k| k.0).collect();
+    assert_eq!(
+        actors,
+        HashSet::from([0, 1, 2]),
+        "the local actor 0 and the remote 1, 2"
     );
 }
 
