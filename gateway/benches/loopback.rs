@@ -9,7 +9,7 @@
 //! `cargo bench -p gateway --bench loopback`
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use gateway::LinkConfig;
@@ -73,9 +73,14 @@ fn main() {
     let learner_node = learner_ns.node("bench-learner").expect("node");
     let receiver = TransitionReceiver::open(&learner_ns, &learner_node).expect("receiver");
     let done = Arc::new(AtomicBool::new(false));
+    // The producer keeps at most this many transitions in flight, as the learner's allowance
+    // keeps real actors: the bench measures what the link sustains without losing any.
+    const IN_FLIGHT: usize = 2048;
+    let received_count = Arc::new(AtomicUsize::new(0));
     let producer = {
         let ns = actor_ns.clone();
         let done = done.clone();
+        let received_count = received_count.clone();
         std::thread::spawn(move || {
             let node = ns.node("bench-actor").expect("node");
             let sender = TransitionSender::open(&ns, &node).expect("sender");
@@ -94,14 +99,15 @@ fn main() {
                     ActionSource::Policy,
                     0,
                 );
-                sender.send(t).expect("send");
-                // The gateway drains a 4096-deep buffer: pace the producer to its batch size.
-                if i % 256 == 255 {
-                    sender.wake();
+                while i >= received_count.load(Ordering::Relaxed) + IN_FLIGHT {
+                    if done.load(Ordering::Relaxed) {
+                        return;
+                    }
                     std::thread::sleep(Duration::from_micros(50));
                 }
-                if done.load(Ordering::Relaxed) {
-                    break;
+                sender.send(t).expect("send");
+                if i % 64 == 63 {
+                    sender.wake();
                 }
             }
         })
@@ -115,6 +121,7 @@ fn main() {
             Ok(Some(_)) => {
                 first_at.get_or_insert_with(Instant::now);
                 received += 1;
+                received_count.store(received, Ordering::Relaxed);
             }
             _ => std::thread::sleep(Duration::from_micros(100)),
         }

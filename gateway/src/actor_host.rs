@@ -41,6 +41,9 @@ const BATCH_TRANSITIONS: usize = 512;
 const BATCH_WINDOW: Duration = Duration::from_millis(1);
 /// Unacknowledged transitions beyond which the actors pause even with a live link.
 const MAX_UNACKED_TRANSITIONS: usize = 4 * shm_types::TRANSITION_BUFFER;
+/// How long the loop sleeps when nothing arrived from the actors (acknowledgements, status and
+/// weights wait at most this long; ~2,000 idle wake-ups a second cost well under 1 % of a core).
+const IDLE_TICK: Duration = Duration::from_micros(500);
 /// How often a frozen status is repeated while the link is down (the actors' heartbeat).
 const FROZEN_EVERY: Duration = Duration::from_millis(100);
 
@@ -145,7 +148,9 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
         }
         // Local producers first: the transitions' buffer is the one that must not overflow.
         transitions_rx.clear_wake();
+        let mut busy = false;
         while let Ok(Some(t)) = transitions_rx.receive() {
+            busy = true;
             outbox.pending.transitions.push(*t);
             if outbox.pending.transitions.len() >= BATCH_TRANSITIONS {
                 outbox.seal();
@@ -229,6 +234,13 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
                 Ok(_) => {}
                 Err(e) => tracing::warn!("unreadable weights dropped: {e}"),
             }
+        }
+        if !busy && outbox.pending.is_empty() {
+            // Idle: a short sleep, so the gateway takes no core from the actors and Zenoh's
+            // own threads. Not a timed wait on the transitions' wake event: on iceoryx2 0.10
+            // here that returned only after ~8 ms whatever its timeout, which made every
+            // weights version 8 ms late (benches/loopback.rs: p50 8.0 ms, 1.5 ms with a sleep).
+            std::thread::sleep(IDLE_TICK);
         }
         let finished = latest.is_some_and(|s| s.finished != 0);
         if finished || stop.try_recv().ok().flatten().is_some() {
