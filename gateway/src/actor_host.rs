@@ -25,7 +25,7 @@ use zenoh::qos::CongestionControl;
 
 use crate::handshake::{Answer, Hello, Welcome};
 use crate::link::{JOIN_KEY, Keys, LinkConfig};
-use crate::wire::{Ack, Batch, decode_status, decode_weights};
+use crate::wire::{Ack, BatchWriter, decode_status, decode_weights};
 use crate::{Error, zenoh_err};
 
 /// No heartbeat from the learner host for this long: the link is down, the actors pause.
@@ -151,13 +151,13 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
         let mut busy = false;
         while let Ok(Some(t)) = transitions_rx.receive() {
             busy = true;
-            outbox.pending.transitions.push(*t);
-            if outbox.pending.transitions.len() >= BATCH_TRANSITIONS {
+            outbox.pending.push_transition(&t);
+            if outbox.pending.transitions() >= BATCH_TRANSITIONS {
                 outbox.seal();
             }
         }
         while let Ok(Some(e)) = episodes_rx.receive() {
-            outbox.pending.episodes.push(e);
+            outbox.pending.push_episode(e);
         }
         if !outbox.pending.is_empty() && outbox.opened.elapsed() >= BATCH_WINDOW {
             outbox.seal();
@@ -260,7 +260,7 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
 struct Outbox {
     epoch: u64,
     next_seq: u64,
-    pending: Batch,
+    pending: BatchWriter,
     opened: Instant,
     /// (seq, encoded, transitions, sent yet)
     unacked: VecDeque<(u64, Vec<u8>, usize, bool)>,
@@ -272,32 +272,22 @@ impl Outbox {
         Self {
             epoch,
             next_seq: 0,
-            pending: Self::empty(epoch, 0),
+            pending: BatchWriter::new(epoch, 0, BATCH_TRANSITIONS),
             opened: Instant::now(),
             unacked: VecDeque::new(),
             last_progress: Instant::now(),
         }
     }
 
-    fn empty(epoch: u64, seq: u64) -> Batch {
-        Batch {
-            epoch,
-            seq,
-            transitions: Vec::with_capacity(BATCH_TRANSITIONS),
-            episodes: Vec::new(),
-        }
-    }
-
     fn seal(&mut self) {
-        let batch = std::mem::replace(
-            &mut self.pending,
-            Self::empty(self.epoch, self.next_seq + 1),
-        );
+        let next = BatchWriter::new(self.epoch, self.next_seq + 1, BATCH_TRANSITIONS);
+        let batch = std::mem::replace(&mut self.pending, next);
         if self.unacked.is_empty() {
             self.last_progress = Instant::now();
         }
+        let transitions = batch.transitions();
         self.unacked
-            .push_back((batch.seq, batch.encode(), batch.transitions.len(), false));
+            .push_back((self.next_seq, batch.seal(), transitions, false));
         self.next_seq += 1;
         self.opened = Instant::now();
     }
@@ -447,7 +437,7 @@ mod tests {
 
     fn filled(outbox: &mut Outbox, n: usize) {
         for _ in 0..n {
-            outbox.pending.episodes.push(Default::default());
+            outbox.pending.push_episode(Default::default());
             outbox.seal();
         }
     }
@@ -486,7 +476,7 @@ mod tests {
         let decoded: Vec<u64> = o
             .unsent()
             .iter()
-            .map(|(bytes, _)| Batch::decode(bytes).unwrap().seq)
+            .map(|(bytes, _)| crate::wire::Batch::decode(bytes).unwrap().seq)
             .collect();
         assert_eq!(decoded, seqs);
     }

@@ -34,8 +34,8 @@ pub enum LinkError {
 /// How this host reaches the other.
 #[derive(Debug, Clone)]
 pub struct LinkConfig {
-    /// `tcp/HOST:PORT`. (Zenoh's TLS transport is compiled in but its certificates are not
-    /// wired to our flags yet: README, Limits.)
+    /// `tcp/HOST:PORT`. (TLS would be Zenoh's `transport_tls` feature plus certificate flags:
+    /// not built yet, README Limits.)
     pub endpoint: String,
     /// The shared secret, if one was given.
     pub secret: Option<String>,

@@ -361,6 +361,63 @@ impl Batch {
     }
 }
 
+/// A [`Batch`] encoded as it fills: each transition is written from the actor's shared-memory
+/// sample straight into the bytes that go on the link (the one copy the link costs), and the
+/// counts are filled in when it is sealed. `Batch::decode` reads what [`BatchWriter::seal`]
+/// returns.
+pub struct BatchWriter {
+    /// Header and transitions so far (the transition count is patched at the seal).
+    bytes: Writer,
+    transitions: u32,
+    episodes: Vec<EpisodeSummary>,
+}
+
+impl BatchWriter {
+    /// Offset of the transition count in the header (after epoch and seq).
+    const COUNT_AT: usize = 16;
+
+    pub fn new(epoch: u64, seq: u64, capacity: usize) -> Self {
+        let mut bytes = Writer::with_capacity(24 + capacity * TRANSITION_BYTES);
+        bytes.u64(epoch);
+        bytes.u64(seq);
+        bytes.u32(0);
+        Self {
+            bytes,
+            transitions: 0,
+            episodes: Vec::new(),
+        }
+    }
+
+    pub fn push_transition(&mut self, t: &Transition) {
+        put_transition(&mut self.bytes, t);
+        self.transitions += 1;
+    }
+
+    pub fn push_episode(&mut self, e: EpisodeSummary) {
+        self.episodes.push(e);
+    }
+
+    pub fn transitions(&self) -> usize {
+        self.transitions as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.transitions == 0 && self.episodes.is_empty()
+    }
+
+    /// The encoded batch.
+    pub fn seal(self) -> Vec<u8> {
+        let mut w = self.bytes;
+        w.u32(self.episodes.len() as u32);
+        for e in &self.episodes {
+            put_episode(&mut w, e);
+        }
+        let mut bytes = w.into_bytes();
+        bytes[Self::COUNT_AT..Self::COUNT_AT + 4].copy_from_slice(&self.transitions.to_le_bytes());
+        bytes
+    }
+}
+
 /// The learner host's acknowledgement: every batch of `epoch` below `next_seq` is taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Ack {
@@ -457,6 +514,24 @@ mod tests {
                 (b.expert_fallbacks, b.mpc_rate)
             );
         }
+    }
+
+    #[test]
+    fn a_batch_written_as_it_fills_equals_the_batch_encoded_at_once() {
+        let batch = Batch {
+            epoch: 3,
+            seq: 9,
+            transitions: (0..4).map(transition).collect(),
+            episodes: vec![episode(1)],
+        };
+        let mut w = BatchWriter::new(3, 9, 8);
+        assert!(w.is_empty());
+        for t in &batch.transitions {
+            w.push_transition(t);
+        }
+        w.push_episode(batch.episodes[0]);
+        assert_eq!(w.transitions(), 4);
+        assert_eq!(w.seal(), batch.encode());
     }
 
     #[test]
