@@ -219,7 +219,9 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> Resul
     loop {
         let result = waitset.wait_and_process_once(|_| {
             server.clear_wake();
-            let mut last = Instant::now();
+            // Spin only after an answer: an idle expert woken by the poll interval that spun
+            // each time took half a core doing nothing (0.47 cores measured on 2 cores).
+            let mut last_answer: Option<Instant> = None;
             loop {
                 match server.receive() {
                     Ok(Some(request)) => {
@@ -228,11 +230,13 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> Resul
                             tracing::warn!(error = ?e, "could not send a response (client gone?)");
                         }
                         answered += 1;
-                        last = Instant::now();
+                        last_answer = Some(Instant::now());
                     }
                     // Yield rather than spin: on a machine with fewer cores than busy
                     // processes a pure spin holds the core the client needs to send.
-                    Ok(None) if last.elapsed() < opts.spin => std::thread::yield_now(),
+                    Ok(None) if last_answer.is_some_and(|t| t.elapsed() < opts.spin) => {
+                        std::thread::yield_now()
+                    }
                     Ok(None) => break,
                     Err(e) => {
                         failure = Some(e);

@@ -99,3 +99,59 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
     let left = shm_types::cleanup::leftover_files(ns.prefix(), &ns.root_dir());
     assert!(left.is_empty(), "files left behind: {left:?}");
 }
+
+/// CPU seconds (user + system) the kernel has counted for `pid` so far.
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("/proc/PID/stat");
+    // Fields after the command name (which may hold spaces) in parentheses; utime and stime
+    // are fields 14 and 15, in clock ticks.
+    let after = &stat[stat.rfind(')').expect("comm") + 2..];
+    let fields: Vec<&str> = after.split_whitespace().collect();
+    let ticks: f64 = fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap();
+    // SAFETY: sysconf(3) only reads a system constant.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+#[test]
+fn an_idle_expert_sleeps_between_polls() {
+    set_log_level(LogLevel::Warn);
+    let guard = RunFilesGuard::new(RunNamespace::unique("mpcidle"));
+    let ns = guard.namespace().clone();
+    let child = ChildGuard(Some(
+        Command::new(env!("CARGO_BIN_EXE_mpc-expert"))
+            .args(["--run", ns.prefix()])
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn mpc-expert"),
+    ));
+    let pid = child.0.as_ref().unwrap().id();
+    let node = ns.node("test-client").unwrap();
+    let client = ExpertClient::open(&ns, &node, 0).unwrap();
+    let start = Instant::now();
+    // Serving: one answered request, so the server is past its start-up work.
+    let req = ExpertRequest::new(1, 0, static_world(), [-2.0, 0.0, 0.0], [2.0, 0.0]);
+    let pending = loop {
+        if let Some(pending) = client.send(&req).unwrap() {
+            break pending;
+        }
+        assert!(start.elapsed() < DEADLINE, "no expert server appeared");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    while pending.receive().unwrap().is_none() {
+        assert!(start.elapsed() < DEADLINE, "no response");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // Then no requests for two seconds: it polls every millisecond and must sleep in between.
+    let (cpu_before, wall) = (cpu_seconds(pid), Instant::now());
+    std::thread::sleep(Duration::from_secs(2));
+    let share = (cpu_seconds(pid) - cpu_before) / wall.elapsed().as_secs_f64();
+    assert!(
+        share < 0.1,
+        "an idle expert kept {:.0} % of a core busy",
+        share * 100.0
+    );
+    drop((pending, client, node, child));
+    drop(guard);
+}
