@@ -10,6 +10,8 @@ use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::cpu::{self, CpuTime};
+
 /// What a child is in the run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Role {
@@ -76,6 +78,8 @@ struct Supervised {
     restart_at: Option<Instant>,
     started_at: Instant,
     finished: bool,
+    /// CPU time of its reaped processes, restarts included.
+    cpu: CpuTime,
 }
 
 /// Starts, watches and stops the run's children.
@@ -111,6 +115,7 @@ impl Supervisor {
             restart_at: None,
             started_at: Instant::now(),
             finished: false,
+            cpu: CpuTime::default(),
         });
         Ok(pid)
     }
@@ -119,10 +124,11 @@ impl Supervisor {
     pub fn poll(&mut self) -> Vec<ChildEvent> {
         let mut events = Vec::new();
         for child in &mut self.children {
-            if let Some(process) = &mut child.process
-                && let Ok(Some(status)) = process.try_wait()
+            if let Some(process) = &child.process
+                && let Ok(Some((status, used))) = cpu::try_reap(process)
             {
                 child.process = None;
+                child.cpu += used;
                 if status.success() {
                     child.finished = true;
                     events.push(ChildEvent::Finished(child.spec.role));
@@ -256,9 +262,19 @@ impl Supervisor {
         for child in &mut self.children {
             if let Some(mut process) = child.process.take() {
                 let _ = process.kill();
-                let _ = process.wait();
+                if let Ok((_, used)) = cpu::reap(&process) {
+                    child.cpu += used;
+                }
             }
         }
+    }
+
+    /// Each child's role, processes started (restarts count again) and the CPU time of those
+    /// already reaped.
+    pub fn cpu_by_role(&self) -> impl Iterator<Item = (Role, u32, CpuTime)> + '_ {
+        self.children
+            .iter()
+            .map(|c| (c.spec.role, c.restarts + 1, c.cpu))
     }
 }
 

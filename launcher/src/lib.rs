@@ -10,10 +10,12 @@
 //! runs left behind go at the next start ([`clean`]). It never links libtorch: it reads
 //! policies from the learner's libtorch-free `policy.bin`.
 
+pub mod actor_args;
 pub mod actor_steps;
 pub mod children;
 pub mod clean;
 pub mod config;
+pub mod cpu;
 pub mod csv;
 pub mod error;
 pub mod evaluation;

@@ -266,6 +266,7 @@ fn finish(
         outcome.env_steps,
         outcome.stats_line
     );
+    println!("{}", outcome.cpu.line());
     println!("run directory: {}", outcome.run_dir.display());
     // What the feeder made of each recording: published, cut short, refused by the learner.
     if feed.is_some()

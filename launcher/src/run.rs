@@ -4,10 +4,13 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
 
 use navsim::{EvalReport, Scenario};
 
+use crate::actor_args::ActorArgs;
 use crate::config::RunConfig;
+use crate::cpu::{CPU_FILE, CpuReport, CpuTime};
 use crate::evaluation;
 use crate::progress::{MetricsWriter, RunStats};
 use crate::resume::{self, PriorRun};
@@ -19,7 +22,6 @@ mod supervise;
 
 use crate::error::{Error, Result};
 use setup::{Ports, RunDir};
-use spawn::ActorArgs;
 use supervise::{Ended, LiveRun, RunClock, Stopped};
 
 /// How a run ended.
@@ -33,6 +35,8 @@ pub struct RunOutcome {
     pub env_steps: u64,
     /// The final evaluation, one report per evaluation world.
     pub evaluation: Vec<EvalReport>,
+    /// Where this launch's CPU time went (also in `cpu.csv`).
+    pub cpu: CpuReport,
 }
 
 /// SIGINT/SIGTERM counter shared with the signal thread.
@@ -94,6 +98,10 @@ pub fn run_training(
     signals: &Signals,
 ) -> Result<RunOutcome> {
     check(config, feed)?;
+    let launched = Launch {
+        at: Instant::now(),
+        env_steps_before: resume.map_or(0, |p| p.env_steps),
+    };
     prepare_process();
     let dir = RunDir::prepare(config, resume)?;
     let ports = Ports::open(&dir.namespace)?;
@@ -109,8 +117,8 @@ pub fn run_training(
     }
     spawn::experts(&mut supervisor, l, &dir, &bins)?;
     let stats = resume.map_or_else(RunStats::default, RunStats::resumed);
-    let actor_args = ActorArgs::new(&dir, l);
-    spawn::actors(&mut supervisor, &actor_args, &stats, &dir, &bins)?;
+    let actor_args = ActorArgs::new(&dir.prefix, dir.files.actor.clone(), l.actors);
+    spawn::actors(&mut supervisor, l.actors, &actor_args, &stats, &dir, &bins)?;
     let eval_scenarios = config.eval_worlds().load().map_err(Error::Config)?;
     let evaluator = training_evaluator(config, &dir, &ports, &eval_scenarios, &stats)?;
     let clock = RunClock::start(resume.map_or(0.0, |p| p.wall_s));
@@ -129,7 +137,13 @@ pub fn run_training(
     };
     let ended = live.supervise(signals);
     let stopped = live.shut_down(signals);
-    conclude(config, &dir, &eval_scenarios, ended, stopped)
+    conclude(config, &dir, &eval_scenarios, &launched, ended, stopped)
+}
+
+/// When this launch began, and the env steps a resumed run had made before it.
+struct Launch {
+    at: Instant,
+    env_steps_before: u64,
 }
 
 /// What the config alone can tell before anything is created.
@@ -225,10 +239,12 @@ fn open_metrics(
 
 /// The outcome: a failed child is the run's error; a run that was not interrupted gets its
 /// final evaluation (if asked for) and is marked finished, so that a resume leaves it alone.
+/// Either way the launch's CPU table goes to `cpu.csv`.
 fn conclude(
     config: &RunConfig,
     dir: &RunDir,
     eval_scenarios: &[Scenario],
+    launched: &Launch,
     ended: Ended,
     mut stopped: Stopped,
 ) -> Result<RunOutcome> {
@@ -236,20 +252,33 @@ fn conclude(
         return Err(Error::Child(reason));
     }
     let interrupted = ended.interrupted;
-    let mut outcome = RunOutcome {
+    let env_steps = stopped.stats.env_steps();
+    let stats_line = stopped.stats.line();
+    let mut evaluation = Vec::new();
+    if !interrupted && config.launcher.evaluate_at_end {
+        evaluation = evaluate_final_policy(config, dir, eval_scenarios, &mut stopped)?;
+    }
+    if !interrupted {
+        resume::mark_finished(&dir.path, env_steps, stopped.clock.wall_s())?;
+    }
+    // Last, so that the launcher's own time includes the final evaluation.
+    let cpu = CpuReport::new(
+        std::mem::take(&mut stopped.children_cpu),
+        CpuTime::of_this_process(),
+        launched.at.elapsed().as_secs_f64(),
+        env_steps.saturating_sub(launched.env_steps_before),
+    );
+    let path = dir.path.join(CPU_FILE);
+    cpu.write_csv(&path).map_err(Error::file("write", &path))?;
+    let outcome = RunOutcome {
         run_dir: dir.path.clone(),
         prefix: dir.prefix.clone(),
         interrupted,
-        stats_line: stopped.stats.line(),
-        env_steps: stopped.stats.env_steps(),
-        evaluation: Vec::new(),
+        stats_line,
+        env_steps,
+        evaluation,
+        cpu,
     };
-    if !interrupted && config.launcher.evaluate_at_end {
-        outcome.evaluation = evaluate_final_policy(config, dir, eval_scenarios, &mut stopped)?;
-    }
-    if !interrupted {
-        resume::mark_finished(&dir.path, outcome.env_steps, stopped.clock.wall_s())?;
-    }
     Ok(outcome)
 }
 

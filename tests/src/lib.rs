@@ -146,13 +146,28 @@ impl Launcher {
 
     /// Waits for the launcher to exit; returns its exit code (None: killed by a signal).
     pub fn wait_exit(&mut self, timeout: Duration) -> Option<i32> {
+        self.wait_exit_with_cpu(timeout).0
+    }
+
+    /// [`Self::wait_exit`], and the CPU seconds (user + system) the kernel counted for the
+    /// launcher and every process it reaped: a measurement independent of the launcher's own.
+    pub fn wait_exit_with_cpu(&mut self, timeout: Duration) -> (Option<i32>, f64) {
         let deadline = Instant::now() + timeout;
+        let pid = self.child.id() as libc::pid_t;
         loop {
-            if let Some(status) = self.child.try_wait().expect("try_wait") {
+            let mut status = 0;
+            // SAFETY: wait4(2) on our own unreaped child; writes a status and a rusage we own.
+            let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+            let r = unsafe { libc::wait4(pid, &mut status, libc::WNOHANG, &mut usage) };
+            assert!(r >= 0, "wait4: {}", std::io::Error::last_os_error());
+            if r == pid {
                 while let Ok(line) = self.lines.recv_timeout(Duration::from_millis(200)) {
                     self.stdout.push(line);
                 }
-                return status.code();
+                let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+                let cpu_s = seconds(usage.ru_utime) + seconds(usage.ru_stime);
+                let code = libc::WIFEXITED(status).then(|| libc::WEXITSTATUS(status));
+                return (code, cpu_s);
             }
             if Instant::now() > deadline {
                 let _ = self.child.kill();

@@ -15,7 +15,7 @@ fn a_short_run_trains_with_both_actors_and_sources_and_ends_with_an_evaluation()
     let mut launcher = Launcher::start(&run_file, &[]);
     let prefix = launcher.prefix();
     let run_dir = launcher.run_dir();
-    let code = launcher.wait_exit(Duration::from_secs(400));
+    let (code, launcher_cpu_s) = launcher.wait_exit_with_cpu(Duration::from_secs(400));
     assert_eq!(
         code,
         Some(0),
@@ -113,6 +113,7 @@ fn a_short_run_trains_with_both_actors_and_sources_and_ends_with_an_evaluation()
         log.contains("| eval static "),
         "no evaluation in the progress line"
     );
+    check_cpu_table(&run_dir, launcher_cpu_s, &launcher.stdout);
     let mode = std::fs::metadata(&run_dir).unwrap().permissions().mode();
     assert_eq!(
         mode & 0o077,
@@ -120,6 +121,39 @@ fn a_short_run_trains_with_both_actors_and_sources_and_ends_with_an_evaluation()
         "run directory is readable by others: {mode:o}"
     );
     assert_no_files_left(&prefix);
+}
+
+/// `cpu.csv` names every role with its processes, and its rows add up to what the kernel
+/// counted for the launcher and everything it reaped (the launcher reads each child's time at
+/// its reaping, the kernel sums the same times into the launcher's at ours).
+fn check_cpu_table(run_dir: &std::path::Path, kernel_total_s: f64, stdout: &[String]) {
+    let rows = read_csv(&run_dir.join("cpu.csv"));
+    let roles: Vec<(&str, &str)> = rows
+        .iter()
+        .map(|r| (r["role"].as_str(), r["processes"].as_str()))
+        .collect();
+    assert_eq!(
+        roles,
+        [("learner", "1"), ("actors", "2"), ("experts", "1"), ("launcher", "1")]
+    );
+    let cpu_s = |r: &std::collections::HashMap<String, String>| r["cpu_s"].parse::<f64>().unwrap();
+    let table_total_s: f64 = rows.iter().map(cpu_s).sum();
+    assert!(
+        (table_total_s - kernel_total_s).abs() <= 0.05 + 0.02 * kernel_total_s,
+        "cpu.csv adds up to {table_total_s:.3} s, the kernel counted {kernel_total_s:.3} s"
+    );
+    let learner = &rows[0];
+    let env_steps: f64 = learner["env_steps"].parse().unwrap();
+    assert!(env_steps >= 2500.0, "{learner:?}");
+    let per_step: f64 = learner["cpu_ms_per_env_step"].parse().unwrap();
+    assert!(
+        (per_step - cpu_s(learner) * 1e3 / env_steps).abs() < 1e-3,
+        "{learner:?}"
+    );
+    assert!(
+        stdout.iter().any(|l| l.starts_with("cpu per env step: learner ")),
+        "no CPU line in {stdout:#?}"
+    );
 }
 
 #[test]

@@ -1,12 +1,13 @@
 //! Starting the run's children: the learner, the feeder, the experts and the actors, each with
 //! the command line it gets at its first start and at a restart.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use super::FeedPlan;
 use super::REPLAY_SUMMARY_FILE;
 use super::setup::RunDir;
+use crate::actor_args::ActorArgs;
 use crate::children::{ChildSpec, Role, Supervisor};
 use crate::config::{LauncherConfig, RunConfig};
 use crate::error::{Error, Result};
@@ -209,54 +210,16 @@ pub(super) fn experts(
     Ok(())
 }
 
-/// An actor's command line, which changes as the run goes on: an actor continues the run's
-/// episode count (n = N k + i) instead of starting the MPC-rate schedule over at eps_0, after
-/// its own restart and when the run resumes.
-pub(super) struct ActorArgs {
-    prefix: String,
-    config_file: PathBuf,
-    actors: u32,
-}
-
-impl ActorArgs {
-    pub fn new(dir: &RunDir, l: &LauncherConfig) -> Self {
-        Self {
-            prefix: dir.prefix.clone(),
-            config_file: dir.files.actor.clone(),
-            actors: l.actors,
-        }
-    }
-
-    /// The command line of actor `id` once it has finished `episodes_done` episodes.
-    pub fn of(&self, id: u32, episodes_done: u64) -> Vec<String> {
-        let mut args = common(
-            &self.prefix,
-            &[
-                "--id",
-                &id.to_string(),
-                "--config",
-                &self.config_file.display().to_string(),
-                "--actors",
-                &self.actors.to_string(),
-            ],
-        );
-        if episodes_done > 0 {
-            let done = episodes_done * u64::from(self.actors);
-            args.extend(["--start-run-episode".to_string(), done.to_string()]);
-        }
-        args
-    }
-}
-
 /// The actors, each resuming its own episode count.
 pub(super) fn actors(
     sup: &mut Supervisor,
+    actors: u32,
     actor_args: &ActorArgs,
     stats: &RunStats,
     dir: &RunDir,
     bins: &Path,
 ) -> Result<()> {
-    for id in 0..actor_args.actors {
+    for id in 0..actors {
         let args = actor_args.of(id, stats.episodes_of(id));
         start(
             sup,

@@ -7,9 +7,10 @@ use shm_types::ControlCommand;
 
 use super::Signals;
 use super::setup::{Ports, RunDir};
-use super::spawn::ActorArgs;
+use crate::actor_args::ActorArgs;
 use crate::children::{ChildEvent, Role, Supervisor};
 use crate::config::LauncherConfig;
+use crate::cpu::CpuTime;
 use crate::progress::{MetricsWriter, ProgressView, RunStats};
 use crate::training_eval::{EvalsCsv, TrainingEvaluator};
 
@@ -60,6 +61,8 @@ pub(super) struct Stopped {
     pub clock: RunClock,
     /// Where the final evaluation's rows go; None if it could not be opened.
     pub evals_csv: Option<EvalsCsv>,
+    /// Every child's role, processes started and CPU time, all of them reaped.
+    pub children_cpu: Vec<(Role, u32, CpuTime)>,
 }
 
 impl LiveRun<'_> {
@@ -199,6 +202,7 @@ impl LiveRun<'_> {
             tracing::warn!("killing {} after the grace period", names.join(", "));
         }
         self.supervisor.kill_all();
+        let children_cpu = self.supervisor.cpu_by_role().collect();
         // Evaluations still queued belong to the curve: let them finish.
         let finished = match self.evaluator.map(TrainingEvaluator::finish) {
             Some(done) => done,
@@ -214,6 +218,7 @@ impl LiveRun<'_> {
             stats: self.stats,
             clock: self.clock,
             evals_csv,
+            children_cpu,
         }
     }
 }
