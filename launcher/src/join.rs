@@ -9,14 +9,16 @@
 //! and stops everything and exits 0 when the gateway reports that the learner host ended the
 //! run (130 on a signal).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
 use gateway::actor_host::{CONNECT_PATIENCE, JOIN_TIMEOUT, Joined};
 use iceoryx2::prelude::*;
-use shm_types::endpoints::{ControlPublisher, StatusReceiver};
+use shm_types::endpoints::{ControlPublisher, EpisodeReceiver, StatusReceiver};
 use shm_types::{ControlCommand, RunNamespace};
 
+use crate::actor_args::ActorArgs;
 use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::LauncherConfig;
 use crate::error::{Error, Result};
@@ -120,10 +122,12 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         joined.first_actor_id + plan.actors,
         host.dir.display()
     );
+    let actor_args = ActorArgs::new(&prefix, host.dir.join("actor.toml"), joined.run_actors);
     if let Err(e) = start_experts_and_actors(
         &mut host.supervisor,
         plan,
         &joined,
+        &actor_args,
         &prefix,
         &host.dir,
         &bins,
@@ -135,7 +139,15 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
     let mut interrupted = false;
     let mut failed = None;
     let mut last_line = Instant::now();
+    let mut episodes_per_actor: BTreeMap<u32, u64> = BTreeMap::new();
     loop {
+        // A restarted actor goes on with the run's episode count, as on the learner host.
+        while let Ok(Some(e)) = host.ports.episodes.receive() {
+            let done = episodes_per_actor.entry(e.actor_id).or_default();
+            *done += 1;
+            host.supervisor
+                .set_args(Role::Actor(e.actor_id), actor_args.of(e.actor_id, *done));
+        }
         for event in host.supervisor.poll() {
             match event {
                 ChildEvent::Finished(Role::Gateway) => {
@@ -193,10 +205,12 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
 }
 
 /// The launcher's own ports on the host's run: Stop to the children, the learner's status (as
-/// the gateway republishes it) for progress. The node drops last.
+/// the gateway republishes it) for progress, the actors' episodes for their restarts. The node
+/// drops last.
 struct HostPorts {
     control: ControlPublisher,
     status: StatusReceiver,
+    episodes: EpisodeReceiver,
     _node: Node<ipc::Service>,
 }
 
@@ -210,6 +224,7 @@ impl HostPorts {
         Ok(Self {
             control: ControlPublisher::open(namespace, &node).map_err(port)?,
             status: StatusReceiver::open(namespace, &node).map_err(port)?,
+            episodes: EpisodeReceiver::open(namespace, &node).map_err(port)?,
             _node: node,
         })
     }
@@ -297,6 +312,7 @@ fn start_experts_and_actors(
     supervisor: &mut Supervisor,
     plan: &JoinPlan,
     joined: &Joined,
+    actor_args: &ActorArgs,
     prefix: &str,
     dir: &Path,
     bins: &Path,
@@ -325,16 +341,7 @@ fn start_experts_and_actors(
     }
     for i in 0..plan.actors {
         let id = joined.first_actor_id + i;
-        let args = vec![
-            "--run".to_string(),
-            prefix.to_string(),
-            "--id".into(),
-            id.to_string(),
-            "--config".into(),
-            dir.join("actor.toml").display().to_string(),
-            "--actors".into(),
-            joined.run_actors.to_string(),
-        ];
+        let args = actor_args.of(id, 0);
         start(supervisor, Role::Actor(id), bins.join("actor"), args, logs)?;
     }
     Ok(())
