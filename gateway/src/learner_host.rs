@@ -4,8 +4,10 @@
 //!
 //! Each remote actor gets its own transition port here (a mirror), so the learner's fair share
 //! of its allowance (connected publishers + 1) counts remote actors exactly as local ones: the
-//! rate limiter spans hosts without a line of it knowing about hosts. The learner is never
-//! blocked by an actor host: nothing here waits for one.
+//! rate limiter spans hosts without a line of it knowing about hosts. A host whose batches stop
+//! for [`SILENT_HOST`] has its ports closed, so a dead host does not keep a share of the
+//! allowance; its next batch opens them again. The learner is never blocked by an actor host:
+//! nothing here waits for one.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -48,6 +50,13 @@ pub const ROSTER_FILE: &str = "actor-hosts.toml";
 /// How often the loop looks at shared memory when the link is quiet.
 const TICK: Duration = Duration::from_millis(1);
 
+/// No batch from a host for this long: its actors' transition ports close. A live host sends
+/// within milliseconds of each new allowance (the learner grants one at least every 100 ms
+/// while it updates), so only a dead host, a dead link or a learner stalled this long (a
+/// checkpoint of a huge buffer) goes quiet; in the last two cases the ports open again with the
+/// host's next batch.
+pub const SILENT_HOST: Duration = Duration::from_secs(10);
+
 /// Where one host's stream stands: the gateway epoch it comes from and the next batch wanted.
 #[derive(Debug, Clone, Copy)]
 struct Stream {
@@ -76,14 +85,7 @@ pub fn serve(options: ListenOptions) -> Result<ListenReport, Error> {
     let status_rx = StatusReceiver::open(&ns, &node)?;
     let weights_rx = WeightsReceiver::open(&ns, &node)?;
     let control_rx = ControlReceiver::open(&ns, &node)?;
-    let mut intake = Intake {
-        ns: &ns,
-        node: &node,
-        episodes_tx: EpisodePublisher::open(&ns, &node)?,
-        mirrors: HashMap::new(),
-        streams: HashMap::new(),
-        report: ListenReport::default(),
-    };
+    let mut intake = Intake::new(&ns, &node)?;
 
     let session = options.link.listen(&options.run_dir)?;
     let keys = Keys::new(&options.run);
@@ -135,6 +137,7 @@ pub fn serve(options: ListenOptions) -> Result<ListenReport, Error> {
         if beat_at.elapsed() >= HEARTBEAT_EVERY {
             beat_at = Instant::now();
             let _ = heartbeat.put(Vec::<u8>::new()).wait();
+            intake.close_silent(&roster, beat_at);
         }
         while let Ok(Some(query)) = joins.try_recv() {
             let request = query.payload().map(|p| p.to_bytes().into_owned());
@@ -165,7 +168,8 @@ pub fn serve(options: ListenOptions) -> Result<ListenReport, Error> {
         }
         let mut next = batches.recv_timeout(TICK);
         while let Ok(Some(sample)) = next {
-            if let Some((host, ack)) = intake.take(&sample, &roster)
+            let key = sample.key_expr().as_str();
+            if let Some((host, ack)) = intake.take(key, &sample.payload().to_bytes(), &roster)
                 && let Err(e) = session.put(keys.acks(host), ack.encode()).wait()
             {
                 tracing::debug!("cannot acknowledge: {e}");
@@ -219,16 +223,29 @@ struct Intake<'a> {
     /// One transition port per remote actor id (see the module doc).
     mirrors: HashMap<u32, TransitionSender>,
     streams: HashMap<u32, Stream>,
+    /// When each host's latest batch came.
+    heard: HashMap<u32, Instant>,
     report: ListenReport,
 }
 
-impl Intake<'_> {
-    /// Publishes one host's batch into the run if it is the next one of its stream; returns
-    /// the host and where its stream stands now (to acknowledge), `None` for a batch to drop.
-    fn take(&mut self, sample: &zenoh::sample::Sample, roster: &Roster) -> Option<(u32, Ack)> {
-        let Some(host) = sample
-            .key_expr()
-            .as_str()
+impl<'a> Intake<'a> {
+    fn new(ns: &'a RunNamespace, node: &'a Node<ipc::Service>) -> Result<Self, Error> {
+        Ok(Self {
+            ns,
+            node,
+            episodes_tx: EpisodePublisher::open(ns, node)?,
+            mirrors: HashMap::new(),
+            streams: HashMap::new(),
+            heard: HashMap::new(),
+            report: ListenReport::default(),
+        })
+    }
+
+    /// Publishes one host's batch (`payload`, sent under `key`) into the run if it is the next
+    /// one of its stream; returns the host and where its stream stands now (to acknowledge),
+    /// `None` for a batch to drop.
+    fn take(&mut self, key: &str, payload: &[u8], roster: &Roster) -> Option<(u32, Ack)> {
+        let Some(host) = key
             .rsplit('/')
             .next()
             .and_then(|id| id.parse::<u32>().ok())
@@ -236,11 +253,12 @@ impl Intake<'_> {
         else {
             self.report.strangers += 1;
             if self.report.strangers.is_power_of_two() {
-                tracing::warn!(key = %sample.key_expr(), dropped = self.report.strangers, "batches from a host that has not joined: dropped");
+                tracing::warn!(key, dropped = self.report.strangers, "batches from a host that has not joined: dropped");
             }
             return None;
         };
-        let batch = match Batch::decode(&sample.payload().to_bytes()) {
+        self.heard.insert(host.host_id, Instant::now());
+        let batch = match Batch::decode(payload) {
             Ok(batch) => batch,
             Err(e) => {
                 tracing::warn!(host = host.host_id, "unreadable batch dropped: {e}");
@@ -307,6 +325,27 @@ impl Intake<'_> {
         }
     }
 
+    /// Closes the transition ports of the hosts silent for [`SILENT_HOST`] at `now`.
+    fn close_silent(&mut self, roster: &Roster, now: Instant) {
+        for (&host_id, &at) in &self.heard {
+            if now.saturating_duration_since(at) < SILENT_HOST {
+                continue;
+            }
+            let Some(host) = roster.host(host_id) else {
+                continue;
+            };
+            let before = self.mirrors.len();
+            self.mirrors.retain(|&actor_id, _| !host.owns_actor(actor_id));
+            if self.mirrors.len() < before {
+                tracing::warn!(
+                    host = host_id,
+                    silent_s = now.saturating_duration_since(at).as_secs_f64(),
+                    "an actor host went silent: its actors no longer share the allowance"
+                );
+            }
+        }
+    }
+
     fn mirror(&mut self, actor_id: u32) -> Option<&TransitionSender> {
         if !self.mirrors.contains_key(&actor_id) {
             match TransitionSender::open(self.ns, self.node) {
@@ -322,5 +361,69 @@ impl Intake<'_> {
             }
         }
         self.mirrors.get(&actor_id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::handshake::Hello;
+    use crate::wire::BatchWriter;
+    use shm_types::endpoints::TransitionReceiver;
+    use shm_types::{ActionSource, OBS_DIM, Transition};
+
+    fn batch(seq: u64, actors: &[u32]) -> Vec<u8> {
+        let mut w = BatchWriter::new(1, seq, actors.len());
+        for &actor_id in actors {
+            let obs = [0.5; OBS_DIM];
+            w.push_transition(&Transition::new(
+                actor_id,
+                0,
+                seq as u32,
+                obs,
+                [0.0, 0.0],
+                0.0,
+                obs,
+                false,
+                false,
+                ActionSource::Policy,
+                0,
+            ));
+        }
+        w.seal()
+    }
+
+    #[test]
+    fn a_silent_host_leaves_the_fair_share_until_it_sends_again() {
+        let ns = RunNamespace::unique("gw-silent");
+        let node = ns.node("test").unwrap();
+        // The learner's own view: it shares its allowance among the publishers it counts here.
+        let learner = TransitionReceiver::open(&ns, &node).unwrap();
+        let mut roster = Roster::new(ns.prefix(), 1, 8, String::new(), String::new());
+        let welcome = match roster.answer(&Hello::new("", 7, "a", 2).encode()) {
+            Answer::Welcome(w) => w,
+            Answer::Refused(why) => panic!("refused: {why}"),
+        };
+        let key = Keys::new(ns.prefix()).batches(welcome.host_id);
+        let first = welcome.first_actor_id;
+        let mut intake = Intake::new(&ns, &node).unwrap();
+        assert_eq!(learner.producers(), 0);
+
+        let ack = intake.take(&key, &batch(0, &[first, first + 1]), &roster);
+        assert_eq!(ack.map(|(_, a)| a.next_seq), Some(1));
+        assert_eq!(learner.producers(), 2, "one port per remote actor");
+        let heard = Instant::now();
+        intake.close_silent(&roster, heard + SILENT_HOST / 2);
+        assert_eq!(learner.producers(), 2, "not silent for long enough");
+        intake.close_silent(&roster, heard + SILENT_HOST + Duration::from_secs(1));
+        assert_eq!(learner.producers(), 0, "a silent host's ports are closed");
+
+        let ack = intake.take(&key, &batch(1, &[first]), &roster);
+        assert_eq!(ack.map(|(_, a)| a.next_seq), Some(2));
+        assert_eq!(learner.producers(), 1, "its next batch opens them again");
+        assert_eq!(intake.report.transitions, 3);
+        drop(intake);
+        drop((learner, node));
+        ns.remove_files().unwrap();
     }
 }
