@@ -50,11 +50,21 @@ impl TwoHosts {
     fn start(scratch: &Scratch, steps: u64, local_actors: u32, secret: Option<&str>) -> Self {
         let experts = local_actors.min(1);
         let run_file = write_run_file(&scratch.0, steps, local_actors, experts, 0.5);
+        Self::start_from(scratch, &run_file, local_actors, secret)
+    }
+
+    /// [`Self::start`] with a run file of the test's own.
+    fn start_from(
+        scratch: &Scratch,
+        run_file: &Path,
+        local_actors: u32,
+        secret: Option<&str>,
+    ) -> Self {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         let secret_args: Vec<&str> = secret.map_or(vec![], |s| vec!["--secret-file", s]);
         let mut args = vec!["--listen", &endpoint, "--no-eval", "--record", "rec.mcap"];
         args.extend(&secret_args);
-        let mut learner_host = Launcher::start(&run_file, &args);
+        let mut learner_host = Launcher::start(run_file, &args);
         learner_host.wait_line("actor hosts join with", Duration::from_secs(30));
         let learner_dir = learner_host.run_dir();
         let joined_root = scratch.0.join("joined");
@@ -238,6 +248,58 @@ fn a_dead_actor_host_never_blocks_the_learner_host() {
         actors,
         HashSet::from([0, 1, 2]),
         "the local actor 0 and the remote 1, 2"
+    );
+}
+
+#[test]
+fn an_actor_restarted_on_an_actor_host_goes_on_with_the_schedule() {
+    let _serial = serial();
+    let scratch = Scratch::new("join-restart");
+    let run_file = write_run_file(&scratch.0, 6000, 0, 0, 0.5);
+    // A decaying MPC rate (eps_n = 0.5 * 0.5^(n / 4)), so a schedule that starts over shows.
+    let text = std::fs::read_to_string(&run_file).unwrap();
+    assert!(text.contains("eps_decay = 1.0"), "{text}");
+    std::fs::write(
+        &run_file,
+        text.replace("eps_decay = 1.0", "eps_decay = 0.5"),
+    )
+    .unwrap();
+    let mut hosts = TwoHosts::start_from(&scratch, &run_file, 0, None);
+    let episodes_of_0 = |dir: &Path| {
+        read_csv(&dir.join("episodes.csv"))
+            .into_iter()
+            .filter(|e| e["actor_id"] == "0")
+            .collect::<Vec<_>>()
+    };
+    wait_until(
+        Duration::from_secs(180),
+        "remote actor 0 to finish 2 episodes",
+        || episodes_of_0(&hosts.learner_dir).len() >= 2,
+    );
+    let before = episodes_of_0(&hosts.learner_dir).len();
+    let root = hosts.joined_root.display().to_string();
+    let actor = pids_with_args(&["actor", &root, "--id 0"]);
+    assert_eq!(actor.len(), 1, "actor 0 of the actor host: {actor:?}");
+    kill9(actor[0]);
+    wait_until(Duration::from_secs(60), "actor 0 restarted", || {
+        pids_with_args(&["actor", &root, "--id 0"])
+            .iter()
+            .any(|p| *p != actor[0])
+    });
+    hosts.wait_finished();
+    let rates: Vec<f64> = episodes_of_0(&hosts.learner_dir)
+        .iter()
+        .map(|e| e["mpc_rate"].parse().unwrap())
+        .collect();
+    assert!(
+        rates.len() > before,
+        "the restarted actor finished no episode: {rates:?}"
+    );
+    assert_eq!(rates[0], 0.5, "the first episode runs at eps_0: {rates:?}");
+    // It would jump back to eps_0 = 0.5 had the schedule started over.
+    assert!(
+        rates.windows(2).all(|w| w[1] <= w[0]),
+        "actor 0's MPC rate rose again after its restart: {rates:?}"
     );
 }
 
