@@ -124,7 +124,7 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
         .wait()
         .map_err(zenoh_err("subscribe to the end of the run"))?;
 
-    let epoch = fresh_epoch();
+    let epoch = fresh_token();
     let mut outbox = Outbox::new(epoch);
     let mut report = JoinReport {
         welcome: welcome.clone(),
@@ -237,9 +237,11 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
         }
         if !busy && outbox.pending.is_empty() {
             // Idle: a short sleep, so the gateway takes no core from the actors and Zenoh's
-            // own threads. Not a timed wait on the transitions' wake event: on iceoryx2 0.10
-            // here that returned only after ~8 ms whatever its timeout, which made every
-            // weights version 8 ms late (benches/loopback.rs: p50 8.0 ms, 1.5 ms with a sleep).
+            // own threads. Not a timed wait on the transitions' wake event: iceoryx2 0.10's
+            // listener waits on a Unix datagram socket with SO_RCVTIMEO, which the kernel
+            // rounds up to whole jiffies (4 ms at HZ=250, plus one), so a 0.5 ms wait took
+            // ~8 ms and made every weights version 8 ms late (benches/loopback.rs: p50 8.0 ms,
+            // 1.5 ms with a sleep). A wake-up by a notification is not delayed.
             std::thread::sleep(IDLE_TICK);
         }
         let finished = latest.is_some_and(|s| s.finished != 0);
@@ -426,8 +428,9 @@ fn unix_now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// A gateway's epoch: different at every start (time and process id).
-fn fresh_epoch() -> u64 {
+/// A number different at every process start (time and process id, never 0): a gateway's
+/// epoch, and the host token an actor host's launcher keeps for its lifetime.
+pub fn fresh_token() -> u64 {
     unix_now_ns() ^ (u64::from(std::process::id()) << 40) | 1
 }
 

@@ -11,9 +11,9 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
-use gateway::actor_host::{CONNECT_PATIENCE, JOIN_TIMEOUT, Joined};
+use gateway::actor_host::{CONNECT_PATIENCE, JOIN_TIMEOUT, Joined, fresh_token};
 use iceoryx2::prelude::*;
 use shm_types::endpoints::{ControlPublisher, EpisodeReceiver, StatusReceiver};
 use shm_types::{ControlCommand, RunNamespace};
@@ -22,7 +22,7 @@ use crate::actor_args::ActorArgs;
 use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::LauncherConfig;
 use crate::error::{Error, Result};
-use crate::run::{Signals, bin_dir};
+use crate::run::{Signals, bin_dir, create_run_dir};
 
 /// What an actor host is told on its command line; everything else comes from the learner
 /// host.
@@ -58,7 +58,7 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         libc::umask(0o077);
     }
     let namespace = RunNamespace::unique("join");
-    let dir = create_dir(&plan.runs_root)?;
+    let dir = create_run_dir(&plan.runs_root, "joined")?;
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).map_err(Error::file("create", &logs))?;
     let ports = HostPorts::open(&namespace)?;
@@ -82,7 +82,9 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         "--actors".into(),
         plan.actors.to_string(),
         "--host-token".into(),
-        host_token().to_string(),
+        // Identifies this host to the learner host for the launcher's lifetime, so that a
+        // restarted gateway gets its actor ids back.
+        fresh_token().to_string(),
     ];
     if let Some(path) = &plan.secret_file {
         gateway_args.extend(["--secret-file".into(), path.display().to_string()]);
@@ -378,26 +380,4 @@ fn last_error_line(log: &Path) -> String {
                 .map(|l| l.trim_start_matches("gateway: error: ").to_string())
         })
         .unwrap_or_else(|| format!("the gateway stopped before joining; see {}", log.display()))
-}
-
-/// `runs/<UTC time>-joined-<pid>/`.
-fn create_dir(runs_root: &Path) -> Result<PathBuf> {
-    use std::os::unix::fs::PermissionsExt;
-    let stamp = humantime::format_rfc3339_seconds(SystemTime::now())
-        .to_string()
-        .replace(':', "-");
-    let dir = runs_root.join(format!("{stamp}-joined-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)
-        .and_then(|()| std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)))
-        .map_err(Error::file("create run directory", &dir))?;
-    Ok(dir)
-}
-
-/// Identifies this launcher's host to the learner host for the launcher's lifetime, so a
-/// restarted gateway gets its actor ids back.
-fn host_token() -> u64 {
-    let nanos = SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64);
-    nanos ^ (u64::from(std::process::id()) << 32)
 }

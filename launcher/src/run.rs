@@ -21,6 +21,7 @@ mod spawn;
 mod supervise;
 
 use crate::error::{Error, Result};
+pub(crate) use setup::create_run_dir;
 use setup::{Ports, RunDir};
 use supervise::{Ended, LiveRun, RunClock, Stopped};
 

@@ -36,7 +36,14 @@ impl RunDir {
         let namespace = RunNamespace::unique("run");
         let path = match resume {
             Some(prior) => prior.run_dir.clone(),
-            None => create_run_dir(config)?,
+            None => create_run_dir(
+                &config.launcher.runs_root,
+                &format!(
+                    "{}-{}",
+                    config.actor.world.label(),
+                    config.algorithm().name()
+                ),
+            )?,
         };
         let lock = RunDirLock::acquire(&path)?;
         let logs = path.join("logs");
@@ -73,17 +80,13 @@ impl RunDir {
     }
 }
 
-/// `runs/<UTC time>-<world>-<algo>/`, readable by the owner only.
-fn create_run_dir(config: &RunConfig) -> Result<PathBuf> {
+/// `<runs_root>/<UTC time>-<label>-<pid>/`, readable by the owner only: a training run's
+/// (label `<world>-<algo>`) or an actor host's (`joined`).
+pub(crate) fn create_run_dir(runs_root: &Path, label: &str) -> Result<PathBuf> {
     let stamp = humantime::format_rfc3339_seconds(SystemTime::now())
         .to_string()
         .replace(':', "-");
-    let world = config.actor.world.label();
-    let dir = config.launcher.runs_root.join(format!(
-        "{stamp}-{world}-{}-{}",
-        config.algorithm().name(),
-        std::process::id()
-    ));
+    let dir = runs_root.join(format!("{stamp}-{label}-{}", std::process::id()));
     std::fs::create_dir_all(&dir)
         .and_then(|()| std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)))
         .map_err(Error::file("create run directory", &dir))?;
