@@ -253,7 +253,11 @@ impl<'a> Intake<'a> {
         else {
             self.report.strangers += 1;
             if self.report.strangers.is_power_of_two() {
-                tracing::warn!(key, dropped = self.report.strangers, "batches from a host that has not joined: dropped");
+                tracing::warn!(
+                    key,
+                    dropped = self.report.strangers,
+                    "batches from a host that has not joined: dropped"
+                );
             }
             return None;
         };
@@ -335,7 +339,8 @@ impl<'a> Intake<'a> {
                 continue;
             };
             let before = self.mirrors.len();
-            self.mirrors.retain(|&actor_id, _| !host.owns_actor(actor_id));
+            self.mirrors
+                .retain(|&actor_id, _| !host.owns_actor(actor_id));
             if self.mirrors.len() < before {
                 tracing::warn!(
                     host = host_id,

@@ -54,7 +54,16 @@ mod tests {
         let fresh = args.of(4, 0);
         assert_eq!(
             fresh,
-            ["--run", "run_a_", "--id", "4", "--config", "/r/actor.toml", "--actors", "3"]
+            [
+                "--run",
+                "run_a_",
+                "--id",
+                "4",
+                "--config",
+                "/r/actor.toml",
+                "--actors",
+                "3"
+            ]
         );
         // Actor 4 finished 5 episodes: with 3 actors the run has had about 15.
         let later = args.of(4, 5);

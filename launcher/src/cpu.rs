@@ -261,7 +261,12 @@ mod tests {
         let roles: Vec<_> = report.rows.iter().map(|r| (r.role, r.processes)).collect();
         assert_eq!(
             roles,
-            [("learner", 2), ("actors", 3), ("experts", 1), ("launcher", 1)]
+            [
+                ("learner", 2),
+                ("actors", 3),
+                ("experts", 1),
+                ("launcher", 1)
+            ]
         );
         let actors = report.rows[1].cpu;
         assert_eq!(actors, cpu(3.0, 1.0));
@@ -277,6 +282,8 @@ mod tests {
     }
 
     #[test]
+    // Reaped by `try_reap` (wait4), which clippy does not know about.
+    #[allow(clippy::zombie_processes)]
     fn a_reaped_child_reports_the_cpu_it_burned_and_its_status() {
         // A fixed amount of work (~0.2 s of one core here), however loaded the machine is.
         let child = std::process::Command::new("sh")

@@ -134,7 +134,12 @@ fn check_cpu_table(run_dir: &std::path::Path, kernel_total_s: f64, stdout: &[Str
         .collect();
     assert_eq!(
         roles,
-        [("learner", "1"), ("actors", "2"), ("experts", "1"), ("launcher", "1")]
+        [
+            ("learner", "1"),
+            ("actors", "2"),
+            ("experts", "1"),
+            ("launcher", "1")
+        ]
     );
     let cpu_s = |r: &std::collections::HashMap<String, String>| r["cpu_s"].parse::<f64>().unwrap();
     let table_total_s: f64 = rows.iter().map(cpu_s).sum();
@@ -151,7 +156,9 @@ fn check_cpu_table(run_dir: &std::path::Path, kernel_total_s: f64, stdout: &[Str
         "{learner:?}"
     );
     assert!(
-        stdout.iter().any(|l| l.starts_with("cpu per env step: learner ")),
+        stdout
+            .iter()
+            .any(|l| l.starts_with("cpu per env step: learner ")),
         "no CPU line in {stdout:#?}"
     );
 }
