@@ -22,13 +22,9 @@ impl Drop for ChildGuard {
 
 const DEADLINE: Duration = Duration::from_secs(30);
 
-#[test]
-fn expert_answers_a_client_and_exits_on_sigterm() {
-    set_log_level(LogLevel::Warn);
-    // Dropped last: removes the prefix's files even when an assertion fails.
-    let guard = RunFilesGuard::new(RunNamespace::unique("mpcexp"));
-    let ns = guard.namespace().clone();
-    let mut child = ChildGuard(Some(
+/// `mpc-expert --run PREFIX`, its log on the test's stderr.
+fn spawn_expert(ns: &RunNamespace) -> ChildGuard {
+    ChildGuard(Some(
         Command::new(env!("CARGO_BIN_EXE_mpc-expert"))
             .args(["--run", ns.prefix()])
             .env("RUST_LOG", "warn")
@@ -36,7 +32,16 @@ fn expert_answers_a_client_and_exits_on_sigterm() {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("spawn mpc-expert"),
-    ));
+    ))
+}
+
+#[test]
+fn expert_answers_a_client_and_exits_on_sigterm() {
+    set_log_level(LogLevel::Warn);
+    // Dropped last: removes the prefix's files even when an assertion fails.
+    let guard = RunFilesGuard::new(RunNamespace::unique("mpcexp"));
+    let ns = guard.namespace().clone();
+    let mut child = spawn_expert(&ns);
     {
         let node = ns.node("test-client").unwrap();
         let client = ExpertClient::open(&ns, &node, 0).unwrap();
@@ -117,15 +122,7 @@ fn an_idle_expert_sleeps_between_polls() {
     set_log_level(LogLevel::Warn);
     let guard = RunFilesGuard::new(RunNamespace::unique("mpcidle"));
     let ns = guard.namespace().clone();
-    let child = ChildGuard(Some(
-        Command::new(env!("CARGO_BIN_EXE_mpc-expert"))
-            .args(["--run", ns.prefix()])
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn mpc-expert"),
-    ));
+    let child = spawn_expert(&ns);
     let pid = child.0.as_ref().unwrap().id();
     let node = ns.node("test-client").unwrap();
     let client = ExpertClient::open(&ns, &node, 0).unwrap();

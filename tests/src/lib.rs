@@ -302,6 +302,26 @@ pub fn write_run_file(dir: &Path, steps: u64, actors: u32, experts: u32, eps0: f
     )
 }
 
+/// [`write_run_file`] with a decaying MPC rate (eps_n = eps0 * 0.5^(n / 4)), so that an
+/// actor's schedule that starts over shows in the episodes' `mpc_rate`.
+pub fn write_decaying_run_file(
+    dir: &Path,
+    steps: u64,
+    actors: u32,
+    experts: u32,
+    eps0: f64,
+) -> PathBuf {
+    let path = write_run_file(dir, steps, actors, experts, eps0);
+    let text = std::fs::read_to_string(&path).expect("read run file");
+    assert!(
+        text.contains("eps_decay = 1.0"),
+        "the run file changed: {text}"
+    );
+    std::fs::write(&path, text.replace("eps_decay = 1.0", "eps_decay = 0.5"))
+        .expect("write run file");
+    path
+}
+
 /// Debug builds on a loaded 2-core machine: give the expert room before the policy steps in.
 pub const LOADED_MACHINE_EXPERT_TIMEOUTS: &str =
     "expert_timeout_ms = 1000\nexpert_cold_timeout_ms = 5000";

@@ -7,7 +7,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use tests::{
-    Launcher, Scratch, kill9, pids_with_args, read_csv, serial, wait_until, write_run_file,
+    Launcher, Scratch, kill9, pids_with_args, read_csv, serial, wait_until,
+    write_decaying_run_file, write_run_file,
 };
 
 /// A loopback port nothing listens on now.
@@ -255,15 +256,7 @@ fn a_dead_actor_host_never_blocks_the_learner_host() {
 fn an_actor_restarted_on_an_actor_host_goes_on_with_the_schedule() {
     let _serial = serial();
     let scratch = Scratch::new("join-restart");
-    let run_file = write_run_file(&scratch.0, 6000, 0, 0, 0.5);
-    // A decaying MPC rate (eps_n = 0.5 * 0.5^(n / 4)), so a schedule that starts over shows.
-    let text = std::fs::read_to_string(&run_file).unwrap();
-    assert!(text.contains("eps_decay = 1.0"), "{text}");
-    std::fs::write(
-        &run_file,
-        text.replace("eps_decay = 1.0", "eps_decay = 0.5"),
-    )
-    .unwrap();
+    let run_file = write_decaying_run_file(&scratch.0, 6000, 0, 0, 0.5);
     let mut hosts = TwoHosts::start_from(&scratch, &run_file, 0, None);
     let episodes_of_0 = |dir: &Path| {
         read_csv(&dir.join("episodes.csv"))

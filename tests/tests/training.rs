@@ -167,18 +167,7 @@ fn check_cpu_table(run_dir: &std::path::Path, kernel_total_s: f64, stdout: &[Str
 fn killed_actor_and_expert_are_restarted_and_the_run_goes_on() {
     let _serial = serial();
     let scratch = Scratch::new("kill");
-    let run_file = write_run_file(&scratch.0, 6000, 2, 1, 0.5);
-    // A decaying MPC rate (eps_n = 0.5 * 0.5^(n / 4)), so a schedule that starts over shows.
-    let text = std::fs::read_to_string(&run_file).unwrap();
-    assert!(
-        text.contains("eps_decay = 1.0"),
-        "the run file changed: {text}"
-    );
-    std::fs::write(
-        &run_file,
-        text.replace("eps_decay = 1.0", "eps_decay = 0.5"),
-    )
-    .unwrap();
+    let run_file = write_decaying_run_file(&scratch.0, 6000, 2, 1, 0.5);
     let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
     let prefix = launcher.prefix();
     let run_dir = launcher.run_dir();
