@@ -35,6 +35,18 @@ impl Role {
             Role::Gateway => "gateway".into(),
         }
     }
+
+    /// What kind of process it is, one name for all actors and one for all experts (the rows
+    /// of `cpu.csv`).
+    pub fn kind(self) -> &'static str {
+        match self {
+            Role::Learner => "learner",
+            Role::Actor(_) => "actors",
+            Role::Expert(_) => "experts",
+            Role::Feeder => "feeder",
+            Role::Gateway => "gateway",
+        }
+    }
 }
 
 /// How to start one child.
@@ -269,12 +281,12 @@ impl Supervisor {
         }
     }
 
-    /// Each child's role, processes started (restarts count again) and the CPU time of those
-    /// already reaped.
-    pub fn cpu_by_role(&self) -> impl Iterator<Item = (Role, u32, CpuTime)> + '_ {
+    /// Each child's kind of role, processes started (restarts count again) and the CPU time of
+    /// those already reaped.
+    pub fn cpu_by_role(&self) -> impl Iterator<Item = (&'static str, u32, CpuTime)> + '_ {
         self.children
             .iter()
-            .map(|c| (c.spec.role, c.restarts + 1, c.cpu))
+            .map(|c| (c.spec.role.kind(), c.restarts + 1, c.cpu))
     }
 }
 

@@ -13,8 +13,6 @@ use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
 use std::process::{Child, ExitStatus};
 
-use crate::children::Role;
-
 /// The run directory's table of CPU time per role.
 pub const CPU_FILE: &str = "cpu.csv";
 
@@ -116,17 +114,16 @@ pub struct CpuReport {
 }
 
 impl CpuReport {
-    /// Groups the children's times by role (all actors in one row, all experts in one) and adds
-    /// the launcher's own time as the last row.
+    /// Sums the children's times by role name (`Role::kind`: all actors in one row, all experts
+    /// in one) and adds the launcher's own time as the last row.
     pub fn new(
-        children: impl IntoIterator<Item = (Role, u32, CpuTime)>,
+        children: impl IntoIterator<Item = (&'static str, u32, CpuTime)>,
         launcher: CpuTime,
         wall_s: f64,
         env_steps: u64,
     ) -> Self {
         let mut rows: Vec<CpuRow> = Vec::new();
-        for (role, processes, cpu) in children {
-            let name = group(role);
+        for (name, processes, cpu) in children {
             match rows.iter_mut().find(|r| r.role == name) {
                 Some(row) => {
                     row.processes += processes;
@@ -139,7 +136,12 @@ impl CpuReport {
                 }),
             }
         }
-        rows.sort_by_key(|r| ORDER.iter().position(|&n| n == r.role));
+        rows.sort_by_key(|r| {
+            ORDER
+                .iter()
+                .position(|&n| n == r.role)
+                .unwrap_or(ORDER.len())
+        });
         rows.push(CpuRow {
             role: "launcher",
             processes: 1,
@@ -227,16 +229,6 @@ impl CpuReport {
 /// The rows' order: the learner first, the launcher (added last) after everything.
 const ORDER: [&str; 5] = ["learner", "actors", "experts", "feeder", "gateway"];
 
-fn group(role: Role) -> &'static str {
-    match role {
-        Role::Learner => "learner",
-        Role::Actor(_) => "actors",
-        Role::Expert(_) => "experts",
-        Role::Feeder => "feeder",
-        Role::Gateway => "gateway",
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -249,10 +241,10 @@ mod tests {
     fn roles_are_grouped_and_per_step_figures_follow_from_the_sums() {
         let report = CpuReport::new(
             [
-                (Role::Actor(1), 1, cpu(2.0, 0.5)),
-                (Role::Learner, 2, cpu(9.0, 1.0)),
-                (Role::Actor(0), 2, cpu(1.0, 0.5)),
-                (Role::Expert(0), 1, cpu(0.75, 0.25)),
+                ("actors", 1, cpu(2.0, 0.5)),
+                ("learner", 2, cpu(9.0, 1.0)),
+                ("actors", 2, cpu(1.0, 0.5)),
+                ("experts", 1, cpu(0.75, 0.25)),
             ],
             cpu(0.4, 0.1),
             10.0,

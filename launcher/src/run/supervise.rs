@@ -62,7 +62,7 @@ pub(super) struct Stopped {
     /// Where the final evaluation's rows go; None if it could not be opened.
     pub evals_csv: Option<EvalsCsv>,
     /// Every child's role, processes started and CPU time, all of them reaped.
-    pub children_cpu: Vec<(Role, u32, CpuTime)>,
+    pub children_cpu: Vec<(&'static str, u32, CpuTime)>,
 }
 
 impl LiveRun<'_> {
