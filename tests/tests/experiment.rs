@@ -122,6 +122,7 @@ fn a_plan_runs_resumes_after_kill_9_skips_finished_runs_and_reports() {
                 "evals.csv",
                 "episodes.csv",
                 "eval.json",
+                "cpu.csv",
             ] {
                 assert!(
                     dir.join(file).is_file(),

@@ -352,11 +352,17 @@ fn launcher_command(
     Ok((command, log))
 }
 
-/// Copies what the report reads (CSVs, final evaluation, log) from the scratch run into the
-/// job's results folder.
+/// Copies what the report reads (CSVs, final evaluation, log) and where the run's CPU went from
+/// the scratch run into the job's results folder.
 fn keep_run_files(job: &Job<'_>, run_dir: &Path, log_path: &Path) -> Result<()> {
     std::fs::create_dir_all(&job.dir).map_err(Error::file("create", &job.dir))?;
-    for name in ["evals.csv", "episodes.csv", "learner.csv", "eval.json"] {
+    for name in [
+        "evals.csv",
+        "episodes.csv",
+        "learner.csv",
+        "eval.json",
+        crate::cpu::CPU_FILE,
+    ] {
         let from = run_dir.join(name);
         if from.is_file() {
             std::fs::copy(&from, job.dir.join(name)).map_err(Error::file("copy", &from))?;
