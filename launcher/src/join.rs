@@ -19,8 +19,10 @@ use shm_types::endpoints::{ControlPublisher, EpisodeReceiver, StatusReceiver};
 use shm_types::{ControlCommand, RunNamespace};
 
 use crate::actor_args::ActorArgs;
+use crate::actor_steps::ActorSteps;
 use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::LauncherConfig;
+use crate::cpu::{CPU_FILE, CpuReport, CpuTime};
 use crate::error::{Error, Result};
 use crate::run::{Signals, bin_dir, create_run_dir};
 
@@ -45,6 +47,9 @@ pub struct JoinOutcome {
     /// The learner host's run.
     pub run: Option<String>,
     pub interrupted: bool,
+    /// Where this host's CPU went (also in its `cpu.csv`), per env step of its actors'
+    /// finished episodes.
+    pub cpu: CpuReport,
 }
 
 /// Runs this host's part of a remote run until the learner host ends it or a signal comes.
@@ -107,6 +112,8 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         ports,
         namespace,
         dir,
+        started: Instant::now(),
+        steps: ActorSteps::default(),
     };
     let joined = match wait_for_welcome(&mut host.supervisor, &host.dir, &gateway_log, signals) {
         Ok(Some(joined)) => joined,
@@ -145,6 +152,7 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
     loop {
         // A restarted actor goes on with the run's episode count, as on the learner host.
         while let Ok(Some(e)) = host.ports.episodes.receive() {
+            host.steps.record(e.actor_id, e.actor_env_steps);
             let done = episodes_per_actor.entry(e.actor_id).or_default();
             *done += 1;
             host.supervisor
@@ -238,6 +246,9 @@ struct Host {
     ports: HostPorts,
     namespace: RunNamespace,
     dir: PathBuf,
+    started: Instant,
+    /// Env steps of this host's actors, from their finished episodes.
+    steps: ActorSteps,
 }
 
 impl Host {
@@ -270,10 +281,19 @@ impl Host {
         if let Some(reason) = failed {
             return Err(Error::Child(reason));
         }
+        let cpu = CpuReport::new(
+            self.supervisor.cpu_by_role(),
+            CpuTime::of_this_process(),
+            self.started.elapsed().as_secs_f64(),
+            self.steps.total(),
+        );
+        let path = self.dir.join(CPU_FILE);
+        cpu.write_csv(&path).map_err(Error::file("write", &path))?;
         Ok(JoinOutcome {
             run_dir: self.dir,
             run: joined.map(|j| j.run),
             interrupted,
+            cpu,
         })
     }
 }

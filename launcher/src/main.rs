@@ -239,6 +239,7 @@ fn join(endpoint: String, overrides: RunOverrides) -> anyhow::Result<ExitCode> {
     };
     let signals = Signals::install().context("cannot install signal handler")?;
     let outcome = launcher::join::run_joined(&plan, &signals)?;
+    println!("{}", outcome.cpu.line());
     println!("run directory: {}", outcome.run_dir.display());
     Ok(if outcome.interrupted {
         ExitCode::from(130)

@@ -302,6 +302,27 @@ pub fn write_run_file(dir: &Path, steps: u64, actors: u32, experts: u32, eps0: f
     )
 }
 
+/// The rows of `run_dir/cpu.csv`, after checking that they add up to what the kernel counted
+/// for the launcher and everything it reaped (`kernel_total_s`, from
+/// [`Launcher::wait_exit_with_cpu`]): the launcher reads each child's time when it reaps it,
+/// the kernel sums the same times into the launcher's when the test reaps that.
+pub fn cpu_table(
+    run_dir: &Path,
+    kernel_total_s: f64,
+) -> Vec<std::collections::HashMap<String, String>> {
+    let rows = read_csv(&run_dir.join("cpu.csv"));
+    let table_total_s: f64 = rows
+        .iter()
+        .map(|r| r["cpu_s"].parse::<f64>().unwrap())
+        .sum();
+    assert!(
+        (table_total_s - kernel_total_s).abs() <= 0.05 + 0.02 * kernel_total_s,
+        "{}: the rows add up to {table_total_s:.3} s, the kernel counted {kernel_total_s:.3} s",
+        run_dir.join("cpu.csv").display()
+    );
+    rows
+}
+
 /// [`write_run_file`] with a decaying MPC rate (eps_n = eps0 * 0.5^(n / 4)), so that an
 /// actor's schedule that starts over shows in the episodes' `mpc_rate`.
 pub fn write_decaying_run_file(

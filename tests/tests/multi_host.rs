@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use tests::{
-    Launcher, Scratch, kill9, pids_with_args, read_csv, serial, wait_until,
+    Launcher, Scratch, cpu_table, kill9, pids_with_args, read_csv, serial, wait_until,
     write_decaying_run_file, write_run_file,
 };
 
@@ -86,18 +86,38 @@ impl TwoHosts {
     }
 
     /// Both launchers exit 0: the learner host at its budget, the actor host after it.
+    /// Each host's `cpu.csv` adds up to what the kernel counted for it and names its roles.
     fn wait_finished(&mut self) {
+        let (code, learner_host_cpu_s) = self
+            .learner_host
+            .wait_exit_with_cpu(Duration::from_secs(300));
         assert_eq!(
-            self.learner_host.wait_exit(Duration::from_secs(300)),
+            code,
             Some(0),
             "learner host; stderr in {}",
             self.learner_host.stderr_log.display()
         );
+        let (code, actor_host_cpu_s) = self.actor_host.wait_exit_with_cpu(Duration::from_secs(30));
         assert_eq!(
-            self.actor_host.wait_exit(Duration::from_secs(30)),
+            code,
             Some(0),
             "the actor host exits 0 when the learner host ends the run; stderr in {}",
             self.actor_host.stderr_log.display()
+        );
+        let roles = |rows: Vec<std::collections::HashMap<String, String>>| {
+            rows.into_iter()
+                .map(|r| r["role"].clone())
+                .collect::<Vec<_>>()
+        };
+        let learner_roles = roles(cpu_table(&self.learner_dir, learner_host_cpu_s));
+        assert!(
+            learner_roles.starts_with(&["learner".to_string()])
+                && learner_roles.ends_with(&["gateway".to_string(), "launcher".to_string()]),
+            "{learner_roles:?}"
+        );
+        assert_eq!(
+            roles(cpu_table(&self.joined_dir(), actor_host_cpu_s)),
+            ["actors", "experts", "gateway", "launcher"]
         );
         assert!(
             self.actor_host
@@ -114,15 +134,19 @@ impl TwoHosts {
         pids_with_args(&["gateway", role, &dir.display().to_string()])
     }
 
-    /// The actor host's gateway log.
-    fn joined_gateway_log(&self) -> String {
-        let dir = std::fs::read_dir(&self.joined_root)
+    /// The actor host's run directory.
+    fn joined_dir(&self) -> PathBuf {
+        std::fs::read_dir(&self.joined_root)
             .expect("the actor host's runs root")
             .flatten()
             .next()
             .expect("its run directory")
-            .path();
-        std::fs::read_to_string(dir.join("logs/gateway.log")).unwrap_or_default()
+            .path()
+    }
+
+    /// The actor host's gateway log.
+    fn joined_gateway_log(&self) -> String {
+        std::fs::read_to_string(self.joined_dir().join("logs/gateway.log")).unwrap_or_default()
     }
 
     /// Transitions the learner has accepted, from its CSV.

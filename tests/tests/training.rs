@@ -123,11 +123,10 @@ fn a_short_run_trains_with_both_actors_and_sources_and_ends_with_an_evaluation()
     assert_no_files_left(&prefix);
 }
 
-/// `cpu.csv` names every role with its processes, and its rows add up to what the kernel
-/// counted for the launcher and everything it reaped (the launcher reads each child's time at
-/// its reaping, the kernel sums the same times into the launcher's at ours).
+/// `cpu.csv` names every role with its processes and adds up to the kernel's count
+/// ([`cpu_table`]); its per-step column is CPU over the run's env steps.
 fn check_cpu_table(run_dir: &std::path::Path, kernel_total_s: f64, stdout: &[String]) {
-    let rows = read_csv(&run_dir.join("cpu.csv"));
+    let rows = cpu_table(run_dir, kernel_total_s);
     let roles: Vec<(&str, &str)> = rows
         .iter()
         .map(|r| (r["role"].as_str(), r["processes"].as_str()))
@@ -141,18 +140,13 @@ fn check_cpu_table(run_dir: &std::path::Path, kernel_total_s: f64, stdout: &[Str
             ("launcher", "1")
         ]
     );
-    let cpu_s = |r: &std::collections::HashMap<String, String>| r["cpu_s"].parse::<f64>().unwrap();
-    let table_total_s: f64 = rows.iter().map(cpu_s).sum();
-    assert!(
-        (table_total_s - kernel_total_s).abs() <= 0.05 + 0.02 * kernel_total_s,
-        "cpu.csv adds up to {table_total_s:.3} s, the kernel counted {kernel_total_s:.3} s"
-    );
     let learner = &rows[0];
     let env_steps: f64 = learner["env_steps"].parse().unwrap();
     assert!(env_steps >= 2500.0, "{learner:?}");
     let per_step: f64 = learner["cpu_ms_per_env_step"].parse().unwrap();
+    let cpu_s: f64 = learner["cpu_s"].parse().unwrap();
     assert!(
-        (per_step - cpu_s(learner) * 1e3 / env_steps).abs() < 1e-3,
+        (per_step - cpu_s * 1e3 / env_steps).abs() < 1e-3,
         "{learner:?}"
     );
     assert!(
