@@ -9,7 +9,6 @@
 //! and stops everything and exits 0 when the gateway reports that the learner host ended the
 //! run (130 on a signal).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -19,11 +18,11 @@ use shm_types::endpoints::{ControlPublisher, EpisodeReceiver, StatusReceiver};
 use shm_types::{ControlCommand, RunNamespace};
 
 use crate::actor_args::ActorArgs;
-use crate::actor_steps::ActorSteps;
 use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::LauncherConfig;
 use crate::cpu::{CPU_FILE, CpuReport, CpuTime};
 use crate::error::{Error, Result};
+use crate::progress::RunStats;
 use crate::run::{Signals, bin_dir, create_run_dir};
 
 /// What an actor host is told on its command line; everything else comes from the learner
@@ -113,7 +112,7 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         namespace,
         dir,
         started: Instant::now(),
-        steps: ActorSteps::default(),
+        stats: RunStats::default(),
     };
     let joined = match wait_for_welcome(&mut host.supervisor, &host.dir, &gateway_log, signals) {
         Ok(Some(joined)) => joined,
@@ -148,15 +147,15 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
     let mut interrupted = false;
     let mut failed = None;
     let mut last_line = Instant::now();
-    let mut episodes_per_actor: BTreeMap<u32, u64> = BTreeMap::new();
     loop {
         // A restarted actor goes on with the run's episode count, as on the learner host.
         while let Ok(Some(e)) = host.ports.episodes.receive() {
-            host.steps.record(e.actor_id, e.actor_env_steps);
-            let done = episodes_per_actor.entry(e.actor_id).or_default();
-            *done += 1;
-            host.supervisor
-                .set_args(Role::Actor(e.actor_id), actor_args.of(e.actor_id, *done));
+            host.stats.on_episode(&e);
+            let id = e.actor_id;
+            host.supervisor.set_args(
+                Role::Actor(id),
+                actor_args.of(id, host.stats.episodes_of(id)),
+            );
         }
         for event in host.supervisor.poll() {
             match event {
@@ -247,8 +246,8 @@ struct Host {
     namespace: RunNamespace,
     dir: PathBuf,
     started: Instant,
-    /// Env steps of this host's actors, from their finished episodes.
-    steps: ActorSteps,
+    /// This host's actors' episodes (the learner's status plays no part here).
+    stats: RunStats,
 }
 
 impl Host {
@@ -285,7 +284,7 @@ impl Host {
             self.supervisor.cpu_by_role(),
             CpuTime::of_this_process(),
             self.started.elapsed().as_secs_f64(),
-            self.steps.total(),
+            self.stats.env_steps(),
         );
         let path = self.dir.join(CPU_FILE);
         cpu.write_csv(&path).map_err(Error::file("write", &path))?;

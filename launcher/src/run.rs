@@ -4,7 +4,6 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Instant;
 
 use navsim::{EvalReport, Scenario};
 
@@ -99,10 +98,6 @@ pub fn run_training(
     signals: &Signals,
 ) -> Result<RunOutcome> {
     check(config, feed)?;
-    let launched = Launch {
-        at: Instant::now(),
-        env_steps_before: resume.map_or(0, |p| p.env_steps),
-    };
     prepare_process();
     let dir = RunDir::prepare(config, resume)?;
     let ports = Ports::open(&dir.namespace)?;
@@ -138,13 +133,15 @@ pub fn run_training(
     };
     let ended = live.supervise(signals);
     let stopped = live.shut_down(signals);
-    conclude(config, &dir, &eval_scenarios, &launched, ended, stopped)
-}
-
-/// When this launch began, and the env steps a resumed run had made before it.
-struct Launch {
-    at: Instant,
-    env_steps_before: u64,
+    let env_steps_before = resume.map_or(0, |p| p.env_steps);
+    conclude(
+        config,
+        &dir,
+        &eval_scenarios,
+        env_steps_before,
+        ended,
+        stopped,
+    )
 }
 
 /// What the config alone can tell before anything is created.
@@ -245,7 +242,7 @@ fn conclude(
     config: &RunConfig,
     dir: &RunDir,
     eval_scenarios: &[Scenario],
-    launched: &Launch,
+    env_steps_before: u64,
     ended: Ended,
     mut stopped: Stopped,
 ) -> Result<RunOutcome> {
@@ -266,8 +263,8 @@ fn conclude(
     let cpu = CpuReport::new(
         std::mem::take(&mut stopped.children_cpu),
         CpuTime::of_this_process(),
-        launched.at.elapsed().as_secs_f64(),
-        env_steps.saturating_sub(launched.env_steps_before),
+        stopped.clock.this_launch_s(),
+        env_steps.saturating_sub(env_steps_before),
     );
     let path = dir.path.join(CPU_FILE);
     cpu.write_csv(&path).map_err(Error::file("write", &path))?;

@@ -62,15 +62,19 @@ impl<'a> Reader<'a> {
     pub fn new(bytes: &'a [u8], what: &'static str) -> Self {
         Self { bytes, at: 0, what }
     }
-    fn take<const N: usize>(&mut self) -> Result<[u8; N], WireError> {
-        let end = self.at + N;
+    /// The next `len` bytes, or how many the message was short of.
+    fn bytes(&mut self, len: usize) -> Result<&'a [u8], WireError> {
+        let end = self.at + len;
         let chunk = self.bytes.get(self.at..end).ok_or(WireError::Short {
             what: self.what,
             got: self.bytes.len(),
             need: end,
         })?;
         self.at = end;
-        Ok(chunk.try_into().expect("chunk has N bytes"))
+        Ok(chunk)
+    }
+    fn take<const N: usize>(&mut self) -> Result<[u8; N], WireError> {
+        Ok(self.bytes(N)?.try_into().expect("chunk has N bytes"))
     }
     pub fn u8(&mut self) -> Result<u8, WireError> {
         Ok(self.take::<1>()?[0])
@@ -93,13 +97,7 @@ impl<'a> Reader<'a> {
     }
     pub fn text(&mut self) -> Result<String, WireError> {
         let len = self.u32()? as usize;
-        let end = self.at + len;
-        let chunk = self.bytes.get(self.at..end).ok_or(WireError::Short {
-            what: self.what,
-            got: self.bytes.len(),
-            need: end,
-        })?;
-        self.at = end;
+        let chunk = self.bytes(len)?;
         String::from_utf8(chunk.to_vec()).map_err(|_| WireError::Text { what: self.what })
     }
     /// Bytes not read yet.

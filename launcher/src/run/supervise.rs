@@ -30,7 +30,12 @@ impl RunClock {
     }
 
     pub fn wall_s(&self) -> f64 {
-        self.offset_s + self.started.elapsed().as_secs_f64()
+        self.offset_s + self.this_launch_s()
+    }
+
+    /// Wall time of this launch alone (a resumed run's earlier parts left out), s.
+    pub fn this_launch_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
     }
 }
 
