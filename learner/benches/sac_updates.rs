@@ -1,11 +1,13 @@
 //! SAC (and TD3/GPS) gradient updates per second at batch 256 on the CPU, for 1 and 2 torch
 //! intra-op threads. Run: `cargo bench -p learner --bench sac_updates` (release).
 //! `BENCH_UPDATES` sets the timed updates per configuration (default 500); `BENCH_ALGOS`
-//! (e.g. `sac,td3`), `BENCH_THREADS` (e.g. `1`) and `BENCH_PRECISION` (`highest,medium`, the
-//! default) narrow the grid.
+//! (e.g. `sac,td3`), `BENCH_THREADS` (e.g. `1`, or `auto`: the learner's own choice, which
+//! tries the counts while it is timed) and `BENCH_PRECISION` (`highest,medium`, the default)
+//! narrow the grid.
 
 use std::time::Instant;
 
+use learner::threads::Threads;
 use learner::{Algorithm, LearnerConfig, MatmulPrecision, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -39,7 +41,7 @@ fn main() -> anyhow::Result<()> {
             }
             for threads in threads_list
                 .split(',')
-                .filter_map(|t| t.trim().parse::<usize>().ok())
+                .filter_map(|t| t.trim().parse::<Threads>().ok())
             {
                 let rate = measure(algo, threads, precision, timed)?;
                 println!(
@@ -56,7 +58,7 @@ fn main() -> anyhow::Result<()> {
 
 fn measure(
     algo: Algorithm,
-    threads: usize,
+    threads: Threads,
     matmul_precision: MatmulPrecision,
     timed: u64,
 ) -> anyhow::Result<f64> {
@@ -101,7 +103,17 @@ fn measure(
     // Reading the losses forces any queued work to finish before the clock stops.
     let _ = trainer.agent.stats();
     let rate = timed as f64 / start.elapsed().as_secs_f64();
-    if algo == Algorithm::Sac && threads == 1 && matmul_precision == MatmulPrecision::Highest {
+    if let Some(tuner) = trainer.thread_tuner() {
+        let at: Vec<String> = tuner
+            .updates_at()
+            .map(|(n, u)| format!("{n}: {u}"))
+            .collect();
+        println!("  auto's updates per thread count: {}", at.join(", "));
+    }
+    if algo == Algorithm::Sac
+        && threads == Threads::Fixed(1)
+        && matmul_precision == MatmulPrecision::Highest
+    {
         broadcast_cost(&mut trainer, rate);
     }
     Ok(rate)

@@ -12,6 +12,8 @@ pub use shm_types::Algorithm;
 
 pub use shm_types::Device;
 
+pub use crate::threads::Threads;
+
 /// Why a configuration could not be read or is refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -100,8 +102,9 @@ pub struct LearnerConfig {
     pub checkpoints_kept: usize,
     /// Actor ids must be below this (at most `shm_types::MAX_ACTORS`).
     pub max_actors: u32,
-    /// Torch intra-op threads. 1 measured fastest while actors share the CPU (see README).
-    pub threads: usize,
+    /// Torch intra-op threads: a count, or `"auto"`, which times the updates and keeps the
+    /// fastest count as the neighbours' load changes (see `learner::threads`).
+    pub threads: Threads,
     /// Flush subnormal floats to zero on the CPU: Adam's moments of dead units otherwise turn
     /// subnormal in long runs and slow every update many times over (see `learner::cpu`).
     pub flush_denormals: bool,
@@ -140,7 +143,7 @@ impl Default for LearnerConfig {
             wal_flush_interval_ms: 1000,
             checkpoints_kept: 2,
             max_actors: shm_types::MAX_ACTORS as u32,
-            threads: 1,
+            threads: Threads::Fixed(1),
             flush_denormals: true,
             matmul_precision: MatmulPrecision::Highest,
             device: Device::Cpu,
@@ -275,7 +278,11 @@ impl LearnerConfig {
             "max_actors",
             &format!("in 1..={}", shm_types::MAX_ACTORS),
         )?;
-        check(self.threads >= 1, "threads", ">= 1")?;
+        check(
+            self.threads != Threads::Fixed(0),
+            "threads",
+            "a count >= 1 or \"auto\"",
+        )?;
         check(self.curve_every_updates >= 1, "curve_every_updates", ">= 1")?;
         check(self.sac.initial_alpha > 0.0, "sac.initial_alpha", "> 0")?;
         check(self.sac.alpha_lr > 0.0, "sac.alpha_lr", "> 0")?;
@@ -307,10 +314,11 @@ pub struct ResumeOverrides {
     ))]
     pub device: Option<Device>,
     #[arg(long, help = format!(
-        "Torch intra-op threads (default {}: fastest while actors share the CPU)",
+        "Torch intra-op threads: a count, or auto (time the updates, keep the fastest count) \
+         (default {})",
         LearnerConfig::default().threads
     ))]
-    pub threads: Option<usize>,
+    pub threads: Option<Threads>,
     #[arg(long, value_enum, help = format!(
         "Float32 matrix-product precision: highest (IEEE float32), high or medium (bfloat16 \
          inputs, float32 sums: ~1.5x faster SAC updates on CPUs with AMX); as in PyTorch \
@@ -451,7 +459,13 @@ mod tests {
                     ..d()
                 },
             ),
-            (&["--threads", "3"], LearnerConfig { threads: 3, ..d() }),
+            (
+                &["--threads", "auto"],
+                LearnerConfig {
+                    threads: Threads::Auto,
+                    ..d()
+                },
+            ),
             (
                 &["--matmul-precision", "medium"],
                 LearnerConfig {
@@ -501,7 +515,15 @@ mod tests {
         assert!(resumed(&["--seed", "7"]).is_err());
         assert_eq!(
             resumed(&["--threads", "3"]).unwrap(),
-            LearnerConfig { threads: 3, ..d() }
+            LearnerConfig {
+                threads: Threads::Fixed(3),
+                ..d()
+            }
+        );
+        let e = resumed(&["--threads", "0"]).unwrap_err().to_string();
+        assert!(
+            e.contains("threads must be a count >= 1 or \"auto\""),
+            "{e}"
         );
     }
 }

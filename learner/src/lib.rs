@@ -17,7 +17,8 @@
 //! hand for speed ([`sac_grad`], tested against autograd), [`host`] runs the elementwise rest
 //! of an update as single loops over host memory on the CPU, and [`cpu`] holds the
 //! process-wide settings the update speed depends on (denormals, matmul precision, the
-//! allocator) and says which precision the matrix products get on this CPU.
+//! allocator) and says which precision the matrix products get on this CPU; [`threads`]
+//! chooses libtorch's thread count by timing the updates (`threads = "auto"`).
 //!
 //! Each module says what failed in its own error type (`config::ConfigError`,
 //! `checkpoint::CheckpointError`, `wal::WalError`, ...); [`Error`] gathers them for the
@@ -39,6 +40,7 @@ pub mod replay;
 pub mod sac;
 pub mod sac_grad;
 pub mod td3;
+pub mod threads;
 pub mod trainer;
 pub mod wal;
 

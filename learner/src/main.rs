@@ -151,6 +151,9 @@ mod tests {
             .iter()
             .chain(["--device", "auto", "--threads", "2"].iter());
         let cli = Cli::try_parse_from(args).unwrap();
-        assert_eq!(cli.overrides.resumable.threads, Some(2));
+        assert_eq!(
+            cli.overrides.resumable.threads,
+            Some(learner::threads::Threads::Fixed(2))
+        );
     }
 }

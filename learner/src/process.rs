@@ -101,7 +101,7 @@ pub fn run(
         run = ns.prefix(),
         algo = trainer.cfg.algo.name(),
         device = ?trainer.device,
-        threads = trainer.cfg.threads,
+        threads = %trainer.cfg.threads,
         updates = trainer.updates,
         accepted = trainer.ingest.counters.accepted,
         "learner started"
@@ -303,6 +303,17 @@ impl<'a> Learner<'a> {
     fn finish(mut self, reason: StopReason) -> Result<RunSummary, Error> {
         let trainer = &mut self.trainer;
         tracing::info!(?reason, updates = trainer.updates, "learner stopping");
+        if let Some(tuner) = trainer.thread_tuner() {
+            let at: Vec<String> = tuner
+                .updates_at()
+                .map(|(threads, updates)| format!("{threads}: {updates}"))
+                .collect();
+            tracing::info!(
+                updates_at = at.join(", "),
+                threads = tuner.threads(),
+                "threads: auto's updates per thread count"
+            );
+        }
         broadcast(trainer, &self.ports.weights)?;
         let final_checkpoint = save(trainer, self.run_dir)?;
         if let Some(log) = self.wal

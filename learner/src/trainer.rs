@@ -16,6 +16,7 @@ use crate::cpu::MatmulPrecisionError;
 use crate::ingest::{Ingest, Rejection};
 use crate::rate_limit::RateLimiter;
 use crate::replay::{Batch, ReplayBuffer};
+use crate::threads::{ThreadTuner, Threads};
 
 /// One point of the learning curve (also written to `curves.csv`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -85,10 +86,12 @@ pub struct Trainer {
     rate_mark: (Instant, u64),
     segment_start_updates: u64,
     scratch: Batch,
+    /// `threads = "auto"`'s measurements (none for a fixed count).
+    thread_tuner: Option<ThreadTuner>,
 }
 
 impl Trainer {
-    /// A fresh learner. Sets torch's intra-op thread count.
+    /// A fresh learner. Sets torch's intra-op thread count (the first of `auto`'s).
     pub fn new(cfg: LearnerConfig) -> Result<Self, TrainerError> {
         cfg.validate()?;
         let device = resolve_device(cfg.device)?;
@@ -101,7 +104,18 @@ impl Trainer {
                 tracing::info!("{path}");
             }
         }
-        tch::set_num_threads(cfg.threads as i32);
+        let thread_tuner = match cfg.threads {
+            Threads::Fixed(n) => {
+                tch::set_num_threads(n as i32);
+                None
+            }
+            Threads::Auto => {
+                let tuner = ThreadTuner::new(crate::threads::usable_cores());
+                tracing::info!(among = ?tuner.ladder(), "threads: auto, timing the updates");
+                tch::set_num_threads(tuner.threads() as i32);
+                Some(tuner)
+            }
+        };
         let limiter = RateLimiter::new(
             cfg.update_to_data_ratio,
             cfg.learning_starts,
@@ -126,6 +140,7 @@ impl Trainer {
             rate_mark: (now, 0),
             segment_start_updates: 0,
             scratch: Batch::default(),
+            thread_tuner,
             cfg,
         })
     }
@@ -163,11 +178,26 @@ impl Trainer {
 
     /// One gradient update (call only when [`Self::may_update`]).
     pub fn update(&mut self) {
-        if !self
+        let started = Instant::now();
+        let learned = self
             .agent
-            .update(&self.replay, &mut self.rng, &mut self.scratch)
-        {
+            .update(&self.replay, &mut self.rng, &mut self.scratch);
+        if !learned {
             self.skipped_updates += 1;
+        } else if let Some(tuner) = self.thread_tuner.as_mut() {
+            let switches = tuner.switches().len();
+            if let Some(threads) = tuner.record(started.elapsed()) {
+                if let Some(s) = tuner.switches().get(switches) {
+                    tracing::info!(
+                        threads = s.to,
+                        ms_per_update = format!("{:.2}", s.to_mean.as_secs_f64() * 1e3),
+                        was = s.from,
+                        was_ms_per_update = format!("{:.2}", s.from_mean.as_secs_f64() * 1e3),
+                        "threads: auto moved"
+                    );
+                }
+                tch::set_num_threads(threads as i32);
+            }
         }
         self.updates += 1;
         if self.updates.is_multiple_of(self.cfg.curve_every_updates) {
@@ -189,6 +219,11 @@ impl Trainer {
     pub fn next_weights(&mut self) -> (u64, Vec<f32>) {
         self.policy_version += 1;
         (self.policy_version, self.agent.actor().to_flat())
+    }
+
+    /// `threads = "auto"`'s state; `None` for a fixed count.
+    pub fn thread_tuner(&self) -> Option<&ThreadTuner> {
+        self.thread_tuner.as_ref()
     }
 
     pub fn wall_s(&self) -> f64 {
