@@ -102,8 +102,9 @@ pub struct LearnerConfig {
     pub checkpoints_kept: usize,
     /// Actor ids must be below this (at most `shm_types::MAX_ACTORS`).
     pub max_actors: u32,
-    /// Torch intra-op threads: a count, or `"auto"`, which times the updates and keeps the
-    /// fastest count as the neighbours' load changes (see `learner::threads`).
+    /// Torch intra-op threads: `"auto"` times the updates and keeps the fastest count as the
+    /// neighbours' load changes (see `learner::threads`); a count fixes it, and a run with a
+    /// fixed count repeats bit for bit.
     pub threads: Threads,
     /// Flush subnormal floats to zero on the CPU: Adam's moments of dead units otherwise turn
     /// subnormal in long runs and slow every update many times over (see `learner::cpu`).
@@ -143,7 +144,7 @@ impl Default for LearnerConfig {
             wal_flush_interval_ms: 1000,
             checkpoints_kept: 2,
             max_actors: shm_types::MAX_ACTORS as u32,
-            threads: Threads::Fixed(1),
+            threads: Threads::Auto,
             flush_denormals: true,
             matmul_precision: MatmulPrecision::Highest,
             device: Device::Cpu,
@@ -460,9 +461,9 @@ mod tests {
                 },
             ),
             (
-                &["--threads", "auto"],
+                &["--threads", "3"],
                 LearnerConfig {
-                    threads: Threads::Auto,
+                    threads: Threads::Fixed(3),
                     ..d()
                 },
             ),

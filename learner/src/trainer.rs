@@ -186,16 +186,18 @@ impl Trainer {
             self.skipped_updates += 1;
         } else if let Some(tuner) = self.thread_tuner.as_mut() {
             let switches = tuner.switches().len();
-            if let Some(threads) = tuner.record(started.elapsed()) {
-                if let Some(s) = tuner.switches().get(switches) {
-                    tracing::info!(
-                        threads = s.to,
-                        ms_per_update = format!("{:.2}", s.to_mean.as_secs_f64() * 1e3),
-                        was = s.from,
-                        was_ms_per_update = format!("{:.2}", s.from_mean.as_secs_f64() * 1e3),
-                        "threads: auto moved"
-                    );
-                }
+            let next = tuner.record(started.elapsed());
+            // A probe that wins keeps its count: a switch need not change the count in use.
+            if let Some(s) = tuner.switches().get(switches) {
+                tracing::info!(
+                    threads = s.to,
+                    ms_per_update = format!("{:.2}", s.to_mean.as_secs_f64() * 1e3),
+                    was = s.from,
+                    was_ms_per_update = format!("{:.2}", s.from_mean.as_secs_f64() * 1e3),
+                    "threads: auto moved"
+                );
+            }
+            if let Some(threads) = next {
                 tch::set_num_threads(threads as i32);
             }
         }

@@ -5,6 +5,7 @@ mod common;
 
 use common::{bandit_transition, rng};
 use learner::checkpoint::{self, ResumeOverrides};
+use learner::threads::Threads;
 use learner::{Algorithm, LearnerConfig, Trainer};
 use shm_types::ActionSource;
 
@@ -15,6 +16,8 @@ fn config(algo: Algorithm) -> LearnerConfig {
         batch_size: 32,
         learning_starts: 20,
         curve_every_updates: 10,
+        // Bit for bit needs one thread count throughout: `auto` may change it mid-run.
+        threads: Threads::Fixed(1),
         ..LearnerConfig::default()
     }
 }

@@ -1,6 +1,7 @@
 //! Training on the contextual bandit of `common`, shared by the learning tests (several test
 //! binaries, because libtorch's matmul precision is process-wide).
 
+use learner::threads::Threads;
 use learner::{Algorithm, LearnerConfig, Trainer};
 use shm_types::{ACT_DIM, ActionSource, OBS_DIM};
 use tch::{Device, Kind, Tensor};
@@ -23,6 +24,9 @@ pub fn config(algo: Algorithm) -> LearnerConfig {
             alpha_lr: 1e-3,
             ..Default::default()
         },
+        // The same numbers every run: `auto` may change the thread count, and with it the
+        // order of libtorch's sums (threads_auto.rs tests it).
+        threads: Threads::Fixed(1),
         ..LearnerConfig::default()
     }
 }
