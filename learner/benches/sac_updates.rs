@@ -104,11 +104,10 @@ fn measure(
     let _ = trainer.agent.stats();
     let rate = timed as f64 / start.elapsed().as_secs_f64();
     if let Some(tuner) = trainer.thread_tuner() {
-        let at: Vec<String> = tuner
-            .updates_at()
-            .map(|(n, u)| format!("{n}: {u}"))
-            .collect();
-        println!("  auto's updates per thread count: {}", at.join(", "));
+        println!(
+            "  auto's updates per thread count: {}",
+            tuner.updates_at_line()
+        );
     }
     if algo == Algorithm::Sac
         && threads == Threads::Fixed(1)

@@ -304,12 +304,8 @@ impl<'a> Learner<'a> {
         let trainer = &mut self.trainer;
         tracing::info!(?reason, updates = trainer.updates, "learner stopping");
         if let Some(tuner) = trainer.thread_tuner() {
-            let at: Vec<String> = tuner
-                .updates_at()
-                .map(|(threads, updates)| format!("{threads}: {updates}"))
-                .collect();
             tracing::info!(
-                updates_at = at.join(", "),
+                updates_at = tuner.updates_at_line(),
                 threads = tuner.threads(),
                 "threads: auto's updates per thread count"
             );

@@ -2,7 +2,8 @@
 //!
 //! Why measure instead of deriving a count from the cores: on the 2-core AMD EPYC a second
 //! thread made whole runs 19-23 % faster while the other core was otherwise free, and the
-//! updates 4.5x slower (33.5 against ~150 per second) while a neighbour kept that core busy.
+//! updates 2.5x slower (47 against 120 per second) while a busy loop kept that core busy (4.5x
+//! on the AMX Xeon: 33.5 against ~150; learner README).
 //! libgomp splits each op between its threads and waits for all of them, so a worker that the
 //! scheduler preempts stalls the op until it runs again. What the neighbours take (an expert
 //! that drives most steps early in a run, a second run on the same machine) is not known at
@@ -89,8 +90,7 @@ impl<'de> serde::Deserialize<'de> for Threads {
 
 /// Update time between two rounds of probes.
 pub const PROBE_EVERY: Duration = Duration::from_secs(30);
-/// Updates in one timing window: ~0.4 s at 100 updates/s, enough that the mean of a window
-/// moves by a few per cent between windows of the same count here.
+/// Updates in one timing window: ~0.4 s at 100 updates/s, short against [`PROBE_EVERY`].
 pub const WINDOW_UPDATES: u32 = 40;
 /// A neighbour replaces the current count only if its window's mean was this much faster.
 pub const SWITCH_MARGIN: f64 = 0.05;
@@ -219,6 +219,15 @@ impl ThreadTuner {
         &self.switches
     }
 
+    /// `updates_at` for a log line: `1: 300, 2: 28700`.
+    pub fn updates_at_line(&self) -> String {
+        let at: Vec<String> = self
+            .updates_at()
+            .map(|(threads, updates)| format!("{threads}: {updates}"))
+            .collect();
+        at.join(", ")
+    }
+
     /// Takes the time of the update just run at [`Self::threads`]; returns the count for the
     /// next one when it differs.
     pub fn record(&mut self, update: Duration) -> Option<usize> {
@@ -315,12 +324,20 @@ impl ThreadTuner {
                 if mean.as_secs_f64() < reference.as_secs_f64() * (1.0 - SWITCH_MARGIN) =>
             {
                 let came_from = self.best;
-                self.switches.push(Switch {
+                let switch = Switch {
                     from: self.ladder[came_from],
                     to: self.ladder[rung],
                     from_mean: reference,
                     to_mean: mean,
-                });
+                };
+                tracing::info!(
+                    threads = switch.to,
+                    ms_per_update = format!("{:.2}", mean.as_secs_f64() * 1e3),
+                    was = switch.from,
+                    was_ms_per_update = format!("{:.2}", reference.as_secs_f64() * 1e3),
+                    "threads: auto moved"
+                );
+                self.switches.push(switch);
                 self.best = rung;
                 // Climb on at once: the rung beyond may be faster still.
                 self.reference(Some(came_from))
@@ -386,6 +403,10 @@ mod tests {
         let share_at_one = spent[0].as_secs_f64() / 600.0;
         assert!(share_at_one < 0.02, "{share_at_one}");
         assert_eq!(tuner.switches().len(), 1, "no flapping");
+        let [(1, at_one), (2, at_two)] = tuner.updates_at().collect::<Vec<_>>()[..] else {
+            panic!("ladder {:?}", tuner.ladder());
+        };
+        assert_eq!(tuner.updates_at_line(), format!("1: {at_one}, 2: {at_two}"));
     }
 
     #[test]

@@ -184,22 +184,10 @@ impl Trainer {
             .update(&self.replay, &mut self.rng, &mut self.scratch);
         if !learned {
             self.skipped_updates += 1;
-        } else if let Some(tuner) = self.thread_tuner.as_mut() {
-            let switches = tuner.switches().len();
-            let next = tuner.record(started.elapsed());
-            // A probe that wins keeps its count: a switch need not change the count in use.
-            if let Some(s) = tuner.switches().get(switches) {
-                tracing::info!(
-                    threads = s.to,
-                    ms_per_update = format!("{:.2}", s.to_mean.as_secs_f64() * 1e3),
-                    was = s.from,
-                    was_ms_per_update = format!("{:.2}", s.from_mean.as_secs_f64() * 1e3),
-                    "threads: auto moved"
-                );
-            }
-            if let Some(threads) = next {
-                tch::set_num_threads(threads as i32);
-            }
+        } else if let Some(tuner) = self.thread_tuner.as_mut()
+            && let Some(threads) = tuner.record(started.elapsed())
+        {
+            tch::set_num_threads(threads as i32);
         }
         self.updates += 1;
         if self.updates.is_multiple_of(self.cfg.curve_every_updates) {
