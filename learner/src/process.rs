@@ -10,7 +10,6 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use shm_types::RunNamespace;
 use shm_types::endpoints::{
     ControlCommands, ControlReceiver, StatusPublisher, TransitionReceiver, WeightsPublisher,
@@ -115,10 +114,8 @@ pub fn run(
                 learner.wait_timeout(),
             )
             .map_err(waitset_err("WaitSet failed"))?;
-        if matches!(
-            woke,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        // Not on `Interrupt`: a learner stopped and continued (SIGSTOP, SIGCONT) trains on.
+        if shm_types::wake_asks_to_stop(woke) {
             break StopReason::Signal;
         }
         ports.transitions.clear_wake();

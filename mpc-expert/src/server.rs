@@ -250,9 +250,11 @@ pub fn serve(ns: &RunNamespace, params: MpcParams, opts: &ServeOptions) -> Resul
             return Err(e.into());
         }
         match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
+            Ok(woke) if shm_types::wake_asks_to_stop(woke) => break,
             Ok(WaitSetRunResult::StopRequest) => break,
-            Ok(WaitSetRunResult::AllEventsHandled) => {}
+            // Events handled, or another signal cut the wait short (SIGCONT after a SIGSTOP):
+            // serve on. (An expert that stopped on one left its run without an expert.)
+            Ok(_) => {}
             Err(e) => return Err(waitset_err("waiting for requests")(e)),
         }
         if let Some(why) = run.ended() {

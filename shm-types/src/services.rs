@@ -12,6 +12,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+use iceoryx2::waitset::WaitSetRunResult;
 
 use crate::{
     ControlMessage, EpisodeSummary, ExpertRequest, ExpertResponse, LearnerStatus, Transition,
@@ -353,4 +354,14 @@ fn service_err(name: &str, e: impl std::fmt::Debug) -> NamespaceError {
         service: name.to_string(),
         reason: format!("{e:?}"),
     }
+}
+
+/// Whether a WaitSet's wake-up asks the process to stop: only a termination request (SIGINT or
+/// SIGTERM). iceoryx2's `Interrupt` means that some signal cut the wait short, and SIGCONT is
+/// one: Linux fails `epoll_wait` with EINTR when a stopped process continues, handler or not
+/// (signal(7)). A process that was stopped and continued (Ctrl-Z and `fg`, a debugger, a frozen
+/// cgroup, `kill -STOP`) must go on; a real SIGINT that cut a wait short is still seen, as a
+/// termination request, by the next wait, which looks for one before it blocks.
+pub fn wake_asks_to_stop(woke: WaitSetRunResult) -> bool {
+    woke == WaitSetRunResult::TerminationRequest
 }
