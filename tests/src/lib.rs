@@ -58,6 +58,10 @@ impl Scratch {
 
 impl Drop for Scratch {
     fn drop(&mut self) {
+        if std::thread::panicking() && std::env::var_os("MPCNAV_TEST_KEEP").is_some() {
+            eprintln!("kept the failed test's files: {}", self.0.display());
+            return;
+        }
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
@@ -254,9 +258,14 @@ pub fn pids_with_args(parts: &[&str]) -> Vec<u32> {
 
 /// Sends SIGKILL to `pid`.
 pub fn kill9(pid: u32) {
-    // SAFETY: kill(2); the pid was just read from /proc.
+    signal_pid(pid, libc::SIGKILL);
+}
+
+/// Sends `signal` to a process of the run (its pid read from /proc by the caller).
+pub fn signal_pid(pid: u32, signal: i32) {
+    // SAFETY: kill(2) has no memory effects in this process.
     unsafe {
-        libc::kill(pid as libc::pid_t, libc::SIGKILL);
+        libc::kill(pid as libc::pid_t, signal);
     }
 }
 
@@ -279,13 +288,26 @@ pub fn read_csv(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
 }
 
 /// Polls `cond` every 100 ms until it holds or `timeout` passes.
-pub fn wait_until(timeout: Duration, what: &str, mut cond: impl FnMut() -> bool) {
+pub fn wait_until(timeout: Duration, what: &str, cond: impl FnMut() -> bool) {
+    wait_until_explained(timeout, what, cond, String::new);
+}
+
+/// As [`wait_until`], and on a timeout the failure also says what `state` describes then (what
+/// the run did instead), so a timeout in CI can be understood without rerunning it.
+pub fn wait_until_explained(
+    timeout: Duration,
+    what: &str,
+    mut cond: impl FnMut() -> bool,
+    state: impl FnOnce() -> String,
+) {
     let deadline = Instant::now() + timeout;
     while !cond() {
-        assert!(
-            Instant::now() < deadline,
-            "timed out after {timeout:?} waiting for {what}"
-        );
+        if Instant::now() >= deadline {
+            panic!(
+                "timed out after {timeout:?} waiting for {what}\n{}",
+                state()
+            );
+        }
         std::thread::sleep(Duration::from_millis(100));
     }
 }

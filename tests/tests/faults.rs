@@ -2,6 +2,7 @@
 //! stops answering, a learner killed while it records. Each test is bounded in time.
 
 use std::collections::{HashMap, HashSet};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -95,7 +96,20 @@ fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
         1.0,
         "expert_timeout_ms = 300\nexpert_cold_timeout_ms = 600\nexpert_max_consecutive_failures = 2",
     );
-    let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
+    // The static world with 200-step episodes instead of 1,000: the MPC runs every episode to
+    // its truncation, so each phase below waits for whole episodes, and at the learner's pace
+    // (about 30 steps/s per actor in a debug build, fewer on a loaded machine) 1,000 steps made
+    // one episode 35-60 s and the last phase (two episodes) outlast its 120 s wait twice in the
+    // tenth session's suite.
+    let world = scratch.0.join("static-short.toml");
+    let static_world = Path::new(env!("CARGO_MANIFEST_DIR")).join("../worlds/static.toml");
+    let text = std::fs::read_to_string(static_world).expect("worlds/static.toml");
+    let text = text.replace("name = \"static\"", "name = \"static-short\"");
+    std::fs::write(&world, text + "\n[task]\nmax_episode_steps = 200\n").unwrap();
+    let world = world.to_str().unwrap();
+    let mut launcher = Launcher::start(&run_file, &["--no-eval", "--world", world]);
+    // Roughly the run's clock (episodes.csv's wall_s), to place the stop and the resume.
+    let started = Instant::now();
     let prefix = launcher.prefix();
     let episodes = launcher.run_dir().join("episodes.csv");
     // An MPC episode the expert answered at least once (a median latency) that reached a goal.
@@ -111,15 +125,13 @@ fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
     );
     let experts = pids_with_args(&["mpc-expert", &prefix]);
     assert_eq!(experts.len(), 1, "one expert expected: {experts:?}");
-    let expert = experts[0] as libc::pid_t;
-
-    // SAFETY: kill(2) on the run's expert, found by its command line above.
-    unsafe { libc::kill(expert, libc::SIGSTOP) };
+    signal_pid(experts[0], libc::SIGSTOP);
+    let stopped_s = started.elapsed().as_secs_f64();
     let ended_before_stop = read_csv(&episodes).len();
     // Episodes go on: each one that starts now fails twice in a row (one warm, one cold
-    // request), then the policy finishes it.
-    // (The episode in progress may run 1,000 steps first, at the learner's pace.)
-    wait_until(
+    // request), then the policy finishes it. (The episode in progress runs to its end first.)
+    let since = |first: usize| episode_table(&read_csv(&episodes)[first..]);
+    wait_until_explained(
         Duration::from_secs(150),
         "an MPC episode handed to the policy after 2 failures",
         || {
@@ -127,22 +139,34 @@ fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
                 .iter()
                 .any(|e| e["source"] == "mpc" && e["expert_fallbacks"] == "2")
         },
+        || {
+            format!(
+                "episodes ended since the stop:\n{}",
+                since(ended_before_stop)
+            )
+        },
     );
-    // SAFETY: as above.
-    unsafe { libc::kill(expert, libc::SIGCONT) };
+    signal_pid(experts[0], libc::SIGCONT);
+    let resumed_s = started.elapsed().as_secs_f64();
     let ended_before_resume = read_csv(&episodes).len();
     // An episode that ends after the resume may have begun during the stop; an actor's second
-    // such episode began after it. (240 s, not 120: twice in one session the suite timed out
-    // here after 120 s, once beside a training, once without, and passed alone in 58 s; the
-    // cause is not known, see the tenth session's note.)
-    wait_until(
-        Duration::from_secs(240),
+    // such episode began after it.
+    wait_until_explained(
+        Duration::from_secs(120),
         "an MPC episode served by the resumed expert",
         || {
             let mut seen = HashSet::new();
             read_csv(&episodes)[ended_before_resume..]
                 .iter()
                 .any(|e| !seen.insert(e["actor_id"].clone()) && served(e))
+        },
+        || {
+            format!(
+                "the expert stopped at {stopped_s:.0} s, resumed at {resumed_s:.0} s; episodes \
+                 ended since the stop ({} before the resume):\n{}",
+                ended_before_resume - ended_before_stop,
+                since(ended_before_stop)
+            )
         },
     );
     assert_eq!(
@@ -153,6 +177,68 @@ fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
     launcher.signal(libc::SIGINT);
     assert_eq!(launcher.wait_exit(Duration::from_secs(30)), Some(130));
     assert_no_files_left(&prefix);
+}
+
+#[test]
+fn an_expert_and_a_learner_stopped_and_continued_go_on() {
+    // Ctrl-Z and `fg`, a debugger, a frozen cgroup: SIGSTOP, then SIGCONT. Linux fails a
+    // blocking epoll_wait with EINTR when the process continues; the expert and the learner took
+    // that for SIGINT and stopped, so the run went on without an expert (it exited 0, so nothing
+    // restarted it), or the learner was restarted. Both must be in that wait when stopped: an
+    // idle expert (no MPC episodes here) nearly always is, and the learner is once the actor
+    // is stopped first (no transitions, so no updates allowed).
+    let _serial = serial();
+    let scratch = Scratch::new("stop-continue");
+    let run_file = write_run_file(&scratch.0, 1500, 1, 1, 0.0);
+    let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
+    let prefix = launcher.prefix();
+    let learner_csv = launcher.run_dir().join("learner.csv");
+    let updates = || {
+        read_csv(&learner_csv)
+            .last()
+            .map_or(0, |row| row["updates"].parse::<u64>().unwrap_or(0))
+    };
+    wait_until(
+        Duration::from_secs(120),
+        "the learner's first updates",
+        || updates() > 0,
+    );
+    let roles = ["actor", "mpc-expert", "learner"];
+    let pids: Vec<u32> = roles
+        .iter()
+        .flat_map(|role| pids_with_args(&[role, &prefix]))
+        .collect();
+    assert_eq!(pids.len(), 3, "one process per role: {pids:?}");
+    for _ in 0..3 {
+        signal_pid(pids[0], libc::SIGSTOP);
+        // The learner works off the transitions it was sent, then waits for more.
+        wait_until(
+            Duration::from_secs(60),
+            "the learner to run out of work",
+            || {
+                let before = updates();
+                std::thread::sleep(Duration::from_millis(1500));
+                updates() == before
+            },
+        );
+        pids[1..]
+            .iter()
+            .for_each(|&pid| signal_pid(pid, libc::SIGSTOP));
+        std::thread::sleep(Duration::from_millis(300));
+        pids.iter().for_each(|&pid| signal_pid(pid, libc::SIGCONT));
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    // The learner first: an actor whose learner ended stops too.
+    for (role, pid) in roles.iter().zip(&pids).rev() {
+        assert_eq!(
+            pids_with_args(&[role, &prefix]),
+            [*pid],
+            "the {role} did not go on after SIGCONT"
+        );
+    }
+    let code = launcher.wait_exit(Duration::from_secs(300));
+    assert_eq!(code, Some(0), "stdout: {:#?}", launcher.stdout);
 }
 
 #[test]
@@ -370,4 +456,28 @@ fn eight_actors_and_two_experts_on_two_cores_lose_no_transition() {
         "an episode ran {worst} versions behind the learner"
     );
     assert_no_files_left(&prefix);
+}
+
+/// Episodes as the lines of a table of the columns that say who drove and how it went.
+fn episode_table(episodes: &[HashMap<String, String>]) -> String {
+    const COLUMNS: [&str; 8] = [
+        "wall_s",
+        "actor_id",
+        "source",
+        "end",
+        "steps",
+        "goals",
+        "expert_fallbacks",
+        "expert_latency_p50_us",
+    ];
+    let mut table = COLUMNS.join(" ");
+    for e in episodes {
+        table.push('\n');
+        let cells: Vec<&str> = COLUMNS
+            .iter()
+            .map(|c| e.get(*c).map_or("?", String::as_str))
+            .collect();
+        table.push_str(&cells.join(" "));
+    }
+    table
 }
