@@ -1,7 +1,10 @@
 //! Helpers for the end-to-end tests: they start the real binaries of the workspace (built by
 //! `make test` before the tests run) and read what a run leaves in its run directory.
 //!
-//! Every helper has a deadline: a test fails with a message instead of hanging.
+//! Every helper has a deadline: a test fails with a message instead of hanging. Each test works
+//! in its own scratch directory under the system's temp dir, removed when the test ends; with
+//! `MPCNAV_TEST_KEEP=1` a failed test keeps it (its run directories with every process's log)
+//! and says where.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
