@@ -409,10 +409,16 @@ fn eight_actors_and_two_experts_on_two_cores_lose_no_transition() {
     // Every transition an actor published reached the learner: accepted + rejected + those
     // past the budget = sent, and at most one per actor but one came past the budget.
     let mut sent = 0;
+    // Actors that heard no learner status for the learner timeout and went on unthrottled
+    // (a starved learner on a loaded machine): more than one of theirs may come past the budget.
+    let mut unthrottled = Vec::new();
     for id in 0..8 {
         let log = std::fs::read_to_string(run_dir.join(format!("logs/actor-{id}.log"))).unwrap();
         sent += logged_number(&log, "actor stopped", "transitions_published")
             .unwrap_or_else(|| panic!("actor {id} logged no report: {log}"));
+        if log.contains("going on without rate limiting") {
+            unthrottled.push(id);
+        }
     }
     let learner = read_csv(&run_dir.join("learner.csv"));
     let last = learner.last().unwrap();
@@ -427,7 +433,10 @@ fn eight_actors_and_two_experts_on_two_cores_lose_no_transition() {
         "sent {sent}: accepted {accepted}, rejected {rejected}, past the budget {past_budget}"
     );
     assert_eq!((accepted, rejected), (6000, 0));
-    assert!(past_budget < 8, "{past_budget} transitions past the budget");
+    assert!(
+        past_budget < 8,
+        "{past_budget} transitions past the budget; actors that went on unthrottled: {unthrottled:?}"
+    );
 
     // The actors act with fresh weights: an episode's policy version is at most a few
     // broadcasts (50 updates each) behind the learner's newest at that moment.
