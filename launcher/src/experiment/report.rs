@@ -191,28 +191,26 @@ fn write_success_curve(
     group: &str,
     members: &[&CellRuns<'_>],
 ) -> Result<()> {
-    let curve_series: Vec<Series> = members
+    let (curve_series, curve_means): (Vec<Series>, Vec<Option<MeanSe>>) = members
         .iter()
         .flat_map(|c| {
             let several = c.cell.eval_world.names().len() > 1;
+            let every = c.cell.eval_every_env_steps.max(1);
             c.cell.eval_world.names().iter().map(move |w| {
                 let world = scenario_name(w);
-                Series {
+                let series = Series {
                     label: if several {
                         format!("{} on {world}", c.cell.name)
                     } else {
                         c.cell.name.clone()
                     },
-                    points: stats::success_curve(
-                        &c.evals,
-                        &world,
-                        c.cell.eval_every_env_steps.max(1),
-                    ),
-                }
+                    points: stats::success_curve(&c.evals, &world, every),
+                };
+                (series, stats::curve_mean(&c.evals, &world, every))
             })
         })
-        .filter(|s| !s.points.is_empty())
-        .collect();
+        .filter(|(s, _)| !s.points.is_empty())
+        .unzip();
     if !curve_series.is_empty() {
         let file = format!("curve-{}.png", slug(group));
         line_chart(
@@ -230,14 +228,16 @@ fn write_success_curve(
             md,
             "![{group}: evaluation success vs env steps]({file})\n\nEvaluation success (70 goals, mean policy) against env steps; line: mean over seeds, band: ± one standard error.\n"
         );
-        write_curve_table(md, &curve_series);
+        write_curve_table(md, &curve_series, &curve_means);
     }
     Ok(())
 }
 
 /// The picture's numbers: success % per cell at each evaluation mark, mean ± standard error
-/// over the seeds that reached it, so curves can be compared point by point, not by eye.
-fn write_curve_table(md: &mut String, series: &[Series]) {
+/// over the seeds that reached it, so curves can be compared point by point, not by eye; and
+/// the whole curve as one number with its spread over seeds (`means`, one per series: each
+/// seed's mean over its marks, [`stats::curve_mean`]).
+fn write_curve_table(md: &mut String, series: &[Series], means: &[Option<MeanSe>]) {
     let marks: BTreeSet<u64> = series
         .iter()
         .flat_map(|s| s.points.iter().map(|p| p.env_steps))
@@ -252,14 +252,24 @@ fn write_curve_table(md: &mut String, series: &[Series]) {
             }
         })
         .collect();
-    let _ = writeln!(md, "| success % at env steps | {} |", header.join(" | "));
-    let _ = writeln!(md, "|---|{}", "---|".repeat(marks.len()));
-    for s in series {
+    let _ = writeln!(
+        md,
+        "| success % at env steps | {} | mean over marks |",
+        header.join(" | ")
+    );
+    let _ = writeln!(md, "|---|{}---|", "---|".repeat(marks.len()));
+    for (s, mean) in series.iter().zip(means) {
         let cells: Vec<String> = marks
             .iter()
             .map(|m| pct(s.points.iter().find(|p| p.env_steps == *m).map(|p| p.value)))
             .collect();
-        let _ = writeln!(md, "| {} | {} |", s.label, cells.join(" | "));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} |",
+            s.label,
+            cells.join(" | "),
+            pct(*mean)
+        );
     }
     md.push('\n');
 }
@@ -427,9 +437,16 @@ mod tests {
             "{md}"
         );
         // The curve's numbers: mpc at 1k (0.25, 0.35, 0.45) and 2k; rl one seed.
-        assert!(md.contains("| success % at env steps | 1k | 2k |"), "{md}");
-        assert!(md.contains("| mpc | 35.0 ± 5.8 | 70.0 ± 11.5 |"), "{md}");
-        assert!(md.contains("| rl | 5.0 | 10.0 |"), "{md}");
+        // Mean over marks per seed: 0.75 s (0.375, 0.525, 0.675): 52.5 ± 8.7.
+        assert!(
+            md.contains("| success % at env steps | 1k | 2k | mean over marks |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| mpc | 35.0 ± 5.8 | 70.0 ± 11.5 | 52.5 ± 8.7 |"),
+            "{md}"
+        );
+        assert!(md.contains("| rl | 5.0 | 10.0 | 7.5 |"), "{md}");
         assert!(md.contains("runs finished: 4 of 6"), "{md}");
         assert!(md.contains("rl seed 2, rl seed 3"), "{md}");
         assert!(md.contains("compute: 0.7 h"), "{md}");

@@ -73,15 +73,33 @@ pub struct CurvePoint {
 pub fn success_curve(runs: &[Vec<EvalPoint>], world: &str, every: u64) -> Vec<CurvePoint> {
     let mut by_mark: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
     for run in runs {
-        let mut last: BTreeMap<u64, f64> = BTreeMap::new();
-        for p in run.iter().filter(|p| p.world == world) {
-            last.insert(nearest_mark(p.env_steps, every), p.success);
-        }
-        for (m, v) in last {
+        for (m, v) in success_by_mark(run, world, every) {
             by_mark.entry(m).or_default().push(v);
         }
     }
     over_seeds(by_mark)
+}
+
+/// The whole curve as one number per seed, its mean success over the evaluation marks (the
+/// area under its curve over its length), then mean and standard error over seeds. Two cells'
+/// curves compare by it with the spread of seeds, where a comparison at every mark is one
+/// noisy test per mark (each point is one 70-goal evaluation of one seed).
+pub fn curve_mean(runs: &[Vec<EvalPoint>], world: &str, every: u64) -> Option<MeanSe> {
+    let per_seed: Vec<f64> = runs
+        .iter()
+        .map(|run| success_by_mark(run, world, every))
+        .filter(|marks| !marks.is_empty())
+        .map(|marks| marks.values().sum::<f64>() / marks.len() as f64)
+        .collect();
+    mean_se(&per_seed)
+}
+
+/// One seed's success at each mark on `world`: its last evaluation there.
+fn success_by_mark(run: &[EvalPoint], world: &str, every: u64) -> BTreeMap<u64, f64> {
+    run.iter()
+        .filter(|p| p.world == world)
+        .map(|p| (nearest_mark(p.env_steps, every), p.success))
+        .collect()
 }
 
 /// The multiple of `every` nearest to `env_steps`.
@@ -200,7 +218,7 @@ mod tests {
             point(2000, "unseen", 0.9),
         ];
         let seed2 = vec![point(998, "static", 0.3), point(2001, "static", 0.7)];
-        let c = success_curve(&[seed1, seed2], "static", 1000);
+        let c = success_curve(&[seed1.clone(), seed2.clone()], "static", 1000);
         assert_eq!(c.len(), 2);
         assert_eq!(c[0].env_steps, 1000);
         assert!((c[0].value.mean - 0.2).abs() < 1e-12);
@@ -208,6 +226,12 @@ mod tests {
         assert_eq!(c[1].env_steps, 2000);
         assert!((c[1].value.mean - 0.6).abs() < 1e-12);
         assert!((c[1].value.se.unwrap() - 0.1).abs() < 1e-12);
+        // Per seed over its marks: (0.1 + 0.5) / 2 = 0.3 and (0.3 + 0.7) / 2 = 0.5; mean 0.4,
+        // s.e. 0.1. Another world's evaluations are not in it.
+        let m = curve_mean(&[seed1, seed2], "static", 1000).unwrap();
+        assert!((m.mean - 0.4).abs() < 1e-12 && (m.se.unwrap() - 0.1).abs() < 1e-12);
+        assert_eq!(m.n, 2);
+        assert!(curve_mean(&[vec![point(1000, "unseen", 0.5)]], "static", 1000).is_none());
     }
 
     #[test]
