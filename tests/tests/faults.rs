@@ -183,8 +183,8 @@ fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
 fn an_expert_and_a_learner_stopped_and_continued_go_on() {
     // Ctrl-Z and `fg`, a debugger, a frozen cgroup: SIGSTOP, then SIGCONT. Linux fails a
     // blocking epoll_wait with EINTR when the process continues; the expert and the learner took
-    // that for SIGINT and stopped, so the run went on without an expert (it exited 0, so nothing
-    // restarted it), or the learner was restarted. Both must be in that wait when stopped: an
+    // that for SIGINT and stopped: the run went on without an expert (it exited 0, so nothing
+    // restarted it), or ended with its learner. Both must be in that wait when stopped: an
     // idle expert (no MPC episodes here) nearly always is, and the learner is once the actor
     // is stopped first (no transitions, so no updates allowed).
     let _serial = serial();
