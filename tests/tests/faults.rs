@@ -98,9 +98,9 @@ fn an_expert_stopped_longer_than_its_timeout_costs_steps_not_the_run() {
     );
     // The static world with 200-step episodes instead of 1,000: the MPC runs every episode to
     // its truncation, so each phase below waits for whole episodes, and at the learner's pace
-    // (about 30 steps/s per actor in a debug build, fewer on a loaded machine) 1,000 steps made
-    // one episode 35-60 s and the last phase (two episodes) outlast its 120 s wait twice in the
-    // tenth session's suite.
+    // (about 30 steps/s per actor in a debug build) a 1,000-step episode took 35 s, the test
+    // 100-130 s. (Its timeouts in the tenth session's suite were not that: they were an expert
+    // that took the SIGCONT for SIGINT and exited, see the test below.)
     let world = scratch.0.join("static-short.toml");
     let static_world = Path::new(env!("CARGO_MANIFEST_DIR")).join("../worlds/static.toml");
     let text = std::fs::read_to_string(static_world).expect("worlds/static.toml");
