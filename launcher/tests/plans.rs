@@ -38,4 +38,11 @@ fn the_parity_plan_compares_float32_with_bfloat16_products() {
         precisions,
         ["highest", "medium", "medium-emulated"].map(|p| Some(p.to_owned()))
     );
+    // Its question is sameness, so its comparison has a margin, against float32.
+    let [comparison] = plan.comparisons.as_slice() else {
+        panic!("one comparison: {:?}", plan.comparisons);
+    };
+    assert_eq!(comparison.reference, plan.cells[0].name);
+    assert_eq!(comparison.cells.len(), 2);
+    assert_eq!(comparison.margin_points, Some(5.0));
 }

@@ -6,6 +6,7 @@
 //! `launcher experiment PLAN.toml --report` only writes the report. What is kept per run and
 //! when a run counts as finished: [`runner`].
 
+pub mod compare;
 pub mod plan;
 pub mod plot;
 pub mod provenance;

@@ -22,6 +22,11 @@
 //! paper = { success = 97.2, collision = 0.0, timeout = 2.8 }   # optional, percent
 //! [cell.learner]                  # optional overrides, any run-file table
 //! broadcast_every_updates = 100
+//!
+//! [[comparison]]                  # optional: held against a reference in the report
+//! reference = "static-sac"
+//! cells = ["static-mpc_sac"]
+//! margin_points = 5.0             # optional: ask "the same within +-5 points?" instead
 //! ```
 //!
 //! A cell's effective run file is: the run-file defaults, then `[defaults]`'s tables, then
@@ -147,6 +152,20 @@ struct PlanFile {
     plan: PlanMeta,
     defaults: DefaultsFile,
     cell: Vec<CellFile>,
+    #[serde(default)]
+    comparison: Vec<Comparison>,
+}
+
+/// Cells the report holds against a reference cell, seed by seed ([`super::compare`]).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Comparison {
+    pub reference: String,
+    pub cells: Vec<String>,
+    /// An equivalence margin in percentage points of success: with it the report asks whether
+    /// the cells are the same as the reference within it, without it whether they differ.
+    #[serde(default)]
+    pub margin_points: Option<f64>,
 }
 
 /// One cell of a plan, ready to run.
@@ -184,6 +203,7 @@ pub struct Plan {
     pub name: String,
     pub description: String,
     pub cells: Vec<Cell>,
+    pub comparisons: Vec<Comparison>,
 }
 
 impl Plan {
@@ -267,6 +287,15 @@ impl Plan {
                 base,
             });
         }
+        for c in &file.comparison {
+            check_comparison(c, &cells).map_err(|e| {
+                Error::Config(format!(
+                    "{}: comparison with reference {:?}: {e}",
+                    path.display(),
+                    c.reference
+                ))
+            })?;
+        }
         Ok(Plan {
             path: path.to_path_buf(),
             name: file.plan.name.unwrap_or_else(|| {
@@ -276,6 +305,7 @@ impl Plan {
             }),
             description: file.plan.description.unwrap_or_default(),
             cells,
+            comparisons: file.comparison,
         })
     }
 
@@ -289,6 +319,45 @@ impl Plan {
         }
         seen
     }
+}
+
+/// A comparison names cells of the plan, not the reference among its own cells, a positive
+/// margin, and cells evaluated on a world the reference is evaluated on too.
+fn check_comparison(c: &Comparison, cells: &[Cell]) -> std::result::Result<(), String> {
+    let find = |name: &str| {
+        cells.iter().find(|cell| cell.name == name).ok_or_else(|| {
+            format!("no cell is named {name:?} (use the name of one of the plan's [[cell]]s)")
+        })
+    };
+    let reference = find(&c.reference)?;
+    if c.cells.is_empty() {
+        return Err("`cells` is empty: name the cells to compare with the reference".into());
+    }
+    if let Some(m) = c.margin_points
+        && !(m > 0.0 && m < 100.0)
+    {
+        return Err(format!(
+            "margin_points = {m}: give a margin between 0 and 100 percentage points"
+        ));
+    }
+    for name in &c.cells {
+        let cell = find(name)?;
+        if cell.name == reference.name {
+            return Err(format!("{name:?} is the reference itself"));
+        }
+        let shared = cell
+            .eval_world
+            .names()
+            .iter()
+            .any(|w| reference.eval_world.names().contains(w));
+        if !shared {
+            return Err(format!(
+                "{name:?} and the reference are evaluated on different worlds ({} against {}): nothing to compare",
+                cell.eval_world, reference.eval_world
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -370,5 +439,52 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gps"), "{e}");
+    }
+
+    #[test]
+    fn comparisons_name_cells_of_the_plan() {
+        let with = |c: &str| format!("{PLAN}\n[[comparison]]\n{c}");
+        let plan = Plan::from_toml_str(
+            &with("reference = \"a\"\ncells = [\"b\"]\nmargin_points = 5.0"),
+            Path::new("t.toml"),
+        );
+        // b is evaluated on `unseen`, a on `static`: nothing in common.
+        let e = plan.unwrap_err().to_string();
+        assert!(e.contains("different worlds") && e.contains("\"a\""), "{e}");
+        let same_world = PLAN.replace("eval_world = \"unseen\"", "eval_world = \"static\"");
+        let ok = format!(
+            "{same_world}\n[[comparison]]\nreference = \"a\"\ncells = [\"b\"]\nmargin_points = 5.0"
+        );
+        let plan = Plan::from_toml_str(&ok, Path::new("t.toml")).unwrap();
+        assert_eq!(
+            plan.comparisons,
+            [Comparison {
+                reference: "a".into(),
+                cells: vec!["b".into()],
+                margin_points: Some(5.0),
+            }]
+        );
+        for (bad, says) in [
+            (
+                "reference = \"z\"\ncells = [\"b\"]",
+                "no cell is named \"z\"",
+            ),
+            ("reference = \"a\"\ncells = [\"a\"]", "the reference itself"),
+            ("reference = \"a\"\ncells = []", "`cells` is empty"),
+            (
+                "reference = \"a\"\ncells = [\"b\"]\nmargin_points = -1",
+                "margin_points = -1",
+            ),
+            (
+                "reference = \"a\"\ncells = [\"b\"]\nmargin = 5",
+                "unknown field `margin`",
+            ),
+        ] {
+            let text = format!("{same_world}\n[[comparison]]\n{bad}");
+            let e = Plan::from_toml_str(&text, Path::new("t.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
     }
 }

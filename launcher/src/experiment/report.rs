@@ -1,6 +1,9 @@
 //! The plan's report: `report.md` with a table per group (final rates, mean +- standard error
 //! over seeds, beside the paper's), learning-curve and training-return pictures per group,
-//! what is still missing, and where, from what code and at what cost it was measured.
+//! the plan's comparisons (differences with intervals and a verdict), what is still missing,
+//! and where, from what code and at what cost it was measured.
+
+mod comparisons;
 
 use std::collections::BTreeSet;
 use std::fmt::Write as _;
@@ -89,6 +92,7 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf> {
         write_success_curve(&mut md, out, &group, &members)?;
         write_return_curve(&mut md, out, &group, &members)?;
     }
+    comparisons::write_comparisons(&mut md, &plan.comparisons, &cells);
     write_not_finished(&mut md, &all);
     let path = out.join("report.md");
     std::fs::write(&path, md).map_err(Error::file("write", &path))?;
@@ -454,6 +458,34 @@ mod tests {
             let bytes = std::fs::read(out.join(png)).unwrap();
             assert_eq!(&bytes[1..4], b"PNG", "{png}");
         }
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+
+    #[test]
+    fn a_comparison_pairs_the_seeds_and_gives_interval_p_and_verdict() {
+        let out = std::env::temp_dir().join(format!("mpcnav-compare-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let text = format!(
+            "{PLAN}\n[[comparison]]\nreference = \"mpc\"\ncells = [\"rl\"]\nmargin_points = 5.0"
+        );
+        let plan = Plan::from_toml_str(&text, Path::new("t.toml")).unwrap();
+        let all = jobs(&plan, &out).unwrap();
+        // Differences per seed of 2, 1 and 3 points: mean 2, s.e. 1/sqrt(3), df 2.
+        for (job, s) in all.iter().zip([0.5, 0.7, 0.9, 0.52, 0.71, 0.93]) {
+            fake_run(job, s);
+        }
+        let md = std::fs::read_to_string(write_report(&plan, &out).unwrap()).unwrap();
+        // t = 2 sqrt(3) = 3.46; df 2 has a closed form: p = 1 - t / sqrt(2 + t^2) = 0.074.
+        // 95 %: 2 +- 4.303 * 0.577; 90 %: 2 +- 2.920 * 0.577, inside +-5.
+        assert!(
+            md.contains("| rl | mpc | static | final success | 3 paired | +2.0 ± 0.6 | -0.5 to +4.5 | 0.074 | +0.3 to +3.7 | same within ±5.0 |"),
+            "{md}"
+        );
+        // The curves' means over marks are 0.75 of the final success here (marks at s/2, s).
+        assert!(
+            md.contains("| rl | mpc | static | mean over marks | 3 paired | +1.5 ± 0.4 | -0.4 to +3.4 | 0.074 | +0.2 to +2.8 | same within ±5.0 |"),
+            "{md}"
+        );
         std::fs::remove_dir_all(&out).unwrap();
     }
 }

@@ -87,11 +87,15 @@ pub fn success_curve(runs: &[Vec<EvalPoint>], world: &str, every: u64) -> Vec<Cu
 pub fn curve_mean(runs: &[Vec<EvalPoint>], world: &str, every: u64) -> Option<MeanSe> {
     let per_seed: Vec<f64> = runs
         .iter()
-        .map(|run| success_by_mark(run, world, every))
-        .filter(|marks| !marks.is_empty())
-        .map(|marks| marks.values().sum::<f64>() / marks.len() as f64)
+        .filter_map(|run| mean_over_marks(run, world, every))
         .collect();
     mean_se(&per_seed)
+}
+
+/// One seed's mean success over its evaluation marks on `world`; `None` if it has none.
+pub fn mean_over_marks(run: &[EvalPoint], world: &str, every: u64) -> Option<f64> {
+    let marks = success_by_mark(run, world, every);
+    (!marks.is_empty()).then(|| marks.values().sum::<f64>() / marks.len() as f64)
 }
 
 /// One seed's success at each mark on `world`: its last evaluation there.
