@@ -129,6 +129,9 @@ pub fn run(
         if commands.checkpoint || checkpoint_due || learner.timed_checkpoint_due() {
             learner.checkpoint();
         }
+        // What arrived during the burst and the checkpoint was sent under the last status: a
+        // status that did not count it would let each producer spend that allowance again.
+        learner.ingest()?;
         learner.publish_status_if_due()?;
         if learner.trainer.finished() {
             break StopReason::Finished;
