@@ -486,6 +486,17 @@ mod tests {
             md.contains("| rl | mpc | static | mean over marks | 3 paired | +1.5 ± 0.4 | -0.4 to +3.4 | 0.074 | +0.2 to +2.8 | same within ±5.0 |"),
             "{md}"
         );
+        // Without the margin the same numbers ask "different?": p 0.074 says not shown.
+        let plan = Plan::from_toml_str(
+            &text.replace("margin_points = 5.0", ""),
+            Path::new("t.toml"),
+        )
+        .unwrap();
+        let md = std::fs::read_to_string(write_report(&plan, &out).unwrap()).unwrap();
+        assert!(
+            md.contains("| rl | mpc | static | final success | 3 paired | +2.0 ± 0.6 | -0.5 to +4.5 | 0.074 | - | no difference shown |"),
+            "{md}"
+        );
         std::fs::remove_dir_all(&out).unwrap();
     }
 }
