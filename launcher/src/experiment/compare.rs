@@ -4,8 +4,9 @@
 //! measure (final success, mean success over the evaluation marks) the report gives the
 //! difference `cell - reference` with its standard error, a 95 % interval and a two-sided p
 //! from Student's t. Seeds both cells finished are compared **paired** (the difference per
-//! seed: the same seed starts both from the same networks, goals and evaluation streams, so
-//! most of the spread between seeds cancels, as it did in the parity plan); with fewer than two
+//! seed: the seed sets both cells' initial networks and training goals, so much of the spread
+//! between seeds cancels, as it did in the parity plan; the runs are not deterministic, the
+//! actors and the learner interleave by wall clock); with fewer than two
 //! common seeds, Welch's unequal-variance test over all of each cell's seeds.
 //!
 //! With a margin `m` the question turns around, as it must for "does bfloat16 learn as well":

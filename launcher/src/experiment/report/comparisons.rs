@@ -47,7 +47,7 @@ pub(super) fn write_comparisons(
     let _ = writeln!(md, "## Comparisons\n");
     let _ = writeln!(
         md,
-        "Each difference is the cell's success minus the reference's, in percentage points, over seeds: paired over the seeds both finished (a seed starts both from the same networks, goals and evaluations, so the spread between seeds cancels), else Welch's unequal-variance t-test. \"higher\" or \"lower\": the 95 % interval excludes 0. With a margin m, \"same within ±m\": the 90 % interval lies inside ±m (two one-sided tests at 5 %); a difference that is not significant is not evidence of sameness. Each row is its own test at 5 %: of twenty rows with no real difference, one is expected to come out \"higher\" or \"lower\" by chance.\n"
+        "Each difference is the cell's success minus the reference's, in percentage points, over seeds: paired over the seeds both finished (a seed gives both the same initial networks and training goals, so much of the spread between seeds cancels), else Welch's unequal-variance t-test. \"higher\" or \"lower\": the 95 % interval excludes 0. With a margin m, \"same within ±m\": the 90 % interval lies inside ±m (two one-sided tests at 5 %); a difference that is not significant is not evidence of sameness. Each row is its own test at 5 %: of twenty rows with no real difference, one is expected to come out \"higher\" or \"lower\" by chance.\n"
     );
     let _ = writeln!(
         md,
