@@ -306,6 +306,27 @@ impl Overrides for ReplayOverrides {
     }
 }
 
+/// One valid use of every training flag, each changing the default config (the tests check
+/// both, and that no flag is missing).
+#[cfg(test)]
+pub(crate) const TRAINING_FLAG_SAMPLES: &[&[&str]] = &[
+    &["--actors", "3"],
+    &["--experts", "2"],
+    &["--world", "dynamic"],
+    &["--eval-world", "unseen"],
+    &["--eval-every", "7"],
+    &["--algo", "td3"],
+    &["--eps0", "0.123"],
+    &["--steps", "7"],
+    &["--seed", "98765"],
+    &["--device", "cpu"],
+    &["--runs-root", "/elsewhere"],
+    &["--no-eval"],
+    &["--record", "rec.mcap"],
+    &["--listen", "tcp/127.0.0.1:7447"],
+    &["--secret-file", "secret.txt"],
+];
+
 #[cfg(test)]
 mod tests {
     use clap::Parser;
@@ -326,23 +347,7 @@ mod tests {
 
     #[test]
     fn every_training_flag_changes_the_config() {
-        let flags: &[&[&str]] = &[
-            &["--actors", "3"],
-            &["--experts", "2"],
-            &["--world", "dynamic"],
-            &["--eval-world", "unseen"],
-            &["--eval-every", "7"],
-            &["--algo", "td3"],
-            &["--eps0", "0.123"],
-            &["--steps", "7"],
-            &["--seed", "98765"],
-            &["--device", "cpu"],
-            &["--runs-root", "/elsewhere"],
-            &["--no-eval"],
-            &["--record", "rec.mcap"],
-            &["--listen", "tcp/127.0.0.1:7447"],
-            &["--secret-file", "secret.txt"],
-        ];
+        let flags = TRAINING_FLAG_SAMPLES;
         for args in flags {
             assert!(
                 changes::<RunOverrides>(args),

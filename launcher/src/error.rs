@@ -21,6 +21,9 @@ pub enum Error {
     /// recording): fix or replace that file.
     #[error("{}: {reason}", path.display())]
     Content { path: PathBuf, reason: String },
+    /// A recording that cannot be read or replayed; the message names the file and why.
+    #[error("{0}")]
+    Recording(String),
     /// The run directory or shared memory is held by another launcher, or cannot be set up.
     #[error("{0}")]
     Run(String),

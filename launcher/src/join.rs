@@ -19,7 +19,7 @@ use shm_types::{ControlCommand, RunNamespace};
 
 use crate::actor_args::ActorArgs;
 use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
-use crate::config::LauncherConfig;
+use crate::config::{LauncherConfig, RunOverrides};
 use crate::cpu::{CPU_FILE, CpuReport, CpuTime};
 use crate::error::{Error, Result};
 use crate::progress::RunStats;
@@ -37,6 +37,67 @@ pub struct JoinPlan {
     pub runs_root: PathBuf,
     /// Restart policy and shutdown grace, as in a local run.
     pub launcher: LauncherConfig,
+}
+
+impl JoinPlan {
+    /// The plan of `launcher --join ENDPOINT` from its flags: only the host's own (`--actors`,
+    /// `--experts`, `--runs-root`, `--secret-file`) are allowed, since every other one is the
+    /// learner host's to define and would parse and do nothing here. The destructuring names
+    /// every field, so a new flag does not compile until it is sorted into one kind or the
+    /// other.
+    pub fn from_flags(endpoint: String, flags: RunOverrides) -> Result<Self> {
+        let RunOverrides {
+            actors,
+            experts,
+            runs_root,
+            secret_file,
+            world,
+            eval_world,
+            eval_every,
+            algo,
+            eps0,
+            steps,
+            seed,
+            device,
+            no_eval,
+            record,
+            listen,
+        } = flags;
+        let learner_hosts = [
+            ("--world", world.is_some()),
+            ("--eval-world", eval_world.is_some()),
+            ("--eval-every", eval_every.is_some()),
+            ("--algo", algo.is_some()),
+            ("--eps0", eps0.is_some()),
+            ("--steps", steps.is_some()),
+            ("--seed", seed.is_some()),
+            ("--device", device.is_some()),
+            ("--no-eval", no_eval),
+            ("--record", record.is_some()),
+            ("--listen", listen.is_some()),
+        ];
+        let given: Vec<&str> = learner_hosts
+            .iter()
+            .filter(|(_, given)| *given)
+            .map(|(flag, _)| *flag)
+            .collect();
+        if !given.is_empty() {
+            return Err(Error::Config(format!(
+                "{} {} the learner host's to set: with --join only --actors, --experts, --runs-root and --secret-file apply",
+                given.join(", "),
+                if given.len() == 1 { "is" } else { "are" }
+            )));
+        }
+        let launcher = LauncherConfig::default();
+        Ok(Self {
+            endpoint,
+            actors: actors.unwrap_or(launcher.actors),
+            experts: experts.unwrap_or(launcher.experts),
+            secret_file,
+            runs_root: runs_root.unwrap_or_else(|| launcher.runs_root.clone()),
+            launcher,
+        })
+    }
 }
 
 /// How the joined run ended.
@@ -399,4 +460,80 @@ fn last_error_line(log: &Path) -> String {
                 .map(|l| l.trim_start_matches("gateway: error: ").to_string())
         })
         .unwrap_or_else(|| format!("the gateway stopped before joining; see {}", log.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::config::TRAINING_FLAG_SAMPLES;
+
+    #[derive(Parser)]
+    struct Join {
+        #[command(flatten)]
+        flags: RunOverrides,
+    }
+
+    fn plan(args: &[&str]) -> Result<JoinPlan> {
+        let flags = Join::try_parse_from(std::iter::once("launcher").chain(args.iter().copied()))
+            .unwrap_or_else(|e| panic!("{args:?}: {e}"))
+            .flags;
+        JoinPlan::from_flags("tcp/127.0.0.1:7447".into(), flags)
+    }
+
+    const HOST_FLAGS: [&str; 4] = ["--actors", "--experts", "--runs-root", "--secret-file"];
+
+    #[test]
+    fn the_hosts_own_flags_apply() {
+        let p = plan(&[
+            "--actors",
+            "3",
+            "--experts",
+            "2",
+            "--runs-root",
+            "/elsewhere",
+            "--secret-file",
+            "secret.txt",
+        ])
+        .unwrap();
+        assert_eq!((p.actors, p.experts), (3, 2));
+        assert_eq!(p.runs_root, PathBuf::from("/elsewhere"));
+        assert_eq!(p.secret_file, Some(PathBuf::from("secret.txt")));
+        let d = LauncherConfig::default();
+        let p = plan(&[]).unwrap();
+        assert_eq!(
+            (p.actors, p.experts, p.runs_root),
+            (d.actors, d.experts, d.runs_root)
+        );
+    }
+
+    #[test]
+    fn every_other_training_flag_is_refused_by_name() {
+        let mut refused = 0;
+        for args in TRAINING_FLAG_SAMPLES {
+            if HOST_FLAGS.contains(&args[0]) {
+                continue;
+            }
+            let error = plan(args)
+                .expect_err(&format!("{args:?} was accepted"))
+                .to_string();
+            assert!(
+                error.starts_with(&format!("{} is the learner host's", args[0])),
+                "{args:?}: {error}"
+            );
+            refused += 1;
+        }
+        assert_eq!(refused + HOST_FLAGS.len(), TRAINING_FLAG_SAMPLES.len());
+        // Several at once are all named; a value equal to the default is still refused,
+        // since it would still do nothing here.
+        let steps = LauncherConfig::default().env_steps.to_string();
+        let error = plan(&["--actors", "2", "--steps", &steps, "--no-eval"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            error.starts_with("--steps, --no-eval are the learner host's"),
+            "{error}"
+        );
+    }
 }

@@ -22,6 +22,7 @@ pub mod evaluation;
 pub mod experiment;
 pub mod join;
 pub mod progress;
+pub mod recordings;
 pub mod resume;
 pub mod run;
 pub mod training_eval;

@@ -4,13 +4,12 @@ use shm_types::cli::Overrides;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, anyhow, bail};
+use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use launcher::config::{ReplayOverrides, RunConfig, RunOverrides};
 use launcher::evaluation;
 use launcher::resume::PriorRun;
 use launcher::run::{FeedPlan, Signals, run_training};
-use shm_types::RunNamespace;
 
 /// Trains a navigation policy with MPC-guided off-policy RL: actors, MPC experts and a learner
 /// as separate processes over shared memory.
@@ -195,7 +194,7 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         None
     } else {
         // The learner's budget covers the prefilled transitions as well as the actors' steps.
-        config.launcher.env_steps += count_transitions(&args.prefill)?;
+        config.launcher.env_steps += launcher::recordings::count_transitions(&args.prefill)?;
         Some(FeedPlan {
             files: args.prefill,
             prefill: true,
@@ -204,39 +203,9 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
     finish(&config, feed.as_ref(), None)
 }
 
-/// An actor host: the flags that are this host's to choose, and none that the learner host
-/// defines (they would parse and do nothing).
-fn join(endpoint: String, overrides: RunOverrides) -> anyhow::Result<ExitCode> {
-    let defaults = RunConfig::default();
-    let mut config = defaults.clone();
-    let RunOverrides {
-        actors,
-        experts,
-        runs_root,
-        secret_file,
-        ..
-    } = overrides.clone();
-    overrides.apply(&mut config);
-    // Everything but the host's own flags must still be the default.
-    let mut theirs = config.clone();
-    theirs.launcher.actors = defaults.launcher.actors;
-    theirs.launcher.experts = defaults.launcher.experts;
-    theirs.launcher.runs_root = defaults.launcher.runs_root.clone();
-    theirs.launcher.secret_file = None;
-    if theirs != defaults {
-        bail!(
-            "--join takes the run's settings from the learner host; only --actors, --experts, --runs-root and --secret-file apply here"
-        );
-    }
-    let l = &config.launcher;
-    let plan = launcher::join::JoinPlan {
-        endpoint,
-        actors: actors.unwrap_or(l.actors),
-        experts: experts.unwrap_or(l.experts),
-        secret_file,
-        runs_root: runs_root.unwrap_or_else(|| l.runs_root.clone()),
-        launcher: l.clone(),
-    };
+/// An actor host: the host's own flags, and none that the learner host defines.
+fn join(endpoint: String, flags: RunOverrides) -> anyhow::Result<ExitCode> {
+    let plan = launcher::join::JoinPlan::from_flags(endpoint, flags)?;
     let signals = Signals::install().context("cannot install signal handler")?;
     let outcome = launcher::join::run_joined(&plan, &signals)?;
     println!("{}", outcome.cpu.line());
@@ -292,55 +261,17 @@ fn finish(
     })
 }
 
-/// Transitions in the recordings, counted by reading them (which also validates them all
-/// before any process starts).
-fn count_transitions(files: &[PathBuf]) -> anyhow::Result<u64> {
-    let mut total = 0;
-    for file in files {
-        // Its messages name the file and embed their causes: keep them one line, as they are.
-        let mut reader =
-            transition_log::TranscriptReader::open(file).map_err(|e| anyhow!("{e}"))?;
-        for t in reader.by_ref() {
-            t.map_err(|e| anyhow!("{e}"))?;
-            total += 1;
-        }
-        let report = reader.report();
-        if report.recovered_from_truncated {
-            eprintln!(
-                "launcher: warning: {} was cut short; recovered {} transitions",
-                file.display(),
-                report.messages
-            );
-        }
-    }
-    if total == 0 {
-        bail!("the recordings hold no transitions");
-    }
-    Ok(total)
-}
-
 fn replay(
     files: Vec<PathBuf>,
     config: Option<PathBuf>,
     world: Option<String>,
     overrides: ReplayOverrides,
 ) -> anyhow::Result<ExitCode> {
-    let mut config = match &config {
+    let config = match &config {
         Some(path) => RunConfig::load(path)?,
         None => RunConfig::default(),
     };
-    let total = count_transitions(&files)?;
-    let recorded_world = transition_log::TranscriptReader::open(&files[0])
-        .ok()
-        .and_then(|r| r.metadata().map(|m| m.world.clone()));
-    let l = &mut config.launcher;
-    l.actors = 0;
-    l.experts = 0;
-    l.env_steps = total;
-    overrides.apply(&mut config);
-    if let Some(w) = world.or(recorded_world) {
-        config.actor.world = w.parse().map_err(|e: String| anyhow!(e))?;
-    }
+    let (config, total) = launcher::recordings::replay_config(config, &files, world, overrides)?;
     println!("replaying {total} transitions from {} file(s)", files.len());
     finish(
         &config,
@@ -359,55 +290,7 @@ fn feed(
     summary: Option<&std::path::Path>,
 ) -> anyhow::Result<ExitCode> {
     use transition_log::ReplayStop;
-    let namespace = RunNamespace::new(prefix).map_err(|e| anyhow!("{e}"))?;
-    let options = transition_log::ReplayOptions {
-        ignore_allowance: prefill,
-        ..Default::default()
-    };
-    let report =
-        transition_log::replay_into_run(&namespace, files, &options).map_err(|e| anyhow!("{e}"))?;
-    let mut lines = Vec::new();
-    for f in &report.files {
-        let cut = if f.read.recovered_from_truncated {
-            " (file was cut short: recovered up to its last complete chunk)"
-        } else {
-            ""
-        };
-        let refused = match &f.refused {
-            Some(by_reason) => match by_reason.iter().sum::<u64>() {
-                0 => "; the learner refused none".to_string(),
-                total => format!(
-                    "; the learner refused {total} ({})",
-                    shm_types::Rejection::breakdown(by_reason)
-                ),
-            },
-            None => String::new(),
-        };
-        lines.push(format!(
-            "{}: published {} of {} transitions{cut}{refused}{}",
-            f.path.display(),
-            f.published,
-            f.read.messages,
-            f.error
-                .as_ref()
-                .map(|e| format!("; {e}"))
-                .unwrap_or_default()
-        ));
-    }
-    for line in &lines {
-        eprintln!("{line}");
-    }
-    if let Some(path) = summary {
-        let mut text = lines.join("\n");
-        text.push('\n');
-        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
-    }
-    eprintln!(
-        "replay: {:?} after {} transitions ({:.0}/s)",
-        report.stop,
-        report.published,
-        report.rate_per_s()
-    );
+    let report = launcher::recordings::feed(prefix, files, prefill, summary)?;
     Ok(match report.stop {
         ReplayStop::Completed | ReplayStop::MaxTransitions | ReplayStop::LearnerFinished => {
             ExitCode::SUCCESS
@@ -425,16 +308,7 @@ fn experiment(
 ) -> anyhow::Result<ExitCode> {
     use launcher::experiment::{Plan, run_plan, write_report};
     let plan = Plan::load(plan_path)?;
-    let out = out.unwrap_or_else(|| {
-        plan_path
-            .parent()
-            .unwrap_or(std::path::Path::new("."))
-            .join("results")
-            .join(&plan.name)
-    });
-    if selection.parallel == 0 {
-        bail!("--parallel must be at least 1");
-    }
+    let out = out.unwrap_or_else(|| plan.default_results_dir(plan_path));
     let mut code = ExitCode::SUCCESS;
     if !report_only {
         let signals = Signals::install().context("cannot install signal handler")?;

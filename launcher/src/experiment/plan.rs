@@ -214,6 +214,16 @@ impl Plan {
         Self::from_toml_str(&text, path)
     }
 
+    /// Where a plan's results go unless `--out` says otherwise: `results/<plan name>` beside
+    /// the plan file, so `experiments/quick.toml` writes `experiments/results/quick/`.
+    pub fn default_results_dir(&self, plan_path: &Path) -> PathBuf {
+        plan_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join("results")
+            .join(&self.name)
+    }
+
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self> {
         let file: PlanFile = toml::from_str(text)
             .map_err(|e: toml::de::Error| Error::content(path)(e.message().trim()))?;

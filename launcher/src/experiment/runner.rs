@@ -196,7 +196,12 @@ pub fn run_plan(
     selection: &Selection,
     signals: &Signals,
 ) -> Result<PlanOutcome> {
-    let parallel = selection.parallel.max(1);
+    if selection.parallel == 0 {
+        return Err(Error::Config(
+            "--parallel must be at least 1 (runs at the same time)".into(),
+        ));
+    }
+    let parallel = selection.parallel;
     std::fs::create_dir_all(out.join("runs")).map_err(Error::file("create", out))?;
     std::fs::write(
         out.join(".gitignore"),
