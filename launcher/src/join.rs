@@ -24,6 +24,7 @@ use crate::cpu::{CPU_FILE, CpuReport, CpuTime};
 use crate::error::{Error, Result};
 use crate::progress::RunStats;
 use crate::run::{Signals, bin_dir, create_run_dir};
+use shm_types::cli::set_if_given;
 
 /// What an actor host is told on its command line; everything else comes from the learner
 /// host.
@@ -31,11 +32,8 @@ use crate::run::{Signals, bin_dir, create_run_dir};
 pub struct JoinPlan {
     /// The learner host's endpoint.
     pub endpoint: String,
-    pub actors: u32,
-    pub experts: u32,
-    pub secret_file: Option<PathBuf>,
-    pub runs_root: PathBuf,
-    /// Restart policy and shutdown grace, as in a local run.
+    /// The host's own settings (`actors`, `experts`, `runs_root`, `secret_file`) and, as in a
+    /// local run, the restart policy and shutdown grace; the rest is the default and unused.
     pub launcher: LauncherConfig,
 }
 
@@ -88,15 +86,12 @@ impl JoinPlan {
                 if given.len() == 1 { "is" } else { "are" }
             )));
         }
-        let launcher = LauncherConfig::default();
-        Ok(Self {
-            endpoint,
-            actors: actors.unwrap_or(launcher.actors),
-            experts: experts.unwrap_or(launcher.experts),
-            secret_file,
-            runs_root: runs_root.unwrap_or_else(|| launcher.runs_root.clone()),
-            launcher,
-        })
+        let mut launcher = LauncherConfig::default();
+        set_if_given(&mut launcher.actors, actors);
+        set_if_given(&mut launcher.experts, experts);
+        set_if_given(&mut launcher.runs_root, runs_root);
+        launcher.secret_file = secret_file;
+        Ok(Self { endpoint, launcher })
     }
 }
 
@@ -114,7 +109,7 @@ pub struct JoinOutcome {
 
 /// Runs this host's part of a remote run until the learner host ends it or a signal comes.
 pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
-    if plan.actors == 0 {
+    if plan.launcher.actors == 0 {
         return Err(Error::Config("--join needs --actors of at least 1".into()));
     }
     // The run directory and shared memory are the owner's only, as in a local run.
@@ -123,7 +118,7 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         libc::umask(0o077);
     }
     let namespace = RunNamespace::unique("join");
-    let dir = create_run_dir(&plan.runs_root, "joined")?;
+    let dir = create_run_dir(&plan.launcher.runs_root, "joined")?;
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).map_err(Error::file("create", &logs))?;
     let ports = HostPorts::open(&namespace)?;
@@ -145,13 +140,13 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         "--run-dir".into(),
         dir.display().to_string(),
         "--actors".into(),
-        plan.actors.to_string(),
+        plan.launcher.actors.to_string(),
         "--host-token".into(),
         // Identifies this host to the learner host for the launcher's lifetime, so that a
         // restarted gateway gets its actor ids back.
         fresh_token().to_string(),
     ];
-    if let Some(path) = &plan.secret_file {
+    if let Some(path) = &plan.launcher.secret_file {
         gateway_args.extend(["--secret-file".into(), path.display().to_string()]);
     }
     let gateway_log = logs.join("gateway.log");
@@ -188,7 +183,7 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         joined.run,
         joined.host_id,
         joined.first_actor_id,
-        joined.first_actor_id + plan.actors,
+        joined.first_actor_id + plan.launcher.actors,
         host.dir.display()
     );
     let actor_args = ActorArgs::new(&prefix, host.dir.join("actor.toml"), joined.run_actors);
@@ -403,7 +398,7 @@ fn start_experts_and_actors(
     let logs = logs.as_path();
     let expert_params = dir.join("expert.json");
     let has_params = std::fs::metadata(&expert_params).is_ok_and(|m| m.len() > 0);
-    for id in 0..plan.experts {
+    for id in 0..plan.launcher.experts {
         let mut args = vec![
             "--run".to_string(),
             prefix.to_string(),
@@ -421,7 +416,7 @@ fn start_experts_and_actors(
             logs,
         )?;
     }
-    for i in 0..plan.actors {
+    for i in 0..plan.launcher.actors {
         let id = joined.first_actor_id + i;
         let args = actor_args.of(id, 0);
         start(supervisor, Role::Actor(id), bins.join("actor"), args, logs)?;
@@ -497,13 +492,13 @@ mod tests {
             "secret.txt",
         ])
         .unwrap();
-        assert_eq!((p.actors, p.experts), (3, 2));
-        assert_eq!(p.runs_root, PathBuf::from("/elsewhere"));
-        assert_eq!(p.secret_file, Some(PathBuf::from("secret.txt")));
+        assert_eq!((p.launcher.actors, p.launcher.experts), (3, 2));
+        assert_eq!(p.launcher.runs_root, PathBuf::from("/elsewhere"));
+        assert_eq!(p.launcher.secret_file, Some(PathBuf::from("secret.txt")));
         let d = LauncherConfig::default();
         let p = plan(&[]).unwrap();
         assert_eq!(
-            (p.actors, p.experts, p.runs_root),
+            (p.launcher.actors, p.launcher.experts, p.launcher.runs_root),
             (d.actors, d.experts, d.runs_root)
         );
     }

@@ -195,7 +195,7 @@ mod tests {
     }
 
     #[test]
-    fn no_recording_is_refused_before_anything_starts() {
+    fn a_recording_that_cannot_be_opened_is_named_in_the_error() {
         let missing = std::env::temp_dir().join("mpcnav-no-such-recording.mcap");
         let err = count_transitions(std::slice::from_ref(&missing))
             .unwrap_err()

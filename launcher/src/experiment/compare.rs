@@ -14,6 +14,8 @@
 //! non-significant). Equivalence is shown by two one-sided tests at 5 % (Schuirmann's TOST),
 //! which is the 90 % interval lying inside `(-m, +m)`.
 
+use super::stats::{MeanSe, mean_se};
+
 /// A difference of means and what is known of its spread.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Difference {
@@ -62,25 +64,38 @@ pub fn difference(reference: &[(u64, f64)], cell: &[(u64, f64)]) -> Option<Diffe
                 .map(|&(_, r)| v - r)
         })
         .collect();
-    if pairs.len() >= 2 {
-        let k = pairs.len();
-        let (mean, var) = mean_var(&pairs);
+    if let Some(MeanSe {
+        mean,
+        se: Some(se),
+        n: k,
+    }) = mean_se(&pairs)
+    {
         return Some(Difference {
             mean,
-            se: (var / k as f64).sqrt(),
+            se,
             df: (k - 1) as f64,
             n: (k, k),
             paired: true,
         });
     }
-    let (na, nb) = (reference.len(), cell.len());
-    if na < 2 || nb < 2 {
-        return None;
-    }
     let values = |xs: &[(u64, f64)]| xs.iter().map(|&(_, v)| v).collect::<Vec<_>>();
-    let (ma, va) = mean_var(&values(reference));
-    let (mb, vb) = mean_var(&values(cell));
-    let (wa, wb) = (va / na as f64, vb / nb as f64);
+    let (
+        MeanSe {
+            mean: ma,
+            se: Some(sa),
+            n: na,
+        },
+        MeanSe {
+            mean: mb,
+            se: Some(sb),
+            n: nb,
+        },
+    ) = (mean_se(&values(reference))?, mean_se(&values(cell))?)
+    else {
+        return None;
+    };
+    // Welch: each side's squared standard error, var / n.
+    let (wa, wb) = (sa * sa, sb * sb);
     let se = (wa + wb).sqrt();
     let df = if wa + wb > 0.0 {
         (wa + wb).powi(2) / (wa * wa / (na - 1) as f64 + wb * wb / (nb - 1) as f64)
@@ -125,13 +140,6 @@ pub fn verdict(d: &Difference, margin: Option<f64>) -> Verdict {
     } else {
         Verdict::Undecided
     }
-}
-
-fn mean_var(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, var)
 }
 
 /// Student's t distribution function with `df` degrees of freedom (`df >= 1`, not necessarily
