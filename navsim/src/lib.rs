@@ -30,7 +30,7 @@ pub use eval::{
 pub use font::draw_text;
 pub use geometry::{Motion, Obstacle, ObstacleState, Shape, wrap_angle_rad};
 pub use heuristic::GoToGoal;
-pub use render::{RenderError, render_episode};
+pub use render::{PICTURE_SIZE_PX, RenderError, render_episode, render_rgb};
 pub use scenario::{
     ArenaConfig, BoxSpec, CircleSpec, EvalConfig, LidarConfig, MotionSpec, NoiseConfig,
     ObstacleSpec, RobotConfig, Scenario, TaskConfig,

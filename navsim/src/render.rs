@@ -67,6 +67,25 @@ pub fn render_episode(
     Ok(())
 }
 
+/// Side of a picture in pixels (pictures are square).
+pub const PICTURE_SIZE_PX: u32 = SIZE_PX;
+
+/// Renders `trace` (recorded in `scenario`) into memory: `PICTURE_SIZE_PX` rows of
+/// `PICTURE_SIZE_PX` RGB pixels, row-major, top row first (the picture `render_episode` writes).
+pub fn render_rgb(trace: &EpisodeTrace, scenario: &Scenario) -> Result<Vec<u8>, RenderError> {
+    let mut rgb = vec![0u8; (SIZE_PX * SIZE_PX * 3) as usize];
+    let err = |e: &dyn std::fmt::Display| RenderError {
+        path: "(in memory)".to_string(),
+        reason: e.to_string(),
+    };
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (SIZE_PX, SIZE_PX)).into_drawing_area();
+        draw(&root, trace, scenario).map_err(|e| err(&e))?;
+        root.present().map_err(|e| err(&e))?;
+    }
+    Ok(rgb)
+}
+
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 type DrawResult<'a> =
     Result<(), DrawingAreaErrorKind<<BitMapBackend<'a> as DrawingBackend>::ErrorType>>;
@@ -201,6 +220,23 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
         sp.theta_rad,
         s.robot.radius_m * 1.6,
     )?;
+
+    // End pose: where the robot is when the trace stops (the live frame of a Gymnasium env).
+    if let Some(end) = trace.steps.last().map(|st| st.pose) {
+        root.draw(&Circle::new(
+            v.p(end.x_m, end.y_m),
+            v.len(s.robot.radius_m),
+            FORWARD.mix(0.8).stroke_width(2),
+        ))?;
+        draw_arrow(
+            root,
+            &v,
+            end.x_m,
+            end.y_m,
+            end.theta_rad,
+            s.robot.radius_m * 1.6,
+        )?;
+    }
 
     // Title and legend along the top margin.
     let goals_hit = reached.len();
