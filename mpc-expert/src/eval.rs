@@ -2,7 +2,9 @@
 //! evaluation protocol (docs/architecture.md, Evaluation protocol): how good a teacher the
 //! expert is.
 
-use navsim::{Controller, EnvView, EvalReport, Observation, Scenario, evaluate_with};
+use navsim::{
+    Controller, EnvView, EvalReport, Observation, Pose, RoundedBox, Scenario, evaluate_with,
+};
 use shm_types::ExpertWorld;
 
 use crate::config::{MpcParams, Sensing};
@@ -44,20 +46,25 @@ impl MpcDriver {
     }
 }
 
-impl Controller for MpcDriver {
-    fn act(&mut self, _obs: &Observation, view: &EnvView<'_>) -> [f32; 2] {
+impl MpcDriver {
+    /// The normalised action for the robot at `pose` heading for `goal`, with the world's
+    /// obstacles now (`obstacles`, with velocities) or, where the parameters sense only the
+    /// lidar, its nearest return (`nearest_return`, world coordinates). Carries the warm start
+    /// on to the next call, as the expert process does for one actor.
+    pub fn act_on(
+        &mut self,
+        pose: Pose,
+        goal: [f64; 2],
+        obstacles: &[RoundedBox],
+        nearest_return: Option<(f64, f64)>,
+    ) -> [f32; 2] {
         let p = self.expert.params().clone();
-        let pose = view.pose();
         let x0 = [pose.x_m, pose.y_m, pose.theta_rad];
-        let (gx, gy) = view.goal();
-        let goal = [gx, gy];
         self.obstacles.clear();
         match p.sensing {
-            Sensing::Obstacles => self
-                .obstacles
-                .extend(view.expert_obstacles().iter().map(Obstacle::from)),
+            Sensing::Obstacles => self.obstacles.extend(obstacles.iter().map(Obstacle::from)),
             Sensing::NearestReturn => {
-                if let Some((x, y)) = view.nearest_return_world() {
+                if let Some((x, y)) = nearest_return {
                     self.obstacles
                         .push(Obstacle::fixed(x, y, p.lidar_point_radius_m));
                 }
@@ -83,6 +90,27 @@ impl Controller for MpcDriver {
             n(sol.action[0], world.max_linear_mps),
             n(sol.action[1], world.max_angular_radps),
         ]
+    }
+
+    /// The parameters it plans with.
+    pub fn params(&self) -> &MpcParams {
+        self.expert.params()
+    }
+}
+
+impl Controller for MpcDriver {
+    fn act(&mut self, _obs: &Observation, view: &EnvView<'_>) -> [f32; 2] {
+        let (gx, gy) = view.goal();
+        let obstacles = match self.expert.params().sensing {
+            Sensing::Obstacles => view.expert_obstacles(),
+            Sensing::NearestReturn => Vec::new(),
+        };
+        self.act_on(
+            view.pose(),
+            [gx, gy],
+            &obstacles,
+            view.nearest_return_world(),
+        )
     }
 
     fn reset(&mut self) {
