@@ -1,7 +1,8 @@
 # The two commands of the README: `make run` (train MPC_SAC with two actors on the static world)
 # and `make test` (the whole test suite). Both run `make setup` first, which installs, once per
 # machine into ~/.cache/mpcnav, libtorch (scripts/setup-libtorch.sh) and, for `make test`, the
-# official Python MCAP reader the interop tests compare against (transition-log/interop/setup.sh).
+# official Python MCAP reader the interop tests compare against (transition-log/interop/setup.sh)
+# and the Python package's test environment (python/setup-test-env.sh: Gymnasium, SB3, pytest).
 
 CARGO ?= cargo
 RUN_ARGS ?= --actors 2
@@ -13,6 +14,7 @@ setup:
 
 setup-test: setup
 	@bash transition-log/interop/setup.sh
+	@bash python/setup-test-env.sh
 
 build: setup
 	$(CARGO) build --release --workspace --bins
@@ -20,10 +22,12 @@ build: setup
 run: build
 	target/release/launcher $(RUN_ARGS)
 
-# The end-to-end tests spawn the real binaries, so build them before the tests run.
+# The end-to-end tests spawn the real binaries, so build them (and the Python package's native
+# core, a library) before the tests run; then the Python package's tests (python/run-tests.sh).
 test: setup-test
-	$(CARGO) build --workspace --bins
+	$(CARGO) build --workspace --bins --lib
 	$(CARGO) test --workspace
+	bash python/run-tests.sh debug
 
 bench: setup
 	$(CARGO) bench --workspace
