@@ -137,6 +137,11 @@ def main():
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
+    try:  # the code this run is: the checkout's commit when it starts
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+    except OSError:
+        commit = ""
 
     env_id = next((k for k, v in mpcnav.WORLDS.items() if v == args.world), None)
     if env_id is None:
@@ -160,11 +165,6 @@ def main():
         w.writeheader()
         w.writerows(model.episode_log)
     final = evaluator.rows[-1]
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                cwd=os.path.dirname(__file__)).stdout.strip()
-    except OSError:
-        commit = ""
     result = {
         "world": args.world, "eps0": args.eps0, "seed": args.seed, "env_steps": model.num_timesteps,
         "success": final[2], "collision": final[3], "timeout": final[4],
