@@ -60,11 +60,6 @@ impl IngestCounters {
     pub fn rejected(&self) -> u64 {
         self.rejected_by_reason.iter().sum()
     }
-
-    /// Episodes the run has seen begun, summed over actors.
-    pub fn episodes_total(&self) -> u64 {
-        self.episodes_seen.iter().sum()
-    }
 }
 
 /// Validates and stores transitions, keeping the counters.

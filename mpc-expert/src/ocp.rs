@@ -215,12 +215,4 @@ impl Ocp<'_> {
             + self.params.slack_weight * self.total_violation(traj)
             + mu * self.defect_l1(traj)
     }
-
-    /// Whether the control bounds hold (to `tol`).
-    pub fn controls_within_bounds(&self, traj: &Trajectory, tol: f64) -> bool {
-        let w = self.world;
-        traj.controls.iter().all(|u| {
-            u[0].abs() <= w.max_linear_mps + tol && u[1].abs() <= w.max_angular_radps + tol
-        })
-    }
 }

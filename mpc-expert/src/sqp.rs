@@ -191,11 +191,6 @@ impl Expert {
         &self.params
     }
 
-    /// Fields built by the planner so far (cache misses).
-    pub fn planner_builds(&self) -> u64 {
-        self.planner.builds()
-    }
-
     /// The reference the OCP tracks: the look-ahead point on the planned path (or the goal),
     /// with the heading reference of docs/architecture.md (The NMPC expert).
     pub fn reference(

@@ -64,14 +64,6 @@ impl ObstacleState {
         }
     }
 
-    /// Velocity of the material point of the obstacle at (px, py) (rigid-body motion).
-    pub fn point_velocity_mps(&self, px: f64, py: f64) -> (f64, f64) {
-        (
-            self.vx_mps - self.omega_radps * (py - self.y_m),
-            self.vy_mps + self.omega_radps * (px - self.x_m),
-        )
-    }
-
     /// The obstacle as the expert sees it: the same shape and motion as one rounded box.
     pub fn expert_view(&self) -> RoundedBox {
         let (half_x_m, half_y_m, radius_m, angle_rad, omega_radps) = match self.shape {
