@@ -19,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 import mpcnav
+from mpcnav._machine import cpu_model
 
 
 def steps_per_s(env, steps, seed):
@@ -31,14 +32,6 @@ def steps_per_s(env, steps, seed):
         if terminated or truncated:
             env.reset()
     return steps / (time.perf_counter() - t0)
-
-
-def cpu_model():
-    """The CPU's model name (Linux), else the architecture."""
-    try:
-        return next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.machine()
 
 
 def main():

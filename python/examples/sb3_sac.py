@@ -25,7 +25,6 @@ import csv
 import json
 import os
 import pathlib
-import platform
 import subprocess
 import sys
 import time
@@ -38,6 +37,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 import mpcnav
+from mpcnav._machine import cpu_model
 
 
 class MpcGuidedSAC(SAC):
@@ -112,14 +112,6 @@ class Evaluate(BaseCallback):
         if self.num_timesteps % self.every == 0:
             self.evaluate_now()
         return True
-
-
-def cpu_model():
-    """The CPU's model name (Linux), else the architecture."""
-    try:
-        return next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.machine()
 
 
 def main():

@@ -1,6 +1,7 @@
 """The evaluation protocol and the learner's policy files, against `launcher eval` and an
 independent numpy forward pass."""
 
+import pathlib
 import re
 import struct
 
@@ -66,9 +67,13 @@ def launcher_rates(policy_path, world):
     return int(cells[2]), [float(c) for c in cells[3:6]]
 
 
-@pytest.mark.parametrize("world", ["static", "dynamic"])
-def test_evaluate_gives_the_rates_of_launcher_eval(tmp, world):
-    path = write_random_policy(tmp / "policy.bin", seed=2)
+TRAINED = pathlib.Path(__file__).parent / "data" / "mpc_sac-static-seed3"
+
+
+@pytest.mark.parametrize("world", ["static", "dynamic", "unseen"])
+@pytest.mark.parametrize("which", ["trained", "random"])
+def test_evaluate_gives_the_rates_of_launcher_eval(tmp, world, which):
+    path = TRAINED if which == "trained" else write_random_policy(tmp / "policy.bin", seed=2)
     goals, cli = launcher_rates(path, world)
     report = mpcnav.evaluate(mpcnav.load_policy(path), world)
     assert report["seed"] == mpcnav.EVAL_SEED == 12345
@@ -76,6 +81,14 @@ def test_evaluate_gives_the_rates_of_launcher_eval(tmp, world):
     ours = [round(100 * report[k], 1) for k in ("success_rate", "collision_rate", "timeout_rate")]
     assert ours == cli
     assert abs(sum(ours) - 100) < 0.2
+
+
+def test_the_trained_policy_scores_its_recorded_evaluation():
+    """The checkpoint's own run recorded 71.4 / 7.1 / 21.4 % on static (python/tests/data)."""
+    report = mpcnav.evaluate(mpcnav.load_policy(TRAINED / "policy.bin"), "static")
+    assert [round(100 * report[k], 1) for k in ("success_rate", "collision_rate", "timeout_rate")] == [
+        71.4, 7.1, 21.4]
+    assert mpcnav.load_policy(TRAINED).updates == 99_000
 
 
 def test_a_python_callable_is_evaluated_like_the_native_policy(tmp):
