@@ -192,6 +192,13 @@ def test_vector_api_steps_several_environments():
     assert obs.shape == (3, 24) and rewards.shape == (3,)
     assert ended.all()  # standing still: every copy got stuck and was reset
     envs.close()
+    # One process per environment: the same observations as the same seeds in this one.
+    async_envs = gym.make_vec("mpcnav/Static-v0", num_envs=2, vectorization_mode="async")
+    obs_async, _ = async_envs.reset(seed=[1, 2])
+    np.testing.assert_array_equal(obs_async, gym.make_vec(
+        "mpcnav/Static-v0", num_envs=2, vectorization_mode="sync").reset(seed=[1, 2])[0])
+    async_envs.step(np.zeros((2, 2), np.float32))
+    async_envs.close()
 
 
 def test_rgb_array_render_is_the_simulators_picture():
@@ -204,6 +211,7 @@ def test_rgb_array_render_is_the_simulators_picture():
         env.step(np.array([1.0, 0.3], np.float32))
     later = env.render()
     assert (later != first).any(0).any()  # the path and the robot moved
+    gym_check_env(gym.make("mpcnav/Dynamic-v0", render_mode="rgb_array").unwrapped)
     plain = gym.make("mpcnav/Static-v0")
     plain.reset(seed=3)
     assert plain.render() is None
