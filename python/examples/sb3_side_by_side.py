@@ -123,6 +123,23 @@ def report():
                     if evals and abs(min(evals, key=lambda e: abs(e["env_steps"] - m))["env_steps"] - m) < EVAL_EVERY / 2]
             cols.append(f"{100 * sum(vals) / len(vals):.1f}" if vals else "")
         lines.append(f"| {cell} | {impl} | " + " | ".join(cols) + " |")
+    lines += ["", "mpcnav's columns are its periodic evaluations (evals.csv); its final evaluation "
+              "(result.json, the table above) is taken once more at the run's end and may differ "
+              "from the 100k column by a few points.", ""]
+    lines += ["## Final success by seed (percent)", "",
+              "| cell | implementation | " + " | ".join(f"seed {s}" for s in SEEDS) + " |",
+              "|---|---|" + "---|" * len(SEEDS)]
+    for cell in CELLS:
+        for impl, root in (("SB3 2.9.2", OUT), ("mpcnav", MPCNAV)):
+            runs = runs_of(root, cell)
+            cols = []
+            for s in SEEDS:
+                if s not in runs:
+                    cols.append("")
+                    continue
+                r = runs[s][0]
+                cols.append(f"{100 * (r['final_eval'][0]['success'] if impl == 'mpcnav' else r['success']):.1f}")
+            lines.append(f"| {cell} | {impl} | " + " | ".join(cols) + " |")
     lines += ["", "Provenance: each run's result.json (command, commit, machine, versions, wall time)."]
     (OUT / "report.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
