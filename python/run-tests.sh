@@ -28,5 +28,8 @@ for f in "$repo_root"/python/mpcnav/*.py "$repo_root"/python/mpcnav/*.pyi "$repo
 done
 cp "$bin_dir/lib_core.so" "$stage/mpcnav/_core.so"
 
-cd "$repo_root/python"
-PYTHONPATH="$stage" MPCNAV_BIN_DIR="$bin_dir" exec "$venv/bin/python" -m pytest -q -p no:cacheprovider tests "$@"
+# From the stage, so that `import mpcnav` is the staged package (python -m puts the working
+# directory first on sys.path: from python/ it would find the sources without their core).
+cd "$stage"
+PYTHONPATH="$stage" MPCNAV_BIN_DIR="$bin_dir" exec "$venv/bin/python" -m pytest -q -p no:cacheprovider \
+    -c "$repo_root/python/pyproject.toml" --rootdir "$repo_root/python" "$repo_root/python/tests" "$@"

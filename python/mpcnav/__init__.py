@@ -24,7 +24,14 @@ from typing import Any, Callable, Optional, Sequence, Union
 import gymnasium as gym
 import numpy as np
 
-from . import _core
+try:
+    from . import _core
+except ImportError as e:  # the sources without their native core
+    raise ImportError(
+        f"mpcnav's native core (mpcnav._core) is not built beside {os.path.dirname(__file__)}: "
+        "install the package with `pip install ./python` (or `maturin develop -m "
+        "python/Cargo.toml` in a virtual environment), or run its tests with python/run-tests.sh"
+    ) from e
 from ._core import ACT_DIM, EVAL_SEED, OBS_DIM, Policy, builtin_worlds
 from .env import NavEnv
 
