@@ -7,10 +7,9 @@
 #   Location: $MPCNAV_PY_TEST, default ~/.cache/mpcnav/py-test
 set -euo pipefail
 
-TORCH_VERSION=2.13.0
+repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cache_root="${MPCNAV_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/mpcnav}"
 VENV="${MPCNAV_PY_TEST:-$cache_root/py-test}"
-TORCH_VENV="$cache_root/torch-$TORCH_VERSION"
 PACKAGES=(maturin==1.16.0 gymnasium==1.4.0 stable-baselines3==2.9.2 "numpy>=1.24,<3" pytest==8.4.2)
 CHECK="import gymnasium, stable_baselines3, numpy, pytest, torch"
 
@@ -21,8 +20,13 @@ if [[ -x "$VENV/bin/python" ]] && [[ -x "$VENV/bin/maturin" ]] && "$VENV/bin/pyt
     exit 0
 fi
 
-[[ -x "$TORCH_VENV/bin/python" ]] || fail "$TORCH_VENV missing: run 'make setup' first"
-torch_site="$("$TORCH_VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+# The torch environment is the one scripts/setup-libtorch.sh made and linked as .libtorch (its
+# torch package): <venv>/lib/pythonX.Y/site-packages/torch.
+torch_dir="$(readlink -f "$repo_root/.libtorch" 2>/dev/null || true)"
+[[ -d "$torch_dir" ]] || fail "$repo_root/.libtorch missing: run 'make setup' first"
+torch_site="$(dirname "$torch_dir")"
+TORCH_VENV="$(cd "$torch_site/../../.." && pwd)"
+[[ -x "$TORCH_VENV/bin/python" ]] || fail "no python in $TORCH_VENV (from .libtorch): run 'make setup' again"
 echo "setup-test-env: creating $VENV (once per machine, a minute or two)" >&2
 scratch="$VENV.partial.$$"
 rm -rf "$scratch"

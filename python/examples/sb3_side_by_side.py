@@ -119,8 +119,8 @@ def report():
         cols = []
         for m in marks:
             # Each run's evaluation nearest this mark (mpcnav's land within a few steps of it).
-            vals = [min(evals, key=lambda e: abs(e["env_steps"] - m))["success"] for evals in per_seed
-                    if evals and abs(min(evals, key=lambda e: abs(e["env_steps"] - m))["env_steps"] - m) < EVAL_EVERY / 2]
+            nearest = [min(evals, key=lambda e: abs(e["env_steps"] - m)) for evals in per_seed if evals]
+            vals = [e["success"] for e in nearest if abs(e["env_steps"] - m) < EVAL_EVERY / 2]
             cols.append(f"{100 * sum(vals) / len(vals):.1f}" if vals else "")
         lines.append(f"| {cell} | {impl} | " + " | ".join(cols) + " |")
     lines += ["", "mpcnav's columns are its periodic evaluations (evals.csv); its final evaluation "

@@ -48,14 +48,9 @@ __all__ = [
     "load_policy",
 ]
 
-#: Registered environment id -> built-in world name.
-WORLDS = {
-    "mpcnav/Static-v0": "static",
-    "mpcnav/Dynamic-v0": "dynamic",
-    **{f"mpcnav/Train{i}-v0": f"train{i}" for i in range(1, 6)},
-    "mpcnav/Unseen-v0": "unseen",
-    "mpcnav/Office-v0": "office",
-}
+#: Registered environment id -> built-in world name, one per world the simulator has
+#: (``static`` -> ``mpcnav/Static-v0``, ``train1`` -> ``mpcnav/Train1-v0``, ...).
+WORLDS = {f"mpcnav/{w.capitalize()}-v0": w for w in builtin_worlds()}
 
 for _env_id, _world in WORLDS.items():
     if _env_id not in gym.registry:

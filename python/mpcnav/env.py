@@ -38,7 +38,7 @@ class NavEnv(gym.Env):
             instance's ``"params"``).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}  # per world in __init__
 
     def __init__(
         self,
@@ -57,13 +57,15 @@ class NavEnv(gym.Env):
         source = world if world is not None else os.fspath(path)
         if path is not None and not os.path.exists(source):
             raise ValueError(f"scenario file {source} does not exist")
-        self.render_mode = render_mode
         self._sim = _core.Sim(
             source,
             0,
             None if expert_params is None else json.dumps(expert_params),
             render_mode == "rgb_array",
         )
+        self.render_mode = render_mode
+        # One frame per control period (the world's dt_s).
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self._sim.dt_s)}
         high = np.ones(_core.OBS_DIM, dtype=np.float32)
         low = np.zeros(_core.OBS_DIM, dtype=np.float32)
         high[_LIDAR_RAYS] = np.float32(self._sim.max_goal_distance * 1.5)  # goal noise margin

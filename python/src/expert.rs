@@ -5,7 +5,8 @@ use pyo3::prelude::*;
 
 use mpc_expert::config::Sensing;
 use mpc_expert::eval::MpcDriver;
-use navsim::{Pose, RoundedBox, Scenario};
+use navsim::{Obstacle, Pose, RoundedBox};
+use shm_types::ExpertWorld;
 
 use crate::sim::parse_expert_params;
 use crate::{load_scenario, value_error};
@@ -15,7 +16,9 @@ use crate::{load_scenario, value_error};
 /// jumps (a new episode).
 #[pyclass(module = "mpcnav._core", unsendable)]
 pub struct Expert {
-    scenario: Scenario,
+    /// The world's obstacles (shape, initial pose, motion law), placed at each call's time.
+    models: Vec<Obstacle>,
+    world: ExpertWorld,
     driver: MpcDriver,
 }
 
@@ -35,7 +38,11 @@ impl Expert {
             ));
         }
         let driver = MpcDriver::new(params, &scenario).map_err(value_error)?;
-        Ok(Self { scenario, driver })
+        Ok(Self {
+            models: scenario.obstacle_models(),
+            world: scenario.expert_world(),
+            driver,
+        })
     }
 
     /// The normalised action for the robot at `pose` (x, y, theta) heading for `goal` (x, y),
@@ -54,15 +61,14 @@ impl Expert {
                 "pose, goal and time_s must be finite numbers, got pose {pose:?}, goal {goal:?}, time_s {time_s}"
             )));
         }
-        let h = self.scenario.arena.half_size_m;
-        if goal.0.abs() > h || goal.1.abs() > h {
+        if !self.world.contains([goal.0, goal.1]) {
             return Err(value_error(format!(
-                "goal {goal:?} is outside the arena [-{h}, {h}]^2"
+                "goal {goal:?} is outside the arena (x in {:?}, y in {:?})",
+                self.world.arena_x_m, self.world.arena_y_m
             )));
         }
         let obstacles: Vec<RoundedBox> = self
-            .scenario
-            .obstacle_models()
+            .models
             .iter()
             .map(|m| m.state_at(time_s).expert_view())
             .collect();

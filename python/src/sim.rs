@@ -204,11 +204,6 @@ impl Sim {
     fn time_s(&self) -> f64 {
         self.env.time_s()
     }
-    /// Steps of the current episode.
-    #[getter]
-    fn episode_steps(&self) -> u32 {
-        self.env.episode_steps()
-    }
     /// The scenario as TOML (every key, defaults included).
     #[getter]
     fn scenario_toml(&self) -> String {

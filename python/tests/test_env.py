@@ -14,12 +14,15 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import mpcnav
 
-from conftest import cli_error_line, run_cli
+from conftest import cli_error_line, run_cli, write_random_policy
 
 ALL_IDS = sorted(mpcnav.WORLDS)
 
 
 def test_every_builtin_world_is_registered():
+    expected = {"mpcnav/Static-v0", "mpcnav/Dynamic-v0", "mpcnav/Unseen-v0", "mpcnav/Office-v0",
+                *(f"mpcnav/Train{i}-v0" for i in range(1, 6))}
+    assert set(ALL_IDS) == expected
     assert sorted(mpcnav.WORLDS.values()) == sorted(mpcnav.builtin_worlds())
     for env_id in ALL_IDS + ["mpcnav/World-v0"]:
         assert env_id in gym.registry
@@ -204,6 +207,8 @@ def test_vector_api_steps_several_environments():
 def test_rgb_array_render_is_the_simulators_picture():
     env = gym.make("mpcnav/Static-v0", render_mode="rgb_array")
     env.reset(seed=3)
+    # One frame per control period.
+    assert env.metadata["render_fps"] == round(1 / scenario(env)["robot"]["dt_s"]) == 5
     first = env.render()
     assert first.shape == (640, 640, 3) and first.dtype == np.uint8
     assert len(np.unique(first.reshape(-1, 3), axis=0)) > 5  # arena, walls, obstacles, goal
@@ -217,35 +222,31 @@ def test_rgb_array_render_is_the_simulators_picture():
     assert plain.render() is None
 
 
-def launcher_world_error(world):
-    """What `launcher eval --world WORLD` prints for a bad world (it needs a policy first)."""
-    return cli_error_line(run_cli("launcher", "eval", "--checkpoint", str(POLICY), "--world",
+def launcher_world_error(policy, world):
+    """What `launcher eval --world WORLD` prints for a bad world (it reads the policy first)."""
+    return cli_error_line(run_cli("launcher", "eval", "--checkpoint", str(policy), "--world",
                                   world, check=False))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def policy_file(tmp_path_factory):
-    global POLICY
-    from test_evaluate import write_random_policy
-
-    POLICY = tmp_path_factory.mktemp("policy") / "policy.bin"
-    write_random_policy(POLICY, seed=1)
+@pytest.fixture(scope="module")
+def policy(tmp_path_factory):
+    return write_random_policy(tmp_path_factory.mktemp("policy") / "policy.bin", seed=1)
 
 
-def test_an_unknown_world_raises_the_clis_message():
+def test_an_unknown_world_raises_the_clis_message(policy):
     with pytest.raises(ValueError) as e:
         mpcnav.NavEnv(world="atlantis")
-    assert str(e.value) == launcher_world_error("atlantis")
+    assert str(e.value) == launcher_world_error(policy, "atlantis")
     with pytest.raises(ValueError, match="does not exist"):
         gym.make("mpcnav/World-v0", path="no/such/file.toml")
 
 
-def test_a_malformed_scenario_raises_the_clis_message(tmp):
+def test_a_malformed_scenario_raises_the_clis_message(tmp, policy):
     bad = tmp / "bad.toml"
     bad.write_text('name = "bad"\n[arena]\nhalf_size_m = "five"\n')
     with pytest.raises(ValueError) as e:
         gym.make("mpcnav/World-v0", path=bad)
-    assert str(e.value) == launcher_world_error(str(bad))
+    assert str(e.value) == launcher_world_error(policy, str(bad))
     assert "bad.toml" in str(e.value) and "\n" not in str(e.value)
 
 

@@ -3,42 +3,13 @@ independent numpy forward pass."""
 
 import pathlib
 import re
-import struct
 
 import numpy as np
 import pytest
 
 import mpcnav
 
-from conftest import cli_error_line, run_cli
-
-OBS, HIDDEN, ACT = 24, 256, 2
-LAYERS = [(OBS, HIDDEN), (HIDDEN, HIDDEN), (HIDDEN, ACT), (HIDDEN, ACT)]  # fc1, fc2, mean, log_std
-
-
-def random_weights(seed):
-    """Layer weights [out, in] and biases [out], PyTorch's default initialisation, with the
-    mean head's bias pushing forward so that the robot drives."""
-    rng = np.random.default_rng(seed)
-    layers = []
-    for fan_in, fan_out in LAYERS:
-        bound = 1 / np.sqrt(fan_in)
-        w = rng.uniform(-bound, bound, (fan_out, fan_in)).astype(np.float32)
-        b = rng.uniform(-bound, bound, fan_out).astype(np.float32)
-        layers.append((w, b))
-    layers[2][1][0] += 1.0
-    return layers
-
-
-def write_random_policy(path, seed, version=3, updates=1234):
-    """A policy.bin in the learner's format (shm-types/src/policy_file.rs): magic, layout id 1,
-    parameter count, version, updates, then every layer's weight and bias as float32 LE."""
-    flat = np.concatenate([np.concatenate([w.ravel(), b]) for w, b in random_weights(seed)])
-    with open(path, "wb") as f:
-        f.write(b"MPCNAVP1" + struct.pack("<IIQQ", 1, flat.size, version, updates))
-        f.write(flat.astype("<f4").tobytes())
-    return path
-
+from conftest import OBS, cli_error_line, random_weights, run_cli, write_random_policy
 
 def numpy_mean_action(layers, obs):
     (w1, b1), (w2, b2), (wm, bm), _ = layers
