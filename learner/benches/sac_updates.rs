@@ -3,7 +3,10 @@
 //! `BENCH_UPDATES` sets the timed updates per configuration (default 500); `BENCH_ALGOS`
 //! (e.g. `sac,td3`), `BENCH_THREADS` (e.g. `1`, or `auto`: the learner's own choice, which
 //! tries the counts while it is timed) and `BENCH_PRECISION` (`highest,medium`, the default;
-//! `medium-emulated` for SAC too) narrow the grid.
+//! `medium-emulated` for SAC too) narrow the grid. `BENCH_RECIPES` (default `paper,all`)
+//! picks the learner recipes of SAC and TD3: `paper` (one uniform buffer, plain critics, no
+//! cloning), `expert-replay` (`[demonstrations] batch_fraction = 0.5`), `layer-norm`
+//! (`critic_layer_norm`), `bc` (`[demonstrations] bc_weight = 1` with the Q-filter) and `all`.
 
 use std::time::Instant;
 
@@ -31,6 +34,7 @@ fn main() -> anyhow::Result<()> {
     let algos = std::env::var("BENCH_ALGOS").unwrap_or_else(|_| "sac,td3,gps".into());
     let threads_list = std::env::var("BENCH_THREADS").unwrap_or_else(|_| "1,2".into());
     let precisions = std::env::var("BENCH_PRECISION").unwrap_or_else(|_| "highest,medium".into());
+    let recipes = std::env::var("BENCH_RECIPES").unwrap_or_else(|_| "paper,all".into());
     for algo in [Algorithm::Sac, Algorithm::Td3, Algorithm::Gps] {
         if !algos.split(',').any(|a| a.trim() == algo.name()) {
             continue;
@@ -44,30 +48,83 @@ fn main() -> anyhow::Result<()> {
             if sac_only || !precisions.split(',').any(|p| p.trim() == precision.name()) {
                 continue;
             }
-            for threads in threads_list
-                .split(',')
-                .filter_map(|t| t.trim().parse::<Threads>().ok())
-            {
-                let rate = measure(algo, threads, precision, timed)?;
-                println!(
-                    "{:<4} matmul={:<15} threads={threads}: {rate:7.1} updates/s ({:.2} ms/update, {timed} updates)",
-                    algo.name(),
-                    precision.name(),
-                    1e3 / rate
-                );
+            for recipe in Recipe::ALL {
+                // GPS has no critic and clones everything already: only the paper's recipe.
+                let applies = recipe == Recipe::Paper || algo != Algorithm::Gps;
+                if !applies || !recipes.split(',').any(|r| r.trim() == recipe.name()) {
+                    continue;
+                }
+                for threads in threads_list
+                    .split(',')
+                    .filter_map(|t| t.trim().parse::<Threads>().ok())
+                {
+                    let rate = measure(algo, threads, precision, recipe, timed)?;
+                    println!(
+                        "{:<4} matmul={:<15} recipe={:<13} threads={threads}: {rate:7.1} updates/s ({:.2} ms/update, {timed} updates)",
+                        algo.name(),
+                        precision.name(),
+                        recipe.name(),
+                        1e3 / rate
+                    );
+                }
             }
         }
     }
     Ok(())
 }
 
+/// The options of learning more from the expert's transitions, alone and together.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Recipe {
+    Paper,
+    ExpertReplay,
+    LayerNorm,
+    Bc,
+    All,
+}
+
+impl Recipe {
+    const ALL: [Recipe; 5] = [
+        Recipe::Paper,
+        Recipe::ExpertReplay,
+        Recipe::LayerNorm,
+        Recipe::Bc,
+        Recipe::All,
+    ];
+
+    fn name(self) -> &'static str {
+        match self {
+            Recipe::Paper => "paper",
+            Recipe::ExpertReplay => "expert-replay",
+            Recipe::LayerNorm => "layer-norm",
+            Recipe::Bc => "bc",
+            Recipe::All => "all",
+        }
+    }
+
+    fn apply(self, cfg: &mut LearnerConfig) {
+        let all = self == Recipe::All;
+        if all || self == Recipe::ExpertReplay {
+            cfg.demonstrations.batch_fraction = 0.5;
+            cfg.demonstrations.capacity = 100_000;
+        }
+        if all || self == Recipe::LayerNorm {
+            cfg.critic_layer_norm = true;
+        }
+        if all || self == Recipe::Bc {
+            cfg.demonstrations.bc_weight = 1.0;
+        }
+    }
+}
+
 fn measure(
     algo: Algorithm,
     threads: Threads,
     matmul_precision: MatmulPrecision,
+    recipe: Recipe,
     timed: u64,
 ) -> anyhow::Result<f64> {
-    let cfg = LearnerConfig {
+    let mut cfg = LearnerConfig {
         algo,
         threads,
         matmul_precision,
@@ -75,6 +132,7 @@ fn measure(
         learning_starts: 0,
         ..LearnerConfig::default()
     };
+    recipe.apply(&mut cfg);
     let mut trainer = Trainer::new(cfg)?;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     for k in 0..100_000u32 {
@@ -115,6 +173,7 @@ fn measure(
         );
     }
     if algo == Algorithm::Sac
+        && recipe == Recipe::Paper
         && threads == Threads::Fixed(1)
         && matmul_precision == MatmulPrecision::Highest
     {

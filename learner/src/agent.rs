@@ -12,7 +12,7 @@ use tch::{Device, Kind, Tensor};
 use crate::adam::Adam;
 use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::Actor;
-use crate::replay::{Batch, ReplayBuffer};
+use crate::replay::{Batch, Replay};
 
 /// A sampled batch as tensors on the learner's device.
 #[derive(Debug)]
@@ -24,6 +24,8 @@ pub struct TensorBatch {
     pub next_observation: Tensor,
     /// `[B, 1]`, 1.0 where terminal.
     pub done: Tensor,
+    /// `[B, 1]`, 1.0 where the MPC chose the action.
+    pub mpc: Tensor,
 }
 
 impl TensorBatch {
@@ -40,6 +42,7 @@ impl TensorBatch {
             reward: t(&b.reward, 1),
             next_observation: t(&b.next_observation, OBS_DIM),
             done: t(&b.done, 1),
+            mpc: t(&b.mpc, 1),
         }
     }
 }
@@ -62,8 +65,7 @@ pub trait Agent {
     /// One gradient update from `replay`. Returns false when the algorithm had nothing to learn
     /// from (GPS before enough MPC data); the caller still counts the update slot so the rate
     /// limiter never stalls the actors.
-    fn update(&mut self, replay: &ReplayBuffer, rng: &mut ChaCha12Rng, scratch: &mut Batch)
-    -> bool;
+    fn update(&mut self, replay: &Replay, rng: &mut ChaCha12Rng, scratch: &mut Batch) -> bool;
     /// The policy that actors run.
     fn actor(&self) -> &Actor;
     fn stats(&self) -> UpdateStats;

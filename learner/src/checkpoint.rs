@@ -9,6 +9,8 @@
 //!   moments and step (safetensors: self-describing, readable from Python/numpy).
 //! - `replay.bin`: the replay buffer as raw little-endian columns with its own header and CRC
 //!   (fastest for ~250 MB, bit-exact, and trivially readable; bincode 3 is a tombstone).
+//! - `expert_replay.bin`: the expert buffer in the same format, when the run keeps one
+//!   (`demonstrations.batch_fraction > 0`).
 //!
 //! Atomicity: the directory is written under a `.tmp-...` name, every file and the directory
 //! are fsynced, then it is renamed into place and the parent fsynced. Only complete
@@ -31,7 +33,7 @@ use crate::agent::StateError;
 pub use crate::config::ResumeOverrides;
 use crate::config::{Algorithm, LearnerConfig};
 use crate::ingest::IngestCounters;
-use crate::replay::{ReplayBuffer, ReplayError};
+use crate::replay::{Replay, ReplayBuffer, ReplayError};
 use crate::trainer::{CurvePoint, Trainer};
 
 /// Bumped whenever the content or meaning of a checkpoint changes.
@@ -136,8 +138,13 @@ pub enum CheckpointError {
     AgentState { path: PathBuf, err: StateError },
     #[error("reading {}: {err}", .path.display())]
     Replay { path: PathBuf, err: ReplayError },
-    #[error("replay buffer capacity {found} differs from the configured {configured}")]
-    ReplayCapacity { found: usize, configured: usize },
+    #[error("{} holds {found} transitions of capacity, the configuration's `{key}` says {configured}", .path.display())]
+    ReplayCapacity {
+        path: PathBuf,
+        key: &'static str,
+        found: usize,
+        configured: usize,
+    },
     #[error("checkpoint RNG word position {word_pos:?} is not a number")]
     RngWordPos { word_pos: String },
 }
@@ -178,6 +185,7 @@ pub struct CheckpointState {
 const STATE: &str = "state.json";
 const AGENT: &str = "agent.safetensors";
 const REPLAY: &str = "replay.bin";
+const EXPERT_REPLAY: &str = "expert_replay.bin";
 const POLICY: &str = "policy.bin";
 
 /// Writes a checkpoint of `trainer` under `run_dir/checkpoints`; returns its directory.
@@ -230,14 +238,18 @@ fn write_into(trainer: &Trainer, dir: &Path) -> Result<(), (&'static str, WriteF
         move |e| (file, e.into())
     }
     fs::create_dir_all(dir).map_err(at(DIRECTORY))?;
-    // Replay buffer: raw columns through a large buffer, then fsync.
-    let replay_path = dir.join(REPLAY);
-    let file = File::create(&replay_path).map_err(at(REPLAY))?;
-    let mut w = BufWriter::with_capacity(1 << 22, file);
-    trainer.replay.write_to(&mut w).map_err(at(REPLAY))?;
-    let file = w.into_inner().map_err(|e| at(REPLAY)(e.into_error()))?;
-    file.sync_all().map_err(at(REPLAY))?;
-    drop(file);
+    // Replay buffers: raw columns through a large buffer, then fsync.
+    let write_ring = |name: &'static str, ring: &ReplayBuffer| {
+        let file = File::create(dir.join(name)).map_err(at(name))?;
+        let mut w = BufWriter::with_capacity(1 << 22, file);
+        ring.write_to(&mut w).map_err(at(name))?;
+        let file = w.into_inner().map_err(|e| at(name)(e.into_error()))?;
+        file.sync_all().map_err(at(name))
+    };
+    write_ring(REPLAY, &trainer.replay.main)?;
+    if let Some(expert) = &trainer.replay.expert {
+        write_ring(EXPERT_REPLAY, expert)?;
+    }
 
     // Networks and optimisers (host copies: safetensors writes host memory).
     let agent_path = dir.join(AGENT);
@@ -395,26 +407,12 @@ pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> Result<Trainer, Error>
             err,
         })?;
 
-    let replay_path = dir.join(REPLAY);
-    let file = File::open(&replay_path).map_err(|err| CheckpointError::Open {
-        path: replay_path.clone(),
-        err,
-    })?;
-    let replay =
-        ReplayBuffer::read_from(BufReader::with_capacity(1 << 22, file)).map_err(|err| {
-            CheckpointError::Replay {
-                path: replay_path.clone(),
-                err,
-            }
-        })?;
-    if replay.capacity() != trainer.cfg.replay_capacity {
-        return Err(CheckpointError::ReplayCapacity {
-            found: replay.capacity(),
-            configured: trainer.cfg.replay_capacity,
-        }
-        .into());
-    }
-    trainer.replay = replay;
+    let main = read_ring(&dir, REPLAY, "replay_capacity", trainer.cfg.replay_capacity)?;
+    let d = &trainer.cfg.demonstrations;
+    let expert = (d.batch_fraction > 0.0)
+        .then(|| read_ring(&dir, EXPERT_REPLAY, "demonstrations.capacity", d.capacity))
+        .transpose()?;
+    trainer.replay = Replay::new(main, expert, d.batch_fraction);
     trainer.ingest.counters = state.ingest;
     trainer.rng = state.rng.restore()?;
     trainer.updates = state.updates;
@@ -430,6 +428,35 @@ pub fn resume(dir: &Path, overrides: &ResumeOverrides) -> Result<Trainer, Error>
         "resumed"
     );
     Ok(trainer)
+}
+
+/// Reads the ring `name` of a checkpoint and checks its capacity against the config's `key`.
+fn read_ring(
+    dir: &Path,
+    name: &str,
+    key: &'static str,
+    configured: usize,
+) -> Result<ReplayBuffer, CheckpointError> {
+    let path = dir.join(name);
+    let file = File::open(&path).map_err(|err| CheckpointError::Open {
+        path: path.clone(),
+        err,
+    })?;
+    let ring = ReplayBuffer::read_from(BufReader::with_capacity(1 << 22, file)).map_err(|err| {
+        CheckpointError::Replay {
+            path: path.clone(),
+            err,
+        }
+    })?;
+    if ring.capacity() != configured {
+        return Err(CheckpointError::ReplayCapacity {
+            path,
+            key,
+            found: ring.capacity(),
+            configured,
+        });
+    }
+    Ok(ring)
 }
 
 fn file_crc32(path: &Path) -> std::io::Result<u32> {

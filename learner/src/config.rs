@@ -134,6 +134,12 @@ pub struct LearnerConfig {
     pub max_transitions: u64,
     /// Record a point of the learning curve every this many updates.
     pub curve_every_updates: u64,
+    /// LayerNorm after each hidden layer of the critics (Ball et al. 2023, RLPD), before the
+    /// ReLU, with a learned scale and shift per unit; false = the paper's plain MLP critics.
+    pub critic_layer_norm: bool,
+    /// How much the learner makes of the MPC's transitions beyond the paper's one uniform
+    /// buffer (SAC and TD3).
+    pub demonstrations: DemonstrationConfig,
     pub sac: SacConfig,
     pub td3: Td3Config,
     pub gps: GpsConfig,
@@ -166,9 +172,45 @@ impl Default for LearnerConfig {
             total_updates: 0,
             max_transitions: 0,
             curve_every_updates: 1_000,
+            critic_layer_norm: false,
+            demonstrations: DemonstrationConfig::default(),
             sac: SacConfig::default(),
             td3: Td3Config::default(),
             gps: GpsConfig::default(),
+        }
+    }
+}
+
+/// Learning more from the expert's transitions. Every default is the paper's recipe: one
+/// buffer sampled uniformly, no imitation term.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DemonstrationConfig {
+    /// Share of every batch drawn from a second buffer that holds only the MPC's transitions
+    /// and never evicts them for the policy's (symmetric sampling, Ball et al. 2023, uses 0.5);
+    /// the rest comes from the main buffer as before. 0 = the paper: one buffer, uniform.
+    pub batch_fraction: f64,
+    /// Capacity of that expert buffer in transitions (preallocated only when
+    /// `batch_fraction > 0`). The default holds every MPC transition of a paper-length run.
+    pub capacity: usize,
+    /// Weight of a behaviour-cloning term in the actor's loss on the batch's MPC rows,
+    /// `bc_weight * sum_MPC rows filter * |a_pi - a_mpc|^2 / B` (Nair et al. 2018), with
+    /// `a_pi` the action the actor's loss is taken at (SAC: its reparameterised sample;
+    /// TD3: its deterministic action). 0 = off.
+    pub bc_weight: f64,
+    /// Keep the behaviour-cloning term only on rows where the critic rates the MPC's action
+    /// above the policy's (Nair et al.'s Q-filter: SAC compares min(Q1, Q2), TD3 Q1); false
+    /// clones every MPC row.
+    pub q_filter: bool,
+}
+
+impl Default for DemonstrationConfig {
+    fn default() -> Self {
+        Self {
+            batch_fraction: 0.0,
+            capacity: 1_000_000,
+            bc_weight: 0.0,
+            q_filter: true,
         }
     }
 }
@@ -305,6 +347,34 @@ impl LearnerConfig {
             "highest, high or medium with algo td3 or gps (medium-emulated is implemented for sac only)",
         )?;
         check(self.curve_every_updates >= 1, "curve_every_updates", ">= 1")?;
+        let d = &self.demonstrations;
+        check(
+            (0.0..1.0).contains(&d.batch_fraction),
+            "demonstrations.batch_fraction",
+            "in [0, 1) (the rest of each batch comes from the main buffer)",
+        )?;
+        check(d.capacity > 0, "demonstrations.capacity", "> 0")?;
+        check(
+            d.bc_weight >= 0.0 && d.bc_weight.is_finite(),
+            "demonstrations.bc_weight",
+            "a finite number >= 0",
+        )?;
+        let gps = self.algo == Algorithm::Gps;
+        check(
+            !gps || d.batch_fraction == 0.0,
+            "demonstrations.batch_fraction",
+            "0 with algo gps (GPS already learns from the MPC's transitions only)",
+        )?;
+        check(
+            !gps || d.bc_weight == 0.0,
+            "demonstrations.bc_weight",
+            "0 with algo gps (its actor is all behaviour cloning already)",
+        )?;
+        check(
+            !gps || !self.critic_layer_norm,
+            "critic_layer_norm",
+            "false with algo gps (GPS has no critic)",
+        )?;
         check(self.sac.initial_alpha > 0.0, "sac.initial_alpha", "> 0")?;
         check(self.sac.alpha_lr > 0.0, "sac.alpha_lr", "> 0")?;
         check(self.td3.policy_delay >= 1, "td3.policy_delay", ">= 1")?;
@@ -446,6 +516,48 @@ mod tests {
         };
         let e = cfg.validate().unwrap_err().to_string();
         assert_eq!(e, "invalid config: critic_lr must be > 0");
+    }
+
+    /// The demonstration options are refused where they cannot act (GPS has no critic and
+    /// clones everything already) and outside their range, each with its key.
+    #[test]
+    fn demonstration_options_are_refused_where_they_do_not_apply() {
+        let gps = |f: fn(&mut LearnerConfig)| {
+            let mut cfg = LearnerConfig {
+                algo: Algorithm::Gps,
+                ..LearnerConfig::default()
+            };
+            f(&mut cfg);
+            cfg.validate().unwrap_err().to_string()
+        };
+        let e = gps(|c| c.demonstrations.bc_weight = 1.0);
+        assert!(
+            e.contains("demonstrations.bc_weight") && e.contains("gps"),
+            "{e}"
+        );
+        let e = gps(|c| c.demonstrations.batch_fraction = 0.5);
+        assert!(
+            e.contains("demonstrations.batch_fraction") && e.contains("gps"),
+            "{e}"
+        );
+        let e = gps(|c| c.critic_layer_norm = true);
+        assert!(
+            e.contains("critic_layer_norm") && e.contains("no critic"),
+            "{e}"
+        );
+        for fraction in [1.0, -0.1, f64::NAN] {
+            let mut cfg = LearnerConfig::default();
+            cfg.demonstrations.batch_fraction = fraction;
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains("batch_fraction must be in [0, 1)"), "{e}");
+        }
+        let text =
+            "critic_layer_norm = true\n[demonstrations]\nbatch_fraction = 0.5\nbc_weight = 2.0\n";
+        let cfg: LearnerConfig = toml::from_str(text).unwrap();
+        cfg.validate().unwrap();
+        assert!(cfg.critic_layer_norm && cfg.demonstrations.q_filter);
+        assert_eq!(cfg.demonstrations.bc_weight, 2.0);
+        assert!(toml::from_str::<LearnerConfig>("[demonstrations]\nbc = 1.0").is_err());
     }
 
     #[test]

@@ -15,7 +15,7 @@ use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
 use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::Actor;
-use crate::replay::{Batch, ReplayBuffer};
+use crate::replay::{Batch, Replay};
 
 pub struct Gps {
     batch_size: usize,
@@ -55,12 +55,7 @@ impl Agent for Gps {
         Algorithm::Gps
     }
 
-    fn update(
-        &mut self,
-        replay: &ReplayBuffer,
-        rng: &mut ChaCha12Rng,
-        scratch: &mut Batch,
-    ) -> bool {
+    fn update(&mut self, replay: &Replay, rng: &mut ChaCha12Rng, scratch: &mut Batch) -> bool {
         if replay.mpc_len() < self.min_mpc.max(1) {
             return false;
         }

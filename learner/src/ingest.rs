@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 pub use shm_types::Rejection;
 use shm_types::{ActionSource, REJECTION_REASONS, Transition};
 
-use crate::replay::ReplayBuffer;
+use crate::replay::Replay;
 
 /// Checks one transition against the contracts of `shm_types::Transition`.
 pub fn validate(t: &Transition, max_actors: u32) -> Result<(), Rejection> {
@@ -81,7 +81,7 @@ impl Ingest {
     }
 
     /// Validates `t` and, if valid, pushes it into `replay`.
-    pub fn offer(&mut self, t: &Transition, replay: &mut ReplayBuffer) -> Result<(), Rejection> {
+    pub fn offer(&mut self, t: &Transition, replay: &mut Replay) -> Result<(), Rejection> {
         if let Err(why) = validate(t, self.max_actors) {
             let c = &mut self.counters.rejected_by_reason[why.index()];
             *c += 1;
@@ -138,7 +138,10 @@ mod tests {
 
     #[test]
     fn bad_transitions_are_counted_and_never_stored() {
-        let mut replay = ReplayBuffer::new(16);
+        let mut replay = Replay::for_config(&crate::LearnerConfig {
+            replay_capacity: 16,
+            ..crate::LearnerConfig::default()
+        });
         let mut ingest = Ingest::new(4);
         let mut nan = good();
         nan.next_observation[5] = f32::NAN;

@@ -3,9 +3,11 @@
 //!
 //! Data enters as `shm_types::Transition`s that actors publish on the run's transitions service
 //! ([`process`]; a recording replayed into the same service looks identical). Each is validated
-//! ([`ingest`]) and stored in a preallocated ring ([`replay`]). The [`trainer::Trainer`] runs
-//! gradient updates of the configured algorithm ([`sac`], [`td3`], [`gps`]) only as fast as the
-//! [`rate_limit`] allows, and data leaves as
+//! ([`ingest`]) and stored in a preallocated ring ([`replay`]; the MPC's transitions also in a
+//! ring of their own when batches mix them in). The [`trainer::Trainer`] runs gradient updates
+//! of the configured algorithm ([`sac`], [`td3`], [`gps`]; the behaviour-cloning term of [`bc`]
+//! and the critics' [`layer_norm`] as options) only as fast as the [`rate_limit`] allows, and
+//! data leaves as
 //! - the actor's flat weights (`shm_types::policy::ActorLayout::v1()`) broadcast every K
 //!   updates with a version (`shm_types::endpoints::WeightsPublisher`),
 //! - a `LearnerStatus` heartbeat that carries the actors' publishing allowance,
@@ -27,6 +29,7 @@
 
 pub mod adam;
 pub mod agent;
+pub mod bc;
 pub mod checkpoint;
 pub mod config;
 pub mod cpu;
@@ -34,6 +37,7 @@ pub mod error;
 pub mod gps;
 pub mod host;
 pub mod ingest;
+pub mod layer_norm;
 pub mod nets;
 pub mod process;
 pub mod products;

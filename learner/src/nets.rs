@@ -9,7 +9,9 @@
 //!
 //! The twin critics share one flat tensor, stored layer-major (`[critic, out, in]` weights then
 //! `[critic, out]` biases per layer), so Adam and Polyak averaging treat both at once, and the
-//! two first layers are adjacent: one `[2 * HIDDEN, in]` layer.
+//! two first layers are adjacent: one `[2 * HIDDEN, in]` layer. With `critic_layer_norm` the
+//! LayerNorm gains and shifts follow the three layers (`[2, HIDDEN]` gain, then shift, per
+//! hidden layer), so the layers' offsets do not depend on it.
 
 use rand::Rng;
 use shm_types::policy::{ActorLayout, LOG_STD_MAX, LOG_STD_MIN, LinearSlot};
@@ -144,34 +146,77 @@ pub(crate) fn twin_slots() -> [TwinSlot; 3] {
     [slot(Q_IN, HIDDEN), slot(HIDDEN, HIDDEN), slot(HIDDEN, 1)]
 }
 
-/// Number of parameters of both critics together.
-pub fn twin_param_count() -> usize {
-    let last = twin_slots()[2];
-    (last.bias + 2 * last.outputs) as usize
+/// Offsets of both critics' LayerNorm parameters of one hidden layer: a `[2, HIDDEN]` gain,
+/// then a `[2, HIDDEN]` shift.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct NormSlot {
+    pub gain: i64,
+    pub shift: i64,
 }
 
-/// Two Q networks (obs, action) -> 256 -> 256 -> 1 in one flat tensor.
+impl NormSlot {
+    /// The gain and shift `[2, HIDDEN]` as views into `theta`.
+    pub fn views(&self, theta: &Tensor) -> (Tensor, Tensor) {
+        let h = HIDDEN as i64;
+        let at = |offset: i64| theta.narrow(0, offset, 2 * h).view([2, h]);
+        (at(self.gain), at(self.shift))
+    }
+}
+
+/// The LayerNorm parameters of the two hidden layers, after the layers' own.
+pub(crate) fn twin_norm_slots() -> [NormSlot; 2] {
+    let base = twin_param_count(false) as i64;
+    let h = HIDDEN as i64;
+    [0, 1].map(|k| NormSlot {
+        gain: base + k * 4 * h,
+        shift: base + k * 4 * h + 2 * h,
+    })
+}
+
+/// Number of parameters of both critics together.
+pub fn twin_param_count(layer_norm: bool) -> usize {
+    let last = twin_slots()[2];
+    let layers = (last.bias + 2 * last.outputs) as usize;
+    // Per hidden layer a gain and a shift for each unit of both critics.
+    layers + if layer_norm { 2 * 2 * 2 * HIDDEN } else { 0 }
+}
+
+/// Two Q networks (obs, action) -> 256 -> 256 -> 1 in one flat tensor, with LayerNorm after
+/// each hidden layer when `layer_norm` (`crate::layer_norm`).
 #[derive(Debug)]
 pub struct TwinCritic {
     pub theta: Tensor,
     slots: [TwinSlot; 3],
+    norm: Option<[NormSlot; 2]>,
 }
 
 impl TwinCritic {
-    pub fn new<R: Rng>(rng: &mut R, device: Device) -> Self {
-        let mut flat = vec![0.0f32; twin_param_count()];
+    /// Fresh critics: PyTorch's default initialisation of the layers (the same draws with and
+    /// without LayerNorm), LayerNorm gains 1 and shifts 0.
+    pub fn new<R: Rng>(rng: &mut R, device: Device, layer_norm: bool) -> Self {
+        let mut flat = vec![0.0f32; twin_param_count(layer_norm)];
         for s in twin_slots() {
             let end = (s.bias + 2 * s.outputs) as usize;
             uniform_fan_in(rng, s.inputs as usize, &mut flat[s.weight as usize..end]);
         }
-        Self::from_flat(&flat, device)
+        if layer_norm {
+            for n in twin_norm_slots() {
+                flat[n.gain as usize..n.shift as usize].fill(1.0);
+            }
+        }
+        Self::from_flat(&flat, device, layer_norm)
     }
 
-    pub fn from_flat(flat: &[f32], device: Device) -> Self {
-        assert_eq!(flat.len(), twin_param_count(), "critic parameter count");
+    pub fn from_flat(flat: &[f32], device: Device, layer_norm: bool) -> Self {
+        assert_eq!(
+            flat.len(),
+            twin_param_count(layer_norm),
+            "critic parameter count"
+        );
         Self {
             theta: leaf(flat, device),
             slots: twin_slots(),
+            norm: layer_norm.then(twin_norm_slots),
         }
     }
 
@@ -203,6 +248,12 @@ impl TwinCritic {
                 .get(c);
             h = h.linear(&w, Some(&b));
             if k < 2 {
+                if let Some(norm) = &self.norm {
+                    let (gain, shift) = norm[k].views(theta);
+                    let (gain, shift) = (gain.get(c), shift.get(c));
+                    let eps = crate::layer_norm::EPS;
+                    h = h.layer_norm([HIDDEN as i64], Some(&gain), Some(&shift), eps, false);
+                }
                 h = h.relu();
             }
         }
@@ -262,7 +313,7 @@ mod tests {
     #[test]
     fn twin_critics_are_two_independent_mlps() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let critic = TwinCritic::new(&mut rng, Device::Cpu);
+        let critic = TwinCritic::new(&mut rng, Device::Cpu, false);
         let flat = tensor_to_vec(&critic.theta);
         let obs = Tensor::randn([5, OBS_DIM as i64], (Kind::Float, Device::Cpu));
         let act = Tensor::randn([5, ACT_DIM as i64], (Kind::Float, Device::Cpu));

@@ -5,7 +5,8 @@
 //! 1. critic: `y = r + gamma (1 - d) (min_i Q'_i(s', a') - alpha log pi(a'|s'))`, `a' ~ pi(s')`;
 //!    minimise `sum_i mean (Q_i(s, a) - y)^2`;
 //! 2. actor: minimise `mean (alpha log pi(a~|s) - min_i Q_i(s, a~))`, `a~ ~ pi(s)`
-//!    reparameterised (gradients flow only into the actor);
+//!    reparameterised (gradients flow only into the actor), plus, when configured, the
+//!    Q-filtered behaviour-cloning term of [`crate::bc`] on the MPC's rows at `a~`;
 //! 3. temperature: minimise `-log(alpha) mean(log pi(a~|s) + target_entropy)`;
 //! 4. targets: `theta' <- (1 - tau) theta' + tau theta`.
 //!
@@ -19,11 +20,12 @@ use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
+use crate::bc::BehaviourCloning;
 use crate::config::{Algorithm, LearnerConfig};
 use crate::host;
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
 use crate::products::Products;
-use crate::replay::{Batch, ReplayBuffer};
+use crate::replay::{Batch, Replay};
 use crate::sac_grad::{ActorNet, ActorSample, TwinNet, TwinValues};
 
 pub struct Sac {
@@ -32,6 +34,7 @@ pub struct Sac {
     batch_size: usize,
     target_entropy: f64,
     autotune: bool,
+    bc: Option<BehaviourCloning>,
     device: Device,
     pub actor: Actor,
     pub critic: TwinCritic,
@@ -63,22 +66,25 @@ struct Last {
     log_prob: Tensor,
     q_min: Tensor,
     alpha: Tensor,
+    /// The behaviour-cloning term's value (when it is on and the batch had MPC rows).
+    bc_loss: Option<Tensor>,
 }
 
 impl Sac {
     pub fn new(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Self {
         let actor = Actor::new(rng, device, false);
-        let critic = TwinCritic::new(rng, device);
+        let critic = TwinCritic::new(rng, device, cfg.critic_layer_norm);
         let critic_target = target_copy(&critic.theta);
         let actor_grad = actor.theta.detach().zeros_like();
         let critic_grad = critic.theta.detach().zeros_like();
         let products = Products::of(cfg.matmul_precision);
+        let ln = cfg.critic_layer_norm;
         let nets = Views {
             actor: ActorNet::over(&actor.theta.detach(), products),
             actor_grad: ActorNet::over(&actor_grad, products),
-            critic: TwinNet::over(&critic.theta.detach(), products),
-            critic_grad: TwinNet::over(&critic_grad, products),
-            critic_target: TwinNet::over(&critic_target, products),
+            critic: TwinNet::over(&critic.theta.detach(), products, ln),
+            critic_grad: TwinNet::over(&critic_grad, products, ln),
+            critic_target: TwinNet::over(&critic_target, products, ln),
         };
         let log_alpha = Tensor::from_slice(&[cfg.sac.initial_alpha.ln() as f32]).to_device(device);
         Self {
@@ -87,6 +93,7 @@ impl Sac {
             batch_size: cfg.batch_size,
             target_entropy: cfg.target_entropy(),
             autotune: cfg.sac.autotune_alpha,
+            bc: BehaviourCloning::from_config(&cfg.demonstrations),
             device,
             actor_opt: Adam::new(&actor.theta, cfg.actor_lr),
             critic_opt: Adam::new(&critic.theta, cfg.critic_lr),
@@ -112,7 +119,7 @@ impl Sac {
             let critic_errors = self.critic_gradient(b, &next, &alpha);
             self.critic_opt.step(&self.critic.theta, &self.critic_grad);
             // 2. Actor, against the critics just updated.
-            let q_min = self.actor_gradient(b, &pi, &alpha);
+            let (q_min, bc_loss) = self.actor_gradient(b, &pi, &alpha);
             self.actor_opt.step(&self.actor.theta, &self.actor_grad);
             // 3. Temperature: d/d(log alpha) of -log_alpha * mean(logp + H) is -mean(logp + H).
             if self.autotune {
@@ -126,6 +133,7 @@ impl Sac {
                 log_prob: pi.log_prob,
                 q_min,
                 alpha,
+                bc_loss,
             });
         })
     }
@@ -204,9 +212,15 @@ impl Sac {
     }
 
     /// Writes into `actor_grad` the gradient of `mean (alpha log pi(a~|s) - min_i Q_i(s, a~))`
-    /// for the reparameterised sample `pi` (`a~ ~ pi(s)`); the critics are differentiated
-    /// through, not trained. Returns `min_i Q_i(s, a~)`.
-    pub fn actor_gradient(&self, b: &TensorBatch, pi: &ActorSample, alpha: &Tensor) -> Tensor {
+    /// (plus the behaviour-cloning term at `a~` when it is on) for the reparameterised sample
+    /// `pi` (`a~ ~ pi(s)`); the critics are differentiated through, not trained. Returns
+    /// `min_i Q_i(s, a~)` and the behaviour-cloning term's value.
+    pub fn actor_gradient(
+        &self,
+        b: &TensorBatch,
+        pi: &ActorSample,
+        alpha: &Tensor,
+    ) -> (Tensor, Option<Tensor>) {
         let n = &self.nets;
         let q = n.critic.q(&b.observation, &pi.action);
         let (d_q, q_min) = min_q_gradient(&q);
@@ -214,10 +228,20 @@ impl Sac {
             .critic
             .backward(&q, [&d_q[0], &d_q[1]], None, true)
             .expect("the action gradient was requested");
+        let bc_loss = self.bc.and_then(|bc| {
+            // The filter's Q of the MPC's actions, by the critics just updated, on its rows only.
+            let q_expert = |index: &Tensor| {
+                let pick = |t: &Tensor| t.index_select(0, index);
+                n.critic.q(&pick(&b.observation), &pick(&b.action)).min()
+            };
+            let rows = bc.rows(&b.mpc, q_expert, &q_min)?;
+            bc.add_gradient(&rows, &pi.action, &b.action, &d_action);
+            Some(bc.loss(&rows, &pi.action, &b.action))
+        });
         let inv_b = 1.0 / b.observation.size()[0] as f64;
         n.actor
             .sample_backward(pi, &d_action, &(alpha * inv_b), &n.actor_grad);
-        q_min
+        (q_min, bc_loss)
     }
 
     pub fn alpha(&self) -> f64 {
@@ -250,12 +274,7 @@ impl Agent for Sac {
         Algorithm::Sac
     }
 
-    fn update(
-        &mut self,
-        replay: &ReplayBuffer,
-        rng: &mut ChaCha12Rng,
-        scratch: &mut Batch,
-    ) -> bool {
+    fn update(&mut self, replay: &Replay, rng: &mut ChaCha12Rng, scratch: &mut Batch) -> bool {
         replay.sample_into(rng, self.batch_size, scratch);
         let b = TensorBatch::from_host(scratch, self.device);
         let noise_next = agent::normal_noise(rng, self.batch_size, self.device);
@@ -273,7 +292,10 @@ impl Agent for Sac {
             Some(l) => tch::no_grad(|| {
                 let [e1, e2] = &l.critic_errors;
                 let critic = e1.square().mean(Kind::Float) + e2.square().mean(Kind::Float);
-                let actor = (&l.alpha * &l.log_prob - &l.q_min).mean(Kind::Float);
+                let mut actor = (&l.alpha * &l.log_prob - &l.q_min).mean(Kind::Float);
+                if let Some(bc) = &l.bc_loss {
+                    actor += bc;
+                }
                 let q = l.q_min.mean(Kind::Float);
                 (
                     agent::scalar(&critic),
@@ -334,6 +356,7 @@ mod tests {
             reward: Tensor::zeros([n, 1], opts),
             next_observation: Tensor::rand([n, OBS_DIM as i64], opts),
             done: Tensor::zeros([n, 1], opts),
+            mpc: Tensor::zeros([n, 1], opts),
         }
     }
 
@@ -412,6 +435,7 @@ mod tests {
             reward: t(1, &mut |r| r.random_range(-10.0..10.0)),
             next_observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
             done: t(1, &mut |r| f32::from(r.random_bool(0.3))),
+            mpc: t(1, &mut |r| f32::from(r.random_bool(0.4))),
         }
     }
 
@@ -422,11 +446,14 @@ mod tests {
     }
 
     fn sac_for_gradients_at(matmul_precision: crate::MatmulPrecision) -> Sac {
-        let mut rng = ChaCha12Rng::seed_from_u64(11);
-        let cfg = LearnerConfig {
+        sac_for_gradients_with(LearnerConfig {
             matmul_precision,
             ..LearnerConfig::default()
-        };
+        })
+    }
+
+    fn sac_for_gradients_with(cfg: LearnerConfig) -> Sac {
+        let mut rng = ChaCha12Rng::seed_from_u64(11);
         let sac = Sac::new(&cfg, &mut rng, Device::Cpu);
         let slot = ActorLayout::v1().slots()[3];
         let mut flat = sac.actor.to_flat();
@@ -475,7 +502,42 @@ mod tests {
     }
 
     fn critic_gradient_equals_autograd(path: &str) {
-        let sac = sac_for_gradients();
+        critic_gradient_matches_autograd(&sac_for_gradients(), path);
+    }
+
+    /// A SAC with LayerNorm in its critics, their gains and shifts moved off 1 and 0.
+    fn sac_with_layer_norm() -> Sac {
+        let sac = sac_for_gradients_with(LearnerConfig {
+            critic_layer_norm: true,
+            ..LearnerConfig::default()
+        });
+        let mut rng = ChaCha12Rng::seed_from_u64(12);
+        tch::no_grad(|| {
+            for n in crate::nets::twin_norm_slots() {
+                let (gain, shift) = n.views(&sac.critic.theta);
+                let mut jitter = |t: &Tensor, scale: f32| {
+                    let v: Vec<f32> = (0..t.numel())
+                        .map(|_| rng.random_range(-scale..scale))
+                        .collect();
+                    let _ = t.shallow_clone().g_add_(&Tensor::from_slice(&v).view_as(t));
+                };
+                jitter(&gain, 0.5);
+                jitter(&shift, 0.5);
+            }
+        });
+        sac
+    }
+
+    #[test]
+    fn hand_written_gradients_with_layer_norm_equal_autograd() {
+        crate::host::on_both_paths(|path| {
+            let sac = sac_with_layer_norm();
+            critic_gradient_matches_autograd(&sac, path);
+            actor_gradient_matches_autograd(&sac, path);
+        });
+    }
+
+    fn critic_gradient_matches_autograd(sac: &Sac, path: &str) {
         let (b, n1, n2, alpha) = gradient_inputs(21, 12);
         tch::no_grad(|| {
             let (next, _) = sac.sample_policy(&b, &n1, &n2);
@@ -505,11 +567,14 @@ mod tests {
     }
 
     fn actor_gradient_equals_autograd(path: &str) {
-        let sac = sac_for_gradients();
+        actor_gradient_matches_autograd(&sac_for_gradients(), path);
+    }
+
+    fn actor_gradient_matches_autograd(sac: &Sac, path: &str) {
         let (b, n1, n2, alpha) = gradient_inputs(22, 13);
         let (pi, q_min) = tch::no_grad(|| {
             let (_, pi) = sac.sample_policy(&b, &n1, &n2);
-            let q_min = sac.actor_gradient(&b, &pi, &alpha);
+            let (q_min, _) = sac.actor_gradient(&b, &pi, &alpha);
             (pi, q_min)
         });
         let (a, logp) = sac.actor.sample(&b.observation, &n2);
@@ -532,6 +597,47 @@ mod tests {
         assert!(err < 1e-5, "{path}: actor gradient relative error {err}");
     }
 
+    #[test]
+    fn hand_written_actor_gradient_with_q_filtered_cloning_equals_autograd() {
+        crate::host::on_both_paths(actor_gradient_with_cloning_equals_autograd);
+    }
+
+    /// The actor's gradient with the behaviour-cloning term (weight 2.5, Q-filter on) against
+    /// autograd of the whole loss, its filter computed independently from the autograd critics.
+    fn actor_gradient_with_cloning_equals_autograd(path: &str) {
+        let mut cfg = LearnerConfig::default();
+        cfg.demonstrations.bc_weight = 2.5;
+        let sac = sac_for_gradients_with(cfg);
+        let (b, n1, n2, alpha) = gradient_inputs(24, 15);
+        let bc_loss = tch::no_grad(|| {
+            let (_, pi) = sac.sample_policy(&b, &n1, &n2);
+            sac.actor_gradient(&b, &pi, &alpha).1
+        });
+        let (a, logp) = sac.actor.sample(&b.observation, &n2);
+        let q = sac.critic.q(&b.observation, &a).amin(0, false);
+        let (kept, rows) = tch::no_grad(|| {
+            let q_mpc = sac.critic.q(&b.observation, &b.action).amin(0, false);
+            let kept = q_mpc.gt_tensor(&q).to_kind(Kind::Float) * &b.mpc;
+            (
+                kept.shallow_clone(),
+                b.mpc.sum(Kind::Float).double_value(&[]),
+            )
+        });
+        // The fixture must exercise the filter: some MPC rows kept, some dropped.
+        let share = kept.sum(Kind::Float).double_value(&[]) / rows;
+        assert!((0.1..0.9).contains(&share), "kept share {share}");
+        let cloning = ((&a - &b.action).square() * &kept).sum(Kind::Float) * (2.5 / 64.0);
+        let got_bc = bc_loss.expect("the batch has MPC rows");
+        assert!(relative_error(&got_bc, &cloning) < 1e-5, "{path}");
+        let loss = (&alpha * logp - q).mean(Kind::Float) + cloning;
+        let want = autograd(&loss, &sac.actor.theta);
+        let err = relative_error(&sac.actor_grad, &want);
+        assert!(
+            err < 1e-5,
+            "{path}: actor gradient with cloning, relative error {err}"
+        );
+    }
+
     /// `medium-emulated` reaches both passes: its gradients carry bfloat16-sized differences
     /// from the float32 ones (inputs rounded to 8 mantissa bits: ~1e-3 relative), not float32's
     /// ~1e-7 and not more than rounding explains.
@@ -543,7 +649,7 @@ mod tests {
             tch::no_grad(|| {
                 let (next, pi) = sac.sample_policy(&b, &n1, &n2);
                 let _errors = sac.critic_gradient(&b, &next, &alpha);
-                let _q_min = sac.actor_gradient(&b, &pi, &alpha);
+                let _ = sac.actor_gradient(&b, &pi, &alpha);
             });
             (sac.critic_grad.copy(), sac.actor_grad.copy())
         };

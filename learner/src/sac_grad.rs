@@ -13,7 +13,8 @@
 //! observations), and both critics' first layers run as one 26 -> 512 product.
 //!
 //! Per layer, `z = x W^T + b` and `h = relu(z)`; backward `dW = dz^T x`, `db = sum_rows dz`,
-//! `dx = dz W`, with `dz = dh` where `h > 0` and 0 elsewhere. The tests in `crate::sac` check
+//! `dx = dz W`, with `dz = dh` where `h > 0` and 0 elsewhere (with `critic_layer_norm`, the
+//! critics' hidden layers are `h = relu(layer_norm(z))`, `crate::layer_norm`). The tests in `crate::sac` check
 //! both gradients against libtorch autograd on the same losses, using the autograd versions of
 //! the networks that `crate::nets` keeps.
 
@@ -22,7 +23,8 @@ use shm_types::{ACT_DIM, HIDDEN, OBS_DIM};
 use tch::{Kind, Tensor};
 
 use crate::host;
-use crate::nets::{TwinSlot, squashed_log_prob, twin_slots};
+use crate::layer_norm::{self, NormCache};
+use crate::nets::{TwinSlot, squashed_log_prob, twin_norm_slots, twin_slots};
 use crate::products::Products;
 
 /// A dense layer's weight `[out, in]` and bias `[out]`, as views into a flat tensor, and how
@@ -270,6 +272,8 @@ pub struct TwinNet {
     fc1: Dense,
     fc2: [Dense; 2],
     out: [Dense; 2],
+    /// Each hidden layer's LayerNorm gain and shift, `[2, HIDDEN]` (both critics).
+    norm: Option<[(Tensor, Tensor); 2]>,
 }
 
 /// What the critics' backward pass needs from their forward pass.
@@ -279,6 +283,8 @@ pub struct TwinValues {
     /// `[B, 2 * HIDDEN]`: critic 0's first hidden layer, then critic 1's.
     h1: Tensor,
     h2: [Tensor; 2],
+    /// The LayerNorms' caches: the stacked first layer's, then each critic's second.
+    norm: Option<(NormCache, [NormCache; 2])>,
     /// Each critic's `Q(s, a)`, `[B, 1]`.
     pub q: [Tensor; 2],
 }
@@ -301,8 +307,8 @@ impl TwinValues {
 
 impl TwinNet {
     /// Views into `flat` (critic parameters, a target copy, or a gradient tensor) whose matrix
-    /// products treat their inputs as `products` says.
-    pub fn over(flat: &Tensor, products: Products) -> Self {
+    /// products treat their inputs as `products` says; `layer_norm` as the critics were built.
+    pub fn over(flat: &Tensor, products: Products, layer_norm: bool) -> Self {
         let [l1, l2, l3] = twin_slots();
         let per_critic = |s: TwinSlot, c: usize| {
             let (i, o) = (s.inputs as usize, s.outputs as usize);
@@ -326,15 +332,48 @@ impl TwinNet {
             .with(products),
             fc2: [per_critic(l2, 0), per_critic(l2, 1)],
             out: [per_critic(l3, 0), per_critic(l3, 1)],
+            norm: layer_norm.then(|| twin_norm_slots().map(|n| n.views(flat))),
         }
+    }
+
+    /// Critic `c`'s half of a `[2, HIDDEN]` LayerNorm parameter, `[1, HIDDEN]` (a view).
+    fn of_critic(t: &Tensor, c: usize) -> Tensor {
+        t.narrow(0, c as i64, 1)
     }
 
     pub fn q(&self, obs: &Tensor, action: &Tensor) -> TwinValues {
         let x = Tensor::cat(&[obs, action], 1);
-        let h1 = relu(self.fc1.forward(&x));
-        let h2: [Tensor; 2] = std::array::from_fn(|c| relu(self.fc2[c].forward(&half(&h1, c))));
+        let z1 = self.fc1.forward(&x);
+        let Some([(g1, s1), (g2, s2)]) = &self.norm else {
+            let h1 = relu(z1);
+            let h2: [Tensor; 2] = std::array::from_fn(|c| relu(self.fc2[c].forward(&half(&h1, c))));
+            let q = std::array::from_fn(|c| self.out[c].forward(&h2[c]));
+            return TwinValues {
+                x,
+                h1,
+                h2,
+                norm: None,
+                q,
+            };
+        };
+        let (n1, cache1) = layer_norm::forward(&z1, g1, s1);
+        let h1 = relu(n1);
+        let second: [(Tensor, NormCache); 2] = std::array::from_fn(|c| {
+            let z2 = self.fc2[c].forward(&half(&h1, c));
+            let (n2, cache) =
+                layer_norm::forward(&z2, &Self::of_critic(g2, c), &Self::of_critic(s2, c));
+            (relu(n2), cache)
+        });
+        let [(h2a, c2a), (h2b, c2b)] = second;
+        let h2 = [h2a, h2b];
         let q = std::array::from_fn(|c| self.out[c].forward(&h2[c]));
-        TwinValues { x, h1, h2, q }
+        TwinValues {
+            x,
+            h1,
+            h2,
+            norm: Some((cache1, [c2a, c2b])),
+            q,
+        }
     }
 
     /// Backward from `d_q` (each critic's output gradient, `[B, 1]`). Writes the weight
@@ -355,7 +394,14 @@ impl TwinNet {
             if let (Some(g), Some(ones)) = (grad, &ones) {
                 Dense::write_grad(&g.out[c], d_q, &v.h2[c], ones);
             }
-            let dz2 = relu_backward(&v.h2[c], self.out[c].input_grad(d_q));
+            let mut dz2 = relu_backward(&v.h2[c], self.out[c].input_grad(d_q));
+            if let (Some([_, (gain, _)]), Some((_, caches))) = (&self.norm, &v.norm) {
+                let grads = grad
+                    .and_then(|g| g.norm.as_ref())
+                    .map(|[_, (dg, ds)]| (Self::of_critic(dg, c), Self::of_critic(ds, c)));
+                let grads = grads.as_ref().map(|(dg, ds)| (dg, ds));
+                dz2 = layer_norm::backward(&caches[c], &dz2, &Self::of_critic(gain, c), grads);
+            }
             if let (Some(g), Some(ones)) = (grad, &ones) {
                 Dense::write_grad(&g.fc2[c], &dz2, &h1, ones);
             }
@@ -365,7 +411,13 @@ impl TwinNet {
                 &self.fc2[c].weight,
             );
         }
-        let dz1 = relu_backward(&v.h1, dh1);
+        let mut dz1 = relu_backward(&v.h1, dh1);
+        if let (Some([(gain, _), _]), Some((cache, _))) = (&self.norm, &v.norm) {
+            let grads = grad
+                .and_then(|g| g.norm.as_ref())
+                .map(|[(dg, ds), _]| (dg, ds));
+            dz1 = layer_norm::backward(cache, &dz1, gain, grads);
+        }
         if let (Some(g), Some(ones)) = (grad, &ones) {
             Dense::write_grad(&g.fc1, &dz1, &v.x, ones);
         }

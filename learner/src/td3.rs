@@ -7,8 +7,9 @@
 //! One update, top to bottom:
 //! 1. `a' = clip(pi'(s') + clip(N(0, 0.2), -0.5, 0.5), -1, 1)`,
 //!    `y = r + gamma (1 - d) min_i Q'_i(s', a')`; minimise `sum_i mean (Q_i(s, a) - y)^2`;
-//! 2. every `policy_delay` updates: minimise `-mean Q_1(s, pi(s))`, then Polyak-average both the
-//!    actor and critic targets.
+//! 2. every `policy_delay` updates: minimise `-mean Q_1(s, pi(s))` (plus, when configured, the
+//!    Q-filtered behaviour-cloning term of [`crate::bc`] on the MPC's rows at `pi(s)`, filtered
+//!    by Q_1), then Polyak-average both the actor and critic targets.
 
 use std::collections::HashMap;
 
@@ -17,9 +18,10 @@ use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
+use crate::bc::BehaviourCloning;
 use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
-use crate::replay::{Batch, ReplayBuffer};
+use crate::replay::{Batch, Replay};
 
 pub struct Td3 {
     gamma: f64,
@@ -28,6 +30,7 @@ pub struct Td3 {
     policy_delay: u64,
     target_noise: f64,
     target_noise_clip: f64,
+    bc: Option<BehaviourCloning>,
     device: Device,
     pub actor: Actor,
     pub actor_target: Actor,
@@ -35,16 +38,17 @@ pub struct Td3 {
     pub critic_target: Tensor,
     pub actor_opt: Adam,
     pub critic_opt: Adam,
-    /// Losses of the latest update. (The policy delay counts critic updates through
-    /// `critic_opt.step`, so it is checkpointed with the optimiser.)
-    last: Option<[Tensor; 2]>,
+    /// Critic loss, actor loss and mean Q1 of the policy's action of the latest update. (The
+    /// policy delay counts critic updates through `critic_opt.step`, so it is checkpointed
+    /// with the optimiser.)
+    last: Option<[Tensor; 3]>,
 }
 
 impl Td3 {
     pub fn new(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Self {
         let actor = Actor::new(rng, device, true);
         let actor_target = Actor::from_flat(&actor.to_flat(), device);
-        let critic = TwinCritic::new(rng, device);
+        let critic = TwinCritic::new(rng, device, cfg.critic_layer_norm);
         let critic_target = target_copy(&critic.theta);
         Self {
             gamma: cfg.gamma,
@@ -53,6 +57,7 @@ impl Td3 {
             policy_delay: cfg.td3.policy_delay,
             target_noise: cfg.td3.target_noise,
             target_noise_clip: cfg.td3.target_noise_clip,
+            bc: BehaviourCloning::from_config(&cfg.demonstrations),
             device,
             actor_opt: Adam::new(&actor.theta, cfg.actor_lr),
             critic_opt: Adam::new(&critic.theta, cfg.critic_lr),
@@ -85,22 +90,40 @@ impl Td3 {
         let grad = Tensor::run_backward(&[&critic_loss], &[&self.critic.theta], false, false);
         self.critic_opt.step(&self.critic.theta, &grad[0]);
 
-        let actor_loss = if self.critic_opt.step.is_multiple_of(self.policy_delay) {
-            let a = self.actor.deterministic(&b.observation);
-            let actor_loss = -self.critic.q1(&b.observation, &a).mean(Kind::Float);
+        let [actor_loss, mean_q] = if self.critic_opt.step.is_multiple_of(self.policy_delay) {
+            let (actor_loss, mean_q) = self.actor_loss(b);
             let grad = Tensor::run_backward(&[&actor_loss], &[&self.actor.theta], false, false);
             self.actor_opt.step(&self.actor.theta, &grad[0]);
             polyak_update(&self.actor_target.theta, &self.actor.theta, self.tau);
             polyak_update(&self.critic_target, &self.critic.theta, self.tau);
-            actor_loss.detach()
+            [actor_loss.detach(), mean_q]
         } else {
             // Keep reporting the latest actor loss between delayed updates.
             match &self.last {
-                Some([_, a]) => a.shallow_clone(),
-                None => Tensor::from(0.0f32).to_device(self.device),
+                Some([_, a, q]) => [a.shallow_clone(), q.shallow_clone()],
+                None => [0; 2].map(|_| Tensor::from(0.0f32).to_device(self.device)),
             }
         };
-        self.last = Some([critic_loss.detach(), actor_loss]);
+        self.last = Some([critic_loss.detach(), actor_loss, mean_q]);
+    }
+
+    /// `-mean Q_1(s, pi(s))` plus the behaviour-cloning term when it is on (differentiable in
+    /// the actor), and the mean Q_1 of the policy's action.
+    pub fn actor_loss(&self, b: &TensorBatch) -> (Tensor, Tensor) {
+        let a = self.actor.deterministic(&b.observation);
+        let q1 = self.critic.q1(&b.observation, &a);
+        let mean_q = q1.mean(Kind::Float);
+        let mut loss = -&mean_q;
+        if let Some(bc) = self.bc {
+            let q_expert = |index: &Tensor| {
+                let pick = |t: &Tensor| t.index_select(0, index);
+                tch::no_grad(|| self.critic.q1(&pick(&b.observation), &pick(&b.action)))
+            };
+            if let Some(rows) = bc.rows(&b.mpc, q_expert, &q1) {
+                loss += bc.loss(&rows, &a, &b.action);
+            }
+        }
+        (loss, mean_q.detach())
     }
 }
 
@@ -109,12 +132,7 @@ impl Agent for Td3 {
         Algorithm::Td3
     }
 
-    fn update(
-        &mut self,
-        replay: &ReplayBuffer,
-        rng: &mut ChaCha12Rng,
-        scratch: &mut Batch,
-    ) -> bool {
+    fn update(&mut self, replay: &Replay, rng: &mut ChaCha12Rng, scratch: &mut Batch) -> bool {
         replay.sample_into(rng, self.batch_size, scratch);
         let b = TensorBatch::from_host(scratch, self.device);
         let noise = agent::normal_noise(rng, self.batch_size, self.device);
@@ -128,12 +146,11 @@ impl Agent for Td3 {
 
     fn stats(&self) -> UpdateStats {
         match &self.last {
-            Some([c, a]) => UpdateStats {
+            Some([c, a, q]) => UpdateStats {
                 critic_loss: agent::scalar(c),
                 actor_loss: agent::scalar(a),
                 alpha: 0.0,
-                // The actor loss is -mean Q1(s, pi(s)).
-                mean_q: -agent::scalar(a),
+                mean_q: agent::scalar(q),
             },
             None => UpdateStats::default(),
         }
@@ -162,5 +179,82 @@ impl Agent for Td3 {
         agent::load_adam(state, "actor_opt", &mut self.actor_opt)?;
         agent::load_adam(state, "critic_opt", &mut self.critic_opt)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use shm_types::{ACT_DIM, OBS_DIM};
+
+    fn batch(n: i64) -> TensorBatch {
+        let mut rng = ChaCha12Rng::seed_from_u64(9);
+        let mut t = |cols: usize, f: &mut dyn FnMut(&mut ChaCha12Rng) -> f32| {
+            let v: Vec<f32> = (0..n as usize * cols).map(|_| f(&mut rng)).collect();
+            Tensor::from_slice(&v).view([n, cols as i64])
+        };
+        TensorBatch {
+            observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
+            action: t(ACT_DIM, &mut |r| r.random_range(-1.0..1.0)),
+            reward: t(1, &mut |r| r.random_range(-1.0..1.0)),
+            next_observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
+            done: t(1, &mut |_| 0.0),
+            mpc: t(1, &mut |r| f32::from(r.random_bool(0.5))),
+        }
+    }
+
+    fn td3(bc_weight: f64, q_filter: bool) -> Td3 {
+        let mut cfg = LearnerConfig {
+            algo: Algorithm::Td3,
+            ..LearnerConfig::default()
+        };
+        cfg.demonstrations.bc_weight = bc_weight;
+        cfg.demonstrations.q_filter = q_filter;
+        Td3::new(&cfg, &mut ChaCha12Rng::seed_from_u64(3), Device::Cpu)
+    }
+
+    /// The cloning term adds `weight * sum kept |pi(s) - a|^2 / B` to the actor's loss, kept
+    /// where `Q1(s, a) > Q1(s, pi(s))` on the MPC's rows (all of them without the filter),
+    /// as computed here from the networks directly.
+    #[test]
+    fn cloning_adds_the_q_filtered_term_to_the_actor_loss() {
+        let b = batch(128);
+        let (plain, _) = td3(0.0, true).actor_loss(&b);
+        for q_filter in [true, false] {
+            let agent = td3(1.5, q_filter);
+            let (loss, _) = agent.actor_loss(&b);
+            let want = tch::no_grad(|| {
+                let a = agent.actor.deterministic(&b.observation);
+                let q = agent.critic.q(&b.observation, &a).get(0);
+                let q_mpc = agent.critic.q(&b.observation, &b.action).get(0);
+                let kept = if q_filter {
+                    q_mpc.gt_tensor(&q).to_kind(Kind::Float) * &b.mpc
+                } else {
+                    b.mpc.shallow_clone()
+                };
+                if q_filter {
+                    let share = kept.sum(Kind::Float).double_value(&[])
+                        / b.mpc.sum(Kind::Float).double_value(&[]);
+                    assert!((0.1..0.9).contains(&share), "kept share {share}");
+                }
+                ((a - &b.action).square() * kept).sum(Kind::Float) * (1.5 / 128.0)
+            });
+            let added = (&loss - &plain).double_value(&[]);
+            let want = want.double_value(&[]);
+            assert!(want > 0.0);
+            assert!(
+                (added - want).abs() < 1e-5 * want.max(1.0),
+                "filter {q_filter}: {added} vs {want}"
+            );
+            // The term reaches the actor's gradient.
+            let g = Tensor::run_backward(&[&loss], &[&agent.actor.theta], false, false);
+            let plain_agent = td3(0.0, true);
+            let (plain_loss, _) = plain_agent.actor_loss(&b);
+            let g_plain =
+                Tensor::run_backward(&[&plain_loss], &[&plain_agent.actor.theta], false, false);
+            let moved = (&g[0] - &g_plain[0]).abs().max().double_value(&[]);
+            assert!(moved > 1e-6, "the cloning term left the gradient unchanged");
+        }
     }
 }

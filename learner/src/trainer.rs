@@ -15,7 +15,7 @@ use crate::config::{ConfigError, LearnerConfig};
 use crate::cpu::MatmulPrecisionError;
 use crate::ingest::{Ingest, Rejection};
 use crate::rate_limit::RateLimiter;
-use crate::replay::{Batch, ReplayBuffer};
+use crate::replay::{Batch, Replay};
 use crate::threads::{ThreadTuner, Threads};
 
 /// One point of the learning curve (also written to `curves.csv`).
@@ -69,7 +69,7 @@ pub struct Trainer {
     pub cfg: LearnerConfig,
     pub device: Device,
     pub agent: Box<dyn Agent>,
-    pub replay: ReplayBuffer,
+    pub replay: Replay,
     pub ingest: Ingest,
     pub limiter: RateLimiter,
     /// The learner's one random stream: batch indices and all noise.
@@ -125,7 +125,7 @@ impl Trainer {
         let agent = agent::build(&cfg, &mut rng, device);
         let now = Instant::now();
         Ok(Self {
-            replay: ReplayBuffer::new(cfg.replay_capacity),
+            replay: Replay::for_config(&cfg),
             ingest: Ingest::new(cfg.max_actors),
             device,
             agent,

@@ -36,24 +36,53 @@ fn feed(trainer: &mut Trainer, r: &mut rand_chacha::ChaCha8Rng, from: u64, n: u6
     }
 }
 
+/// Both buffers' bytes (the expert buffer's empty when there is none).
 fn buffer_bytes(t: &Trainer) -> Vec<u8> {
     let mut v = Vec::new();
-    t.replay.write_to(&mut v).unwrap();
+    t.replay.main.write_to(&mut v).unwrap();
+    if let Some(expert) = &t.replay.expert {
+        expert.write_to(&mut v).unwrap();
+    }
     v
+}
+
+/// `algo` with every option of learning more from the expert's transitions on: half of each
+/// batch from an expert buffer small enough to wrap, LayerNorm critics, Q-filtered cloning.
+fn with_demonstrations(algo: Algorithm) -> LearnerConfig {
+    let mut cfg = config(algo);
+    cfg.critic_layer_norm = true;
+    cfg.demonstrations.batch_fraction = 0.5;
+    cfg.demonstrations.capacity = 100;
+    cfg.demonstrations.bc_weight = 1.0;
+    cfg
 }
 
 #[test]
 fn resumed_run_is_bit_identical_to_an_uninterrupted_one() {
-    for algo in [Algorithm::Sac, Algorithm::Td3, Algorithm::Gps] {
+    let configs = [
+        config(Algorithm::Sac),
+        config(Algorithm::Td3),
+        config(Algorithm::Gps),
+        with_demonstrations(Algorithm::Sac),
+        with_demonstrations(Algorithm::Td3),
+    ];
+    for cfg in configs {
+        let algo = cfg.algo;
+        let demonstrations = cfg.demonstrations.batch_fraction > 0.0;
         let dir = tempfile::tempdir().unwrap();
         let mut data = rng(3);
-        let mut a = Trainer::new(config(algo)).unwrap();
+        let mut a = Trainer::new(cfg).unwrap();
         // 400 transitions into a 300-slot ring: the checkpoint holds a wrapped buffer.
         feed(&mut a, &mut data, 0, 400);
         a.next_weights();
         let written = checkpoint::write(&a, dir.path()).unwrap();
 
         let mut b = checkpoint::resume(dir.path(), &ResumeOverrides::default()).unwrap();
+        assert_eq!(written.join("expert_replay.bin").exists(), demonstrations);
+        if demonstrations {
+            // 134 MPC transitions went into a 100-slot expert ring: it wrapped too.
+            assert_eq!(b.replay.expert.as_ref().unwrap().len(), 100);
+        }
         assert_eq!(
             buffer_bytes(&a),
             buffer_bytes(&b),
@@ -154,4 +183,22 @@ fn other_versions_layouts_and_corruption_are_refused_clearly() {
             .unwrap()
     );
     assert!(e.contains("no checkpoint in"), "{e}");
+}
+
+/// A checkpoint of a run with an expert buffer whose `expert_replay.bin` is gone is refused
+/// with the file's name, not resumed with an empty expert buffer.
+#[test]
+fn a_missing_expert_buffer_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut t = Trainer::new(with_demonstrations(Algorithm::Sac)).unwrap();
+    feed(&mut t, &mut rng(6), 0, 60);
+    let ckpt = checkpoint::write(&t, dir.path()).unwrap();
+    std::fs::remove_file(ckpt.join("expert_replay.bin")).unwrap();
+    let e = format!(
+        "{:#}",
+        checkpoint::resume(&ckpt, &ResumeOverrides::default())
+            .err()
+            .unwrap()
+    );
+    assert!(e.contains("expert_replay.bin"), "{e}");
 }

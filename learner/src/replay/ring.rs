@@ -1,4 +1,4 @@
-//! The replay buffer: a preallocated ring of transitions stored as a struct of arrays.
+//! One replay ring: a preallocated ring of transitions stored as a struct of arrays.
 //!
 //! Struct of arrays because a batch gathers one column at a time into contiguous host memory
 //! that becomes a tensor without reshuffling, and because the raw little-endian checkpoint of a
@@ -21,10 +21,12 @@ pub struct Batch {
     pub next_observation: Vec<f32>,
     /// 1.0 where the transition was terminal (no bootstrap); truncations bootstrap, so 0.0.
     pub done: Vec<f32>,
+    /// 1.0 where the MPC chose the action (the behaviour-cloning term's rows), else 0.0.
+    pub mpc: Vec<f32>,
 }
 
 impl Batch {
-    fn clear(&mut self, size: usize) {
+    pub(crate) fn clear(&mut self, size: usize) {
         self.size = size;
         for v in [
             &mut self.observation,
@@ -32,6 +34,7 @@ impl Batch {
             &mut self.reward,
             &mut self.next_observation,
             &mut self.done,
+            &mut self.mpc,
         ] {
             v.clear();
         }
@@ -163,9 +166,15 @@ impl ReplayBuffer {
     /// Fills `batch` with `size` transitions drawn uniformly with replacement.
     /// Panics on an empty buffer (callers check `len()` first).
     pub fn sample_into<R: Rng>(&self, rng: &mut R, size: usize, batch: &mut Batch) {
-        assert!(self.len > 0, "sampling an empty replay buffer");
         batch.clear(size);
-        for _ in 0..size {
+        self.append_sample(rng, size, batch);
+    }
+
+    /// Appends `rows` transitions drawn uniformly with replacement to `batch` (whose `size`
+    /// the caller sets). Panics on an empty buffer.
+    pub(crate) fn append_sample<R: Rng>(&self, rng: &mut R, rows: usize, batch: &mut Batch) {
+        assert!(self.len > 0, "sampling an empty replay buffer");
+        for _ in 0..rows {
             let slot = rng.random_range(0..self.len);
             self.gather(slot, batch);
         }
@@ -205,6 +214,9 @@ impl ReplayBuffer {
             .extend_from_slice(&self.action[s * ACT_DIM..(s + 1) * ACT_DIM]);
         batch.reward.push(self.reward[s]);
         batch.done.push(f32::from(self.terminal[s]));
+        batch
+            .mpc
+            .push(f32::from(self.source[s] == ActionSource::Mpc as u8));
     }
 
     /// Writes the buffer as raw little-endian columns (only the `len` filled slots) after a
@@ -416,7 +428,7 @@ fn read_u64<R: Read>(r: &mut R) -> std::io::Result<u64> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;

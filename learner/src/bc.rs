@@ -1,0 +1,157 @@
+//! A behaviour-cloning term for the actor on the MPC's rows of a batch, kept only where the
+//! critic prefers the MPC's action (Nair et al., "Overcoming Exploration in Reinforcement
+//! Learning with Demonstrations", ICRA 2018: the Q-filter).
+//!
+//! The term is `weight * sum_i m_i f_i |a_pi,i - a_i|^2 / B` over the batch of `B` rows, with
+//! `m_i` 1 on the MPC's rows, `a_i` the MPC's (executed) action, `a_pi,i` the action the
+//! actor's loss is taken at (SAC: the reparameterised sample; TD3: the deterministic action),
+//! and `f_i = [Q(s_i, a_i) > Q(s_i, a_pi,i)]` (or 1 without the filter). Dividing by `B`, not
+//! by the number of MPC rows, keeps `weight` the same trade against the Q term whatever the
+//! batch's MPC share. Why the filter: the MPC's action is a good teacher while the policy is
+//! worse, and a constraint on the policy once it is better; the critic decides which, per row.
+//! `f` carries no gradient.
+
+use tch::{Kind, Tensor};
+
+use crate::config::DemonstrationConfig;
+
+/// The term's settings; `None` from [`Self::from_config`] when it is off.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BehaviourCloning {
+    pub weight: f64,
+    pub q_filter: bool,
+}
+
+/// The rows the term applies to in one batch.
+#[derive(Debug)]
+pub struct ClonedRows {
+    /// Indices of the batch's MPC rows, `[k]` (int64).
+    pub index: Tensor,
+    /// `f_i` on those rows, `[k, 1]`: 1.0 where the term is kept.
+    pub kept: Tensor,
+    /// The batch's row count `B`.
+    pub batch_rows: i64,
+}
+
+impl BehaviourCloning {
+    pub fn from_config(d: &DemonstrationConfig) -> Option<Self> {
+        (d.bc_weight > 0.0).then_some(Self {
+            weight: d.bc_weight,
+            q_filter: d.q_filter,
+        })
+    }
+
+    /// The MPC rows of a batch (`mpc` `[B, 1]`) and their filter. `q_expert(index)` gives the
+    /// critic's value of the MPC's actions on those rows and `q_policy` `[B, 1]` its value of
+    /// the policy's; neither is called or read without the filter. `None` when the batch has
+    /// no MPC row.
+    pub fn rows(
+        &self,
+        mpc: &Tensor,
+        q_expert: impl FnOnce(&Tensor) -> Tensor,
+        q_policy: &Tensor,
+    ) -> Option<ClonedRows> {
+        let index = mpc.view([-1]).nonzero().view([-1]);
+        let k = index.size()[0];
+        if k == 0 {
+            return None;
+        }
+        let kept = if self.q_filter {
+            let q_pi = q_policy.detach().index_select(0, &index);
+            q_expert(&index)
+                .detach()
+                .gt_tensor(&q_pi)
+                .to_kind(Kind::Float)
+        } else {
+            Tensor::ones([k, 1], (Kind::Float, mpc.device()))
+        };
+        Some(ClonedRows {
+            index,
+            kept,
+            batch_rows: mpc.size()[0],
+        })
+    }
+
+    /// The term's value for the policy's actions `a_pi` and the batch's actions `a` (both
+    /// `[B, ACT_DIM]`); differentiable in `a_pi`.
+    pub fn loss(&self, rows: &ClonedRows, a_pi: &Tensor, a: &Tensor) -> Tensor {
+        let diff = a_pi.index_select(0, &rows.index) - a.index_select(0, &rows.index);
+        (diff.square() * &rows.kept).sum(Kind::Float) * (self.weight / rows.batch_rows as f64)
+    }
+
+    /// Adds the term's gradient with respect to `a_pi`, `2 weight f_i (a_pi - a) / B` on the
+    /// kept rows, into `d_action` `[B, ACT_DIM]`.
+    pub fn add_gradient(&self, rows: &ClonedRows, a_pi: &Tensor, a: &Tensor, d_action: &Tensor) {
+        let diff = a_pi.index_select(0, &rows.index) - a.index_select(0, &rows.index);
+        let scale = 2.0 * self.weight / rows.batch_rows as f64;
+        let d = diff * &rows.kept * scale;
+        let _ = d_action.shallow_clone().index_add_(0, &rows.index, &d);
+    }
+
+    /// Share of the MPC rows the filter keeps (1 without the filter), for the log.
+    pub fn kept_share(rows: &ClonedRows) -> Tensor {
+        rows.kept.mean(Kind::Float)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    /// The gradient written by `add_gradient` equals autograd's of `loss`, and the filter keeps
+    /// exactly the rows where the expert's value is the larger.
+    #[test]
+    fn gradient_equals_autograd_and_the_filter_keeps_the_preferred_rows() {
+        let opts = (Kind::Float, Device::Cpu);
+        let b = 6;
+        let mpc = Tensor::from_slice(&[1.0f32, 0.0, 1.0, 1.0, 0.0, 1.0]).view([b, 1]);
+        let q_policy = Tensor::from_slice(&[0.0f32, 9.0, 2.0, -1.0, 9.0, 5.0]).view([b, 1]);
+        // Expert values of the MPC rows 0, 2, 3, 5: above, below, above, equal (not kept).
+        let q_expert_all = Tensor::from_slice(&[1.0f32, 0.0, 1.0, 0.0, 0.0, 5.0]).view([b, 1]);
+        let a = Tensor::rand([b, 2], opts) * 2.0 - 1.0;
+        let a_pi = (Tensor::rand([b, 2], opts) * 2.0 - 1.0).set_requires_grad(true);
+        let bc = BehaviourCloning {
+            weight: 0.7,
+            q_filter: true,
+        };
+        let rows = bc
+            .rows(&mpc, |i| q_expert_all.index_select(0, i), &q_policy)
+            .unwrap();
+        assert_eq!(Vec::<i64>::try_from(&rows.index).unwrap(), vec![0, 2, 3, 5]);
+        let kept: Vec<f32> = Vec::try_from(rows.kept.view([-1])).unwrap();
+        assert_eq!(kept, vec![1.0, 0.0, 1.0, 0.0]);
+        let loss = bc.loss(&rows, &a_pi, &a);
+        let want = Tensor::run_backward(&[&loss], &[&a_pi], false, false).remove(0);
+        let got = Tensor::zeros([b, 2], opts);
+        bc.add_gradient(&rows, &a_pi.detach(), &a, &got);
+        assert!(
+            (&got - &want).abs().max().double_value(&[]) < 1e-6,
+            "{got:?} vs {want:?}"
+        );
+        // Only rows 0 and 3 carry a gradient; by hand, 2 * 0.7 * (a_pi - a) / 6 there.
+        let by_hand = (a_pi.detach() - &a) * (2.0 * 0.7 / 6.0);
+        for r in 0..b {
+            let g = got.get(r);
+            if r == 0 || r == 3 {
+                assert!((g - by_hand.get(r)).abs().max().double_value(&[]) < 1e-6);
+            } else {
+                assert_eq!(g.abs().max().double_value(&[]), 0.0, "row {r}");
+            }
+        }
+        // Without the filter every MPC row is cloned and the critic is not asked.
+        let unfiltered = BehaviourCloning {
+            q_filter: false,
+            ..bc
+        };
+        let rows = unfiltered
+            .rows(&mpc, |_| panic!("no critic without the filter"), &q_policy)
+            .unwrap();
+        assert_eq!(BehaviourCloning::kept_share(&rows).double_value(&[]), 1.0);
+        // A batch without MPC rows has nothing to clone.
+        assert!(
+            bc.rows(&mpc.zeros_like(), |_| unreachable!(), &q_policy)
+                .is_none()
+        );
+    }
+}
