@@ -1,10 +1,12 @@
 //! The plan's report: `report.md` with a table per group (final rates, mean +- standard error
 //! over seeds, beside the paper's), learning-curve and training-return pictures per group,
+//! the env steps and wall time each cell took to 80 % and 90 % success,
 //! the plan's comparisons (differences with intervals and a verdict), what is still missing,
 //! and where, from what code and at what cost it was measured.
 
 mod comparisons;
 mod episode_ends;
+mod thresholds;
 
 use std::collections::BTreeSet;
 use std::fmt::Write as _;
@@ -95,6 +97,7 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf> {
             .collect();
         write_group_table(&mut md, &group, &members);
         write_success_curve(&mut md, out, &group, &members)?;
+        thresholds::write_time_to_levels(&mut md, &members);
         write_return_curve(&mut md, out, &group, &members)?;
         let ends: Vec<_> = members
             .iter()
@@ -474,6 +477,18 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| rl | 5.0 | 10.0 | 7.5 |"), "{md}");
+        // Time to a level: of mpc's seeds (final 0.5, 0.7, 0.9 at 2000 env steps, 2 s) only the
+        // third reaches 80 % and 90 %; rl's one seed neither.
+        assert!(
+            md.contains("| mpc | static | 1 of 3 | 2k | 0.0 | 1 of 3 | 2k | 0.0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains(
+                "| rl | static | not reached (0 of 1) | - | - | not reached (0 of 1) | - | - |"
+            ),
+            "{md}"
+        );
         assert!(md.contains("runs finished: 4 of 6"), "{md}");
         assert!(md.contains("rl seed 2, rl seed 3"), "{md}");
         assert!(md.contains("compute: 0.7 h"), "{md}");

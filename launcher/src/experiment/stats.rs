@@ -33,6 +33,8 @@ pub fn mean_se(values: &[f64]) -> Option<MeanSe> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalPoint {
     pub env_steps: u64,
+    /// The run's wall time at this evaluation, seconds (`None` where the file has no column).
+    pub wall_s: Option<f64>,
     pub world: String,
     pub success: f64,
     pub collision: f64,
@@ -45,12 +47,14 @@ pub fn read_evals(path: &Path) -> Result<Vec<EvalPoint>> {
         ["env_steps", "world", "success", "collision", "timeout"].map(|c| csv.column(c, path));
     let (steps, world, success, collision, timeout) =
         (steps?, world?, success?, collision?, timeout?);
+    let wall = csv.column("wall_s", path).ok();
     let num = |s: &str| s.parse::<f64>().ok();
     Ok(csv
         .whole_rows()
         .filter_map(|r| {
             Some(EvalPoint {
                 env_steps: r[steps].parse().ok()?,
+                wall_s: wall.and_then(|w| num(&r[w])),
                 world: r[world].clone(),
                 success: num(&r[success])?,
                 collision: num(&r[collision])?,
@@ -96,6 +100,17 @@ pub fn curve_mean(runs: &[Vec<EvalPoint>], world: &str, every: u64) -> Option<Me
 pub fn mean_over_marks(run: &[EvalPoint], world: &str, every: u64) -> Option<f64> {
     let marks = success_by_mark(run, world, every);
     (!marks.is_empty()).then(|| marks.values().sum::<f64>() / marks.len() as f64)
+}
+
+/// A run's first evaluation on `world` (fewest env steps) with success at least `threshold`.
+pub fn first_reaching<'a>(
+    run: &'a [EvalPoint],
+    world: &str,
+    threshold: f64,
+) -> Option<&'a EvalPoint> {
+    run.iter()
+        .filter(|p| p.world == world && p.success >= threshold)
+        .min_by_key(|p| p.env_steps)
 }
 
 /// One seed's success at each mark on `world`: its last evaluation there.
@@ -206,11 +221,29 @@ mod tests {
     fn point(env_steps: u64, world: &str, success: f64) -> EvalPoint {
         EvalPoint {
             env_steps,
+            wall_s: Some(env_steps as f64 / 100.0),
             world: world.into(),
             success,
             collision: 0.0,
             timeout: 1.0 - success,
         }
+    }
+
+    #[test]
+    fn the_first_evaluation_at_a_threshold_is_the_earliest_on_that_world() {
+        let run = vec![
+            point(1000, "static", 0.5),
+            point(3000, "static", 0.85),
+            point(2000, "static", 0.8), // listed later, reached earlier
+            point(500, "unseen", 0.95),
+        ];
+        assert_eq!(first_reaching(&run, "static", 0.8).unwrap().env_steps, 2000);
+        assert_eq!(
+            first_reaching(&run, "static", 0.85).unwrap().env_steps,
+            3000
+        );
+        assert!(first_reaching(&run, "static", 0.9).is_none());
+        assert_eq!(first_reaching(&run, "unseen", 0.9).unwrap().env_steps, 500);
     }
 
     #[test]
