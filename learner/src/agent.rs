@@ -10,7 +10,7 @@ use shm_types::{ACT_DIM, OBS_DIM};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
-use crate::config::{Algorithm, LearnerConfig};
+use crate::config::Algorithm;
 use crate::nets::Actor;
 use crate::replay::{Batch, Replay};
 
@@ -88,15 +88,6 @@ pub enum StateError {
     },
     #[error("checkpoint tensor {tensor} holds {reason}, which no training writes")]
     Value { tensor: String, reason: String },
-}
-
-/// Builds the configured algorithm with freshly initialised networks.
-pub fn build(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Box<dyn Agent> {
-    match cfg.algo {
-        Algorithm::Sac => Box::new(crate::sac::Sac::new(cfg, rng, device)),
-        Algorithm::Td3 => Box::new(crate::td3::Td3::new(cfg, rng, device)),
-        Algorithm::Gps => Box::new(crate::gps::Gps::new(cfg, rng, device)),
-    }
 }
 
 /// `rows x ACT_DIM` standard-normal noise from the learner's own RNG: all randomness of an

@@ -47,7 +47,7 @@ pub enum MatmulPrecision {
     Medium,
     /// `medium`'s numerics on any CPU, for learning-parity studies where the CPU has no
     /// bfloat16 units: the learner rounds the inputs of each matrix product to bfloat16 itself
-    /// and multiplies in float32 (`crate::products`). Slower than `highest`; SAC only (its
+    /// and multiplies in float32 (`crate::sac::products`). Slower than `highest`; SAC only (its
     /// products are written out by hand; TD3 and GPS run through autograd).
     #[serde(rename = "medium-emulated")]
     MediumEmulated,

@@ -16,8 +16,8 @@
 //!
 //! Every hyperparameter lives in [`config::LearnerConfig`]. Networks are flat tensors
 //! ([`nets`]) trained by a checkpointable Adam ([`adam`]); SAC's gradients are written out by
-//! hand for speed ([`sac_grad`], tested against autograd; their matrix products, with the
-//! bfloat16 emulation, in [`products`]), [`host`] runs the elementwise rest
+//! hand for speed (`sac::grad`, tested against autograd; their matrix products, with the
+//! bfloat16 emulation, in `sac::products`; everything of SAC is under [`sac`]), [`host`] runs the elementwise rest
 //! of an update as single loops over host memory on the CPU, and [`cpu`] holds the
 //! process-wide settings the update speed depends on (denormals, matmul precision, the
 //! allocator) and says which precision the matrix products get on this CPU; [`threads`]
@@ -37,14 +37,11 @@ pub mod error;
 pub mod gps;
 pub mod host;
 pub mod ingest;
-pub mod layer_norm;
 pub mod nets;
 pub mod process;
-pub mod products;
 pub mod rate_limit;
 pub mod replay;
 pub mod sac;
-pub mod sac_grad;
 pub mod td3;
 pub mod threads;
 pub mod trainer;

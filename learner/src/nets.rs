@@ -5,7 +5,7 @@
 //! one copy; Adam and Polyak averaging are a handful of tensor ops per network instead of a
 //! handful per layer; and checkpoints hold one tensor per network. Layers are views (`narrow` +
 //! `view`) into the flat tensor, so autograd delivers one flat gradient (TD3 and GPS use that;
-//! SAC's hand-written passes in `crate::sac_grad` read and write the same layouts).
+//! SAC's hand-written passes in `crate::sac::grad` read and write the same layouts).
 //!
 //! The twin critics share one flat tensor, stored layer-major (`[critic, out, in]` weights then
 //! `[critic, out]` biases per layer), so Adam and Polyak averaging treat both at once, and the
@@ -117,6 +117,9 @@ pub fn squashed_log_prob(noise: &Tensor, log_std: &Tensor, pre: &Tensor) -> Tens
     (gauss - squash).sum_dim_intlist(-1, true, Kind::Float)
 }
 
+/// The critics' LayerNorm epsilon: PyTorch's default of `nn.LayerNorm`.
+pub const LAYER_NORM_EPS: f64 = 1e-5;
+
 /// Critic input width: observation and action concatenated.
 const Q_IN: usize = OBS_DIM + ACT_DIM;
 
@@ -182,7 +185,7 @@ pub fn twin_param_count(layer_norm: bool) -> usize {
 }
 
 /// Two Q networks (obs, action) -> 256 -> 256 -> 1 in one flat tensor, with LayerNorm after
-/// each hidden layer when `layer_norm` (`crate::layer_norm`).
+/// each hidden layer when `layer_norm` (`crate::sac::layer_norm` writes it out for SAC).
 #[derive(Debug)]
 pub struct TwinCritic {
     pub theta: Tensor,
@@ -251,7 +254,7 @@ impl TwinCritic {
                 if let Some(norm) = &self.norm {
                     let (gain, shift) = norm[k].views(theta);
                     let (gain, shift) = (gain.get(c), shift.get(c));
-                    let eps = crate::layer_norm::EPS;
+                    let eps = LAYER_NORM_EPS;
                     h = h.layer_norm([HIDDEN as i64], Some(&gain), Some(&shift), eps, false);
                 }
                 h = h.relu();

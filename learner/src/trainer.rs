@@ -10,8 +10,8 @@ use serde::{Deserialize, Serialize};
 use shm_types::{LearnerStatus, Transition};
 use tch::Device;
 
-use crate::agent::{self, Agent, UpdateStats};
-use crate::config::{ConfigError, LearnerConfig};
+use crate::agent::{Agent, UpdateStats};
+use crate::config::{Algorithm, ConfigError, LearnerConfig};
 use crate::cpu::MatmulPrecisionError;
 use crate::ingest::{Ingest, Rejection};
 use crate::rate_limit::RateLimiter;
@@ -122,7 +122,7 @@ impl Trainer {
             cfg.allowance_lead,
         )?;
         let mut rng = ChaCha12Rng::seed_from_u64(cfg.seed);
-        let agent = agent::build(&cfg, &mut rng, device);
+        let agent = build_agent(&cfg, &mut rng, device);
         let now = Instant::now();
         Ok(Self {
             replay: Replay::for_config(&cfg),
@@ -321,6 +321,15 @@ impl Trainer {
         self.started = Instant::now();
         self.rate_mark = (self.started, self.updates);
         self.segment_start_updates = self.updates;
+    }
+}
+
+/// The configured algorithm with freshly initialised networks.
+fn build_agent(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Box<dyn Agent> {
+    match cfg.algo {
+        Algorithm::Sac => Box::new(crate::sac::Sac::new(cfg, rng, device)),
+        Algorithm::Td3 => Box::new(crate::td3::Td3::new(cfg, rng, device)),
+        Algorithm::Gps => Box::new(crate::gps::Gps::new(cfg, rng, device)),
     }
 }
 

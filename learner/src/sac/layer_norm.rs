@@ -1,5 +1,5 @@
 //! Layer normalisation (Ba et al. 2016) for the critics' hidden layers, forward and backward
-//! written out for SAC's hand-written passes ([`crate::sac_grad`]); TD3 and the tests' oracle
+//! written out for SAC's hand-written passes ([`super::grad`]); TD3 and the tests' oracle
 //! use libtorch's own `layer_norm` through autograd ([`crate::nets`]).
 //!
 //! Why in the critics: RLPD (Ball et al., ICML 2023) found that LayerNorm after each hidden
@@ -12,11 +12,17 @@
 //! to 1 and 0, PyTorch's `elementwise_affine`). Backward, with `g = dn * gain`:
 //! `dz = (g - mean(g) - xhat * mean(g * xhat)) / sqrt(var + eps)`, `dgain = sum_rows dn * xhat`,
 //! `dshift = sum_rows dn`.
+//!
+//! On the CPU both passes run as one loop over each row's groups ([`crate::host`]'s reasons:
+//! the ten-odd libtorch ops per pass on `[256, 512]` tensors made LayerNorm critics cost SAC a
+//! quarter of its update rate); the tensor expressions stay for other devices, and the tests
+//! check both paths against libtorch's own `layer_norm` under autograd.
 
 use tch::{Kind, Tensor};
 
-/// PyTorch's default epsilon of `nn.LayerNorm`.
-pub const EPS: f64 = 1e-5;
+use crate::host;
+
+pub use crate::nets::LAYER_NORM_EPS as EPS;
 
 /// What the backward pass needs from the forward pass.
 #[derive(Debug)]
@@ -27,20 +33,29 @@ pub struct NormCache {
     inv_std: Tensor,
 }
 
-impl NormCache {
-    /// Rows `start..start + len` (views).
-    pub fn rows(&self, start: i64, len: i64) -> NormCache {
-        NormCache {
-            xhat: self.xhat.narrow(0, start, len),
-            inv_std: self.inv_std.narrow(0, start, len),
-        }
-    }
-}
-
 /// Normalises each of the `G` groups of `H` units of `z` `[B, G * H]` on its own, then scales
 /// and shifts them by `gain` and `shift` (`[G, H]`). Returns `[B, G * H]` and the cache.
 pub fn forward(z: &Tensor, gain: &Tensor, shift: &Tensor) -> (Tensor, NormCache) {
     let (rows, groups, units) = shape(z, gain);
+    if host::usable(&[z, gain, shift]) {
+        let n = host::output(&[rows, groups * units]);
+        let xhat = host::output(&[rows, groups, units]);
+        let inv_std = host::output(&[rows, groups, 1]);
+        // SAFETY: the inputs pass `usable` and are only read; the outputs are fresh.
+        unsafe {
+            let (z, gain, shift) = (host::slice(z), host::slice(gain), host::slice(shift));
+            let out = (host::slice_mut(&n), host::slice_mut(&xhat));
+            forward_rows(
+                z,
+                gain,
+                shift,
+                units as usize,
+                out,
+                host::slice_mut(&inv_std),
+            );
+        }
+        return (n, NormCache { xhat, inv_std });
+    }
     let z = z.view([rows, groups, units]);
     let mean = z.mean_dim(-1, true, Kind::Float);
     let centred = z - mean;
@@ -64,6 +79,29 @@ pub fn backward(
         cache.xhat.size()[1],
         cache.xhat.size()[2],
     );
+    if host::usable(&[&cache.xhat, &cache.inv_std, dn, gain])
+        && grads.is_none_or(|(g, s)| host::usable(&[g, s]))
+    {
+        let dz = host::output(&[rows, groups * units]);
+        if let Some((g, s)) = grads {
+            host::assert_disjoint(&[g, s]);
+        }
+        // SAFETY: the inputs pass `usable` and are only read; `dz` is fresh and the two
+        // gradient views are disjoint slots of the gradient tensor.
+        unsafe {
+            let grads = grads.map(|(g, s)| (host::slice_mut(g), host::slice_mut(s)));
+            backward_rows(
+                host::slice(dn),
+                host::slice(&cache.xhat),
+                host::slice(&cache.inv_std),
+                host::slice(gain),
+                units as usize,
+                host::slice_mut(&dz),
+                grads,
+            );
+        }
+        return dz;
+    }
     let dn = dn.view([rows, groups, units]);
     if let Some((d_gain, d_shift)) = grads {
         d_gain
@@ -78,6 +116,78 @@ pub fn backward(
     let mean_gx = (&g * &cache.xhat).mean_dim(-1, true, Kind::Float);
     let dz = (g - mean_g - &cache.xhat * mean_gx) * &cache.inv_std;
     dz.view([rows, groups * units])
+}
+
+/// The forward pass over row-major `[rows, groups * units]` inputs: `n` and `xhat` like `z`,
+/// `inv_std` one per row and group.
+fn forward_rows(
+    z: &[f32],
+    gain: &[f32],
+    shift: &[f32],
+    units: usize,
+    (n, xhat): (&mut [f32], &mut [f32]),
+    inv_std: &mut [f32],
+) {
+    let width = gain.len();
+    let rows = z.chunks_exact(width).zip(n.chunks_exact_mut(width));
+    for ((k, (z, n)), xhat) in rows.enumerate().zip(xhat.chunks_exact_mut(width)) {
+        let groups = z.chunks_exact(units).zip(n.chunks_exact_mut(units));
+        let per_group = groups.zip(xhat.chunks_exact_mut(units));
+        for (g, ((z, n), xhat)) in per_group.enumerate() {
+            let mean = z.iter().sum::<f32>() / units as f32;
+            let var = z.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / units as f32;
+            let inv = 1.0 / (var + EPS as f32).sqrt();
+            inv_std[k * (width / units) + g] = inv;
+            let (gain, shift) = (&gain[g * units..], &shift[g * units..]);
+            for u in 0..units {
+                let x = (z[u] - mean) * inv;
+                xhat[u] = x;
+                n[u] = x * gain[u] + shift[u];
+            }
+        }
+    }
+}
+
+/// The backward pass over row-major `[rows, groups * units]` inputs; the gain's and shift's
+/// gradients (`groups * units` each) are summed over the rows when given.
+fn backward_rows(
+    dn: &[f32],
+    xhat: &[f32],
+    inv_std: &[f32],
+    gain: &[f32],
+    units: usize,
+    dz: &mut [f32],
+    mut grads: Option<(&mut [f32], &mut [f32])>,
+) {
+    let width = gain.len();
+    if let Some((d_gain, d_shift)) = grads.as_mut() {
+        d_gain.fill(0.0);
+        d_shift.fill(0.0);
+    }
+    for (i, inv) in inv_std.iter().enumerate() {
+        let (at, g) = (i * units, (i * units) % width);
+        let (dn, x, gain) = (
+            &dn[at..at + units],
+            &xhat[at..at + units],
+            &gain[g..g + units],
+        );
+        let (mut sum_g, mut sum_gx) = (0.0f32, 0.0f32);
+        for u in 0..units {
+            let gu = dn[u] * gain[u];
+            sum_g += gu;
+            sum_gx += gu * x[u];
+        }
+        let (mean_g, mean_gx) = (sum_g / units as f32, sum_gx / units as f32);
+        for u in 0..units {
+            dz[at + u] = (dn[u] * gain[u] - mean_g - x[u] * mean_gx) * inv;
+        }
+        if let Some((d_gain, d_shift)) = grads.as_mut() {
+            for u in 0..units {
+                d_gain[g + u] += dn[u] * x[u];
+                d_shift[g + u] += dn[u];
+            }
+        }
+    }
 }
 
 fn shape(z: &Tensor, gain: &Tensor) -> (i64, i64, i64) {
@@ -103,6 +213,10 @@ mod tests {
     /// The forward pass against a computation by hand in f64, group by group.
     #[test]
     fn forward_normalises_each_group_by_hand() {
+        crate::host::on_both_paths(forward_by_hand);
+    }
+
+    fn forward_by_hand(path: &str) {
         tch::manual_seed(1);
         let (z, gain, shift) = inputs();
         let (n, _) = forward(&z, &gain, &shift);
@@ -122,7 +236,7 @@ mod tests {
                         f64::from(gain[group * 5 + u]) * xhat + f64::from(shift[group * 5 + u]);
                     assert!(
                         (want - f64::from(n[at(u)])).abs() < 1e-5,
-                        "{want} vs {}",
+                        "{path}: {want} vs {}",
                         n[at(u)]
                     );
                 }
@@ -134,6 +248,10 @@ mod tests {
     /// at a time (it normalises the last dimension with one gain and shift).
     #[test]
     fn forward_and_gradients_equal_libtorch_autograd() {
+        crate::host::on_both_paths(equal_libtorch_autograd);
+    }
+
+    fn equal_libtorch_autograd(path: &str) {
         tch::manual_seed(2);
         let (z, gain, shift) = inputs();
         let dn = Tensor::randn([7, 10], (Kind::Float, Device::Cpu));
@@ -153,11 +271,14 @@ mod tests {
                 let scale = want.abs().max().double_value(&[]);
                 (got - want).abs().max().double_value(&[]) / scale < 1e-5
             };
-            assert!(close(&cols(&dz), &grads[0]), "dz, group {group}");
-            assert!(close(&d_gain.get(group), &grads[1]), "dgain, group {group}");
+            assert!(close(&cols(&dz), &grads[0]), "{path}: dz, group {group}");
+            assert!(
+                close(&d_gain.get(group), &grads[1]),
+                "{path}: dgain, group {group}"
+            );
             assert!(
                 close(&d_shift.get(group), &grads[2]),
-                "dshift, group {group}"
+                "{path}: dshift, group {group}"
             );
         }
     }

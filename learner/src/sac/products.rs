@@ -1,4 +1,4 @@
-//! The matrix products of SAC's hand-written passes ([`crate::sac_grad`]), with the rounding of
+//! The matrix products of SAC's hand-written passes ([`super::grad`]), with the rounding of
 //! their inputs that `matmul_precision = "medium-emulated"` asks for.
 //!
 //! Why emulate: whether bfloat16 products learn as well as float32 is a question about

@@ -14,7 +14,7 @@
 //!
 //! Per layer, `z = x W^T + b` and `h = relu(z)`; backward `dW = dz^T x`, `db = sum_rows dz`,
 //! `dx = dz W`, with `dz = dh` where `h > 0` and 0 elsewhere (with `critic_layer_norm`, the
-//! critics' hidden layers are `h = relu(layer_norm(z))`, `crate::layer_norm`). The tests in `crate::sac` check
+//! critics' hidden layers are `h = relu(layer_norm(z))`, `super::layer_norm`). The tests of `crate::sac` check
 //! both gradients against libtorch autograd on the same losses, using the autograd versions of
 //! the networks that `crate::nets` keeps.
 
@@ -22,10 +22,10 @@ use shm_types::policy::{ActorLayout, LOG_STD_MAX, LOG_STD_MIN, LinearSlot};
 use shm_types::{ACT_DIM, HIDDEN, OBS_DIM};
 use tch::{Kind, Tensor};
 
+use super::layer_norm::{self, NormCache};
+use super::products::Products;
 use crate::host;
-use crate::layer_norm::{self, NormCache};
 use crate::nets::{TwinSlot, squashed_log_prob, twin_norm_slots, twin_slots};
-use crate::products::Products;
 
 /// A dense layer's weight `[out, in]` and bias `[out]`, as views into a flat tensor, and how
 /// its products treat their inputs.
