@@ -8,8 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::sim::{Env, EnvView, sample_free_point};
-use crate::trace::{EpisodeTrace, TraceStep};
-use crate::{Observation, Scenario};
+use crate::{Observation, Pose, Scenario, StepOutcome};
 
 /// The protocol's seed of the goal sequence, unless a user gives another: every evaluation of
 /// the launcher, the plans and `mpc-expert eval` scores on the same 70 goals by default.
@@ -17,6 +16,46 @@ pub const EVAL_SEED: u64 = 12345;
 
 /// RNG stream of the evaluation goal sequence (distinct from the env's own streams).
 const EVAL_GOAL_STREAM: u64 = 3;
+
+/// One step of a driven run: what observers of an evaluation see and traces record.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TraceStep {
+    /// World time after the step.
+    pub time_s: f64,
+    /// Pose before the step (a respawn makes this differ from the previous step's `pose`).
+    pub from: Pose,
+    /// Pose after the step.
+    pub pose: Pose,
+    /// The normalised action applied.
+    pub action: [f32; 2],
+    /// Goal in force during the step.
+    pub goal: (f64, f64),
+    pub goal_reached: bool,
+    pub collided: bool,
+    pub stuck: bool,
+}
+
+impl TraceStep {
+    /// The step `env.step` just took: `from` and `goal` as they were before it, `env` after it.
+    pub fn new(
+        from: Pose,
+        goal: (f64, f64),
+        action: [f32; 2],
+        out: &StepOutcome,
+        env: &Env,
+    ) -> Self {
+        TraceStep {
+            time_s: env.time_s(),
+            from,
+            pose: env.pose(),
+            action,
+            goal,
+            goal_reached: out.goal_reached,
+            collided: out.collided,
+            stuck: out.stuck,
+        }
+    }
+}
 
 /// Something that drives the robot: the learned policy, the NMPC expert, a heuristic.
 pub trait Controller {
@@ -32,7 +71,7 @@ pub trait Controller {
     }
 }
 
-/// Watches an evaluation as it runs: a recorder of the run ([`EpisodeTrace`]), a Foxglove
+/// Watches an evaluation as it runs: a recorder of the run ([`crate::EpisodeTrace`]), a Foxglove
 /// scene. Called after every step and at the end of every goal, with the env as it is then.
 pub trait EvalObserver {
     /// After a step: `step` says what happened (its `from` and `goal` as they were before it),
@@ -184,17 +223,6 @@ pub fn evaluate_with(
     controller: &mut impl Controller,
 ) -> EvalReport {
     evaluate_observed(scenario, seed, controller, &mut Unobserved)
-}
-
-/// Like [`evaluate_with`], also recording the whole run (for pictures).
-pub fn evaluate_recorded(
-    scenario: &Scenario,
-    seed: u64,
-    controller: &mut impl Controller,
-) -> (EvalReport, EpisodeTrace) {
-    let mut trace = EpisodeTrace::of_evaluation(scenario);
-    let report = evaluate_observed(scenario, seed, controller, &mut trace);
-    (report, trace)
 }
 
 /// Like [`evaluate_with`], showing every step and goal to `observer` as the run goes.

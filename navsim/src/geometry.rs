@@ -6,7 +6,6 @@
 //! and the tests can check them against hand-computed values.
 
 use crate::RoundedBox;
-use crate::scenario::{MotionSpec, ObstacleSpec};
 
 /// The shape of an obstacle in its own frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -135,56 +134,6 @@ pub enum Motion {
 }
 
 impl Obstacle {
-    /// Converts a validated spec (exactly one shape present) into the model.
-    pub(crate) fn from_spec(spec: &ObstacleSpec) -> Option<Obstacle> {
-        let (shape, [x, y], angle) = match (&spec.circle, &spec.rect) {
-            (Some(c), None) => (
-                Shape::Circle {
-                    radius_m: c.radius_m,
-                },
-                c.center_m,
-                0.0,
-            ),
-            (None, Some(b)) => (
-                Shape::Rect {
-                    half_x_m: b.half_extents_m[0],
-                    half_y_m: b.half_extents_m[1],
-                },
-                b.center_m,
-                b.angle_rad,
-            ),
-            _ => return None,
-        };
-        let motion = match spec.motion {
-            MotionSpec::Static => Motion::Static,
-            MotionSpec::Rotate {
-                pivot_m,
-                angular_speed_radps,
-            } => Motion::Rotate {
-                pivot_x_m: pivot_m[0],
-                pivot_y_m: pivot_m[1],
-                omega_radps: angular_speed_radps,
-            },
-            MotionSpec::Shuttle {
-                to_m,
-                speed_mps,
-                phase_s,
-            } => Motion::Shuttle {
-                to_x_m: to_m[0],
-                to_y_m: to_m[1],
-                speed_mps,
-                phase_s,
-            },
-        };
-        Some(Obstacle {
-            shape,
-            x0_m: x,
-            y0_m: y,
-            angle0_rad: angle,
-            motion,
-        })
-    }
-
     /// Whether the obstacle ever moves.
     pub fn is_moving(&self) -> bool {
         match self.motion {

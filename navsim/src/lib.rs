@@ -16,6 +16,7 @@ mod eval;
 mod font;
 mod geometry;
 mod heuristic;
+mod load;
 mod render;
 mod scenario;
 mod sim;
@@ -24,8 +25,8 @@ mod validate;
 mod world;
 
 pub use eval::{
-    Controller, EVAL_SEED, EvalObserver, EvalReport, GoalOutcome, Outcome, Unobserved, eval_goals,
-    evaluate, evaluate_observed, evaluate_recorded, evaluate_with,
+    Controller, EVAL_SEED, EvalObserver, EvalReport, GoalOutcome, Outcome, TraceStep, Unobserved,
+    eval_goals, evaluate, evaluate_observed, evaluate_with,
 };
 pub use font::draw_text;
 pub use geometry::{Motion, Obstacle, ObstacleState, Shape, wrap_angle_rad};
@@ -36,7 +37,7 @@ pub use scenario::{
     ObstacleSpec, RobotConfig, Scenario, TaskConfig,
 };
 pub use sim::{Env, EnvView};
-pub use trace::{EpisodeTrace, TraceStep};
+pub use trace::{EpisodeTrace, evaluate_recorded};
 pub use validate::ScenarioError;
 
 // The dimensions are the shared contract of every process; they come from shm-types.

@@ -1,30 +1,14 @@
-//! Scenario (world + task) configuration: the serde model of the TOML format, the built-in
-//! worlds, and loading by name or path. Validation lives in `validate.rs`.
+//! Scenario (world + task) configuration: the serde model of the TOML format and what the
+//! simulator asks of it. Loading (the built-in worlds, files, names) lives in `load.rs`,
+//! validation in `validate.rs`.
 //!
 //! Every default here is a number of the paper's setup (docs/architecture.md, Environment); a
 //! TOML file only has to name what differs.
 
-use std::path::Path;
-
 use serde::{Deserialize, Serialize};
 
 use crate::Pose;
-use crate::geometry::Obstacle;
-use crate::validate::{self, ScenarioError};
-
-/// Built-in worlds: (name, TOML text). The files in `worlds/` are the source of truth, so
-/// the shipped worlds exercise the same parser and validator as a user's file.
-const BUILTIN: &[(&str, &str)] = &[
-    ("static", include_str!("../../worlds/static.toml")),
-    ("dynamic", include_str!("../../worlds/dynamic.toml")),
-    ("train1", include_str!("../../worlds/train1.toml")),
-    ("train2", include_str!("../../worlds/train2.toml")),
-    ("train3", include_str!("../../worlds/train3.toml")),
-    ("train4", include_str!("../../worlds/train4.toml")),
-    ("train5", include_str!("../../worlds/train5.toml")),
-    ("unseen", include_str!("../../worlds/unseen.toml")),
-    ("office", include_str!("../../worlds/office.toml")),
-];
+use crate::geometry::{Motion, Obstacle, Shape};
 
 /// A complete world and task description. See the crate README for the file format.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -220,6 +204,60 @@ pub struct ObstacleSpec {
     pub motion: MotionSpec,
 }
 
+impl ObstacleSpec {
+    /// The model of a validated spec (exactly one shape present): its shape, initial pose and
+    /// motion law.
+    pub(crate) fn model(&self) -> Option<Obstacle> {
+        let spec = self;
+        let (shape, [x, y], angle) = match (&spec.circle, &spec.rect) {
+            (Some(c), None) => (
+                Shape::Circle {
+                    radius_m: c.radius_m,
+                },
+                c.center_m,
+                0.0,
+            ),
+            (None, Some(b)) => (
+                Shape::Rect {
+                    half_x_m: b.half_extents_m[0],
+                    half_y_m: b.half_extents_m[1],
+                },
+                b.center_m,
+                b.angle_rad,
+            ),
+            _ => return None,
+        };
+        let motion = match spec.motion {
+            MotionSpec::Static => Motion::Static,
+            MotionSpec::Rotate {
+                pivot_m,
+                angular_speed_radps,
+            } => Motion::Rotate {
+                pivot_x_m: pivot_m[0],
+                pivot_y_m: pivot_m[1],
+                omega_radps: angular_speed_radps,
+            },
+            MotionSpec::Shuttle {
+                to_m,
+                speed_mps,
+                phase_s,
+            } => Motion::Shuttle {
+                to_x_m: to_m[0],
+                to_y_m: to_m[1],
+                speed_mps,
+                phase_s,
+            },
+        };
+        Some(Obstacle {
+            shape,
+            x0_m: x,
+            y0_m: y,
+            angle0_rad: angle,
+            motion,
+        })
+    }
+}
+
 /// A cylinder.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -278,72 +316,6 @@ impl Scenario {
         }
     }
 
-    /// Names of the built-in worlds.
-    pub fn builtin_names() -> impl Iterator<Item = &'static str> {
-        BUILTIN.iter().map(|(n, _)| *n)
-    }
-
-    /// A built-in world by name (`static`, `dynamic`, `train1`..`train5`, `unseen`).
-    pub fn builtin(name: &str) -> Result<Scenario, ScenarioError> {
-        let (n, text) = BUILTIN.iter().find(|(n, _)| *n == name).ok_or_else(|| {
-            ScenarioError::UnknownWorld {
-                name: name.to_string(),
-                builtins: Self::builtin_names().collect::<Vec<_>>().join(", "),
-            }
-        })?;
-        Self::from_toml_str(text, &format!("worlds/{n}.toml (built in)"))
-    }
-
-    /// Loads and validates a TOML scenario file.
-    pub fn load(path: impl AsRef<Path>) -> Result<Scenario, ScenarioError> {
-        let path = path.as_ref();
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
-            file: file.clone(),
-            reason: e.to_string(),
-        })?;
-        Self::from_toml_str(&text, &file)
-    }
-
-    /// A built-in name, or else a path to a TOML file.
-    pub fn by_name_or_path(s: &str) -> Result<Scenario, ScenarioError> {
-        if BUILTIN.iter().any(|(n, _)| *n == s) {
-            return Self::builtin(s);
-        }
-        if Path::new(s).exists() {
-            return Self::load(s);
-        }
-        Err(ScenarioError::UnknownWorld {
-            name: s.to_string(),
-            builtins: Self::builtin_names().collect::<Vec<_>>().join(", "),
-        })
-    }
-
-    /// Parses and validates TOML text; `file` names the source in error messages.
-    pub fn from_toml_str(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
-        let scenario: Scenario = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| {
-                text.as_bytes()[..s.start.min(text.len())]
-                    .iter()
-                    .filter(|&&b| b == b'\n')
-                    .count()
-                    + 1
-            });
-            ScenarioError::Parse {
-                file: file.to_string(),
-                line,
-                message: e.message().trim().replace('\n', " "),
-            }
-        })?;
-        validate::validate(&scenario, file)?;
-        Ok(scenario)
-    }
-
-    /// Checks a scenario built in code (the loaders already do this).
-    pub fn validate(&self) -> Result<(), ScenarioError> {
-        validate::validate(self, &format!("scenario `{}`", self.name))
-    }
-
     /// The scenario as TOML (round-trips through `from_toml_str`).
     pub fn to_toml_string(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot serialise: {e}"))
@@ -364,7 +336,7 @@ impl Scenario {
     pub fn obstacle_models(&self) -> Vec<Obstacle> {
         self.obstacles
             .iter()
-            .filter_map(Obstacle::from_spec)
+            .filter_map(ObstacleSpec::model)
             .collect()
     }
 

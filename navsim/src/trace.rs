@@ -2,49 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::eval::{Controller, EvalObserver};
+use crate::eval::{Controller, EvalObserver, EvalReport, TraceStep, evaluate_observed};
 use crate::sim::{Env, EnvView};
-use crate::{Pose, StepOutcome};
-
-/// One recorded step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TraceStep {
-    /// World time after the step.
-    pub time_s: f64,
-    /// Pose before the step (a respawn makes this differ from the previous step's `pose`).
-    pub from: Pose,
-    /// Pose after the step.
-    pub pose: Pose,
-    /// The normalised action applied.
-    pub action: [f32; 2],
-    /// Goal in force during the step.
-    pub goal: (f64, f64),
-    pub goal_reached: bool,
-    pub collided: bool,
-    pub stuck: bool,
-}
-
-impl TraceStep {
-    /// The step `env.step` just took: `from` and `goal` as they were before it, `env` after it.
-    pub fn new(
-        from: Pose,
-        goal: (f64, f64),
-        action: [f32; 2],
-        out: &StepOutcome,
-        env: &Env,
-    ) -> Self {
-        TraceStep {
-            time_s: env.time_s(),
-            from,
-            pose: env.pose(),
-            action,
-            goal,
-            goal_reached: out.goal_reached,
-            collided: out.collided,
-            stuck: out.stuck,
-        }
-    }
-}
+use crate::{Pose, Scenario, StepOutcome};
 
 /// A driven run: start, every step, and the goals in the order they were in force.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -134,4 +94,15 @@ impl EvalObserver for EpisodeTrace {
     fn step(&mut self, step: &TraceStep, env: &Env, _plan_m: &[[f64; 2]]) {
         self.push(*step, env);
     }
+}
+
+/// Like [`crate::evaluate_with`], also recording the whole run (for pictures).
+pub fn evaluate_recorded(
+    scenario: &Scenario,
+    seed: u64,
+    controller: &mut impl Controller,
+) -> (EvalReport, EpisodeTrace) {
+    let mut trace = EpisodeTrace::of_evaluation(scenario);
+    let report = evaluate_observed(scenario, seed, controller, &mut trace);
+    (report, trace)
 }

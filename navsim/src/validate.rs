@@ -216,7 +216,7 @@ fn check_obstacle(
             }
         }
     }
-    let model = Obstacle::from_spec(o).expect("exactly one shape was checked above");
+    let model = o.model().expect("exactly one shape was checked above");
     let (x0, y0, x1, y1) = model.swept_bounds_m();
     // Small tolerance so an obstacle placed flush against a wall is accepted.
     let tol = 1e-9;
