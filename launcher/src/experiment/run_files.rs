@@ -3,14 +3,13 @@
 
 use std::path::Path;
 
-use super::runner::Job;
 use crate::error::{Error, Result};
 
 /// Copies what the report reads (CSVs, final evaluation, log), where the run's CPU went and
 /// its TensorBoard series (`tb/`: `tensorboard --logdir` on the results shows every cell and
-/// seed) from the scratch run into the job's results folder.
-pub(super) fn keep(job: &Job<'_>, run_dir: &Path, log_path: &Path) -> Result<()> {
-    std::fs::create_dir_all(&job.dir).map_err(Error::file("create", &job.dir))?;
+/// seed) from the scratch run into the job's results folder `kept` (`<cell>/seed-<s>`).
+pub(super) fn keep(kept: &Path, run_dir: &Path, log_path: &Path) -> Result<()> {
+    std::fs::create_dir_all(kept).map_err(Error::file("create", kept))?;
     for name in [
         "evals.csv",
         "episodes.csv",
@@ -20,12 +19,12 @@ pub(super) fn keep(job: &Job<'_>, run_dir: &Path, log_path: &Path) -> Result<()>
     ] {
         let from = run_dir.join(name);
         if from.is_file() {
-            std::fs::copy(&from, job.dir.join(name)).map_err(Error::file("copy", &from))?;
+            std::fs::copy(&from, kept.join(name)).map_err(Error::file("copy", &from))?;
         }
     }
     let tb = run_dir.join(crate::metrics::board::TB_DIR);
     if tb.is_dir() {
-        let to = job.dir.join(crate::metrics::board::TB_DIR);
+        let to = kept.join(crate::metrics::board::TB_DIR);
         // A rerun of the cell replaces the series of the run it replaces.
         if to.exists() {
             std::fs::remove_dir_all(&to).map_err(Error::file("clear", &to))?;
@@ -40,6 +39,6 @@ pub(super) fn keep(job: &Job<'_>, run_dir: &Path, log_path: &Path) -> Result<()>
             }
         }
     }
-    std::fs::copy(log_path, job.dir.join("launcher.log")).map_err(Error::file("copy", log_path))?;
+    std::fs::copy(log_path, kept.join("launcher.log")).map_err(Error::file("copy", log_path))?;
     Ok(())
 }

@@ -313,7 +313,7 @@ fn run_job(
     if let Some(run_wall_s) = finished_wall_s(&run_dir) {
         wall_s = run_wall_s;
     }
-    super::run_files::keep(job, &run_dir, &log_path)?;
+    super::run_files::keep(&job.dir, &run_dir, &log_path)?;
     record_result(job, provenance, &run_dir, wall_s).map(Some)
 }
 
