@@ -58,9 +58,9 @@ fn main() -> anyhow::Result<()> {
                     .split(',')
                     .filter_map(|t| t.trim().parse::<Threads>().ok())
                 {
-                    let rate = measure(algo, threads, precision, recipe, timed)?;
+                    let (rate, cpu_ms) = measure(algo, threads, precision, recipe, timed)?;
                     println!(
-                        "{:<4} matmul={:<15} recipe={:<13} threads={threads}: {rate:7.1} updates/s ({:.2} ms/update, {timed} updates)",
+                        "{:<4} matmul={:<15} recipe={:<13} threads={threads}: {rate:7.1} updates/s ({:.2} ms/update, {cpu_ms:.2} ms CPU/update, {timed} updates)",
                         algo.name(),
                         precision.name(),
                         recipe.name(),
@@ -123,7 +123,7 @@ fn measure(
     matmul_precision: MatmulPrecision,
     recipe: Recipe,
     timed: u64,
-) -> anyhow::Result<f64> {
+) -> anyhow::Result<(f64, f64)> {
     let mut cfg = LearnerConfig {
         algo,
         threads,
@@ -159,13 +159,14 @@ fn measure(
     for _ in 0..30 {
         trainer.update();
     }
-    let start = Instant::now();
+    let (start, cpu_start) = (Instant::now(), process_cpu_s());
     for _ in 0..timed {
         trainer.update();
     }
     // Reading the losses forces any queued work to finish before the clock stops.
     let _ = trainer.agent.stats();
     let rate = timed as f64 / start.elapsed().as_secs_f64();
+    let cpu_ms = (process_cpu_s() - cpu_start) * 1e3 / timed as f64;
     if let Some(tuner) = trainer.thread_tuner() {
         println!(
             "  auto's updates per thread count: {}",
@@ -179,7 +180,20 @@ fn measure(
     {
         broadcast_cost(&mut trainer, rate);
     }
-    Ok(rate)
+    Ok((rate, cpu_ms))
+}
+
+/// CPU time of this process, user and system, in seconds: what the updates cost the machine
+/// whatever else runs on it (wall time on a busy machine also counts the waits for a core).
+fn process_cpu_s() -> f64 {
+    // SAFETY: getrusage(2) writes one rusage into the zeroed struct we own.
+    let usage = unsafe {
+        let mut usage: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_SELF, &mut usage);
+        usage
+    };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(usage.ru_utime) + s(usage.ru_stime)
 }
 
 /// What a weight broadcast costs the learner: taking the policy's flat weights (what

@@ -128,22 +128,27 @@ fn forward_rows(
     (n, xhat): (&mut [f32], &mut [f32]),
     inv_std: &mut [f32],
 ) {
-    let width = gain.len();
-    let rows = z.chunks_exact(width).zip(n.chunks_exact_mut(width));
-    for ((k, (z, n)), xhat) in rows.enumerate().zip(xhat.chunks_exact_mut(width)) {
-        let groups = z.chunks_exact(units).zip(n.chunks_exact_mut(units));
-        let per_group = groups.zip(xhat.chunks_exact_mut(units));
-        for (g, ((z, n), xhat)) in per_group.enumerate() {
-            let mean = z.iter().sum::<f32>() / units as f32;
-            let var = z.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / units as f32;
-            let inv = 1.0 / (var + EPS as f32).sqrt();
-            inv_std[k * (width / units) + g] = inv;
-            let (gain, shift) = (&gain[g * units..], &shift[g * units..]);
-            for u in 0..units {
-                let x = (z[u] - mean) * inv;
-                xhat[u] = x;
-                n[u] = x * gain[u] + shift[u];
-            }
+    let per_unit = |g: usize| {
+        (
+            &gain[g * units..(g + 1) * units],
+            &shift[g * units..(g + 1) * units],
+        )
+    };
+    let groups_per_row = gain.len() / units;
+    let rows = z.chunks_exact(units).zip(n.chunks_exact_mut(units));
+    for (i, ((z, n), xhat)) in rows.zip(xhat.chunks_exact_mut(units)).enumerate() {
+        let mean = lane_sum(z) / units as f32;
+        // Centred values first, then the variance over them: two passes keep it exact enough
+        // where z is large against its spread.
+        for (x, &v) in xhat.iter_mut().zip(z) {
+            *x = v - mean;
+        }
+        let inv = 1.0 / (lane_dot(xhat, xhat) / units as f32 + EPS as f32).sqrt();
+        inv_std[i] = inv;
+        let (gain, shift) = per_unit(i % groups_per_row);
+        for (((x, o), &g), &s) in xhat.iter_mut().zip(n.iter_mut()).zip(gain).zip(shift) {
+            *x *= inv;
+            *o = *x * g + s;
         }
     }
 }
@@ -159,35 +164,64 @@ fn backward_rows(
     dz: &mut [f32],
     mut grads: Option<(&mut [f32], &mut [f32])>,
 ) {
-    let width = gain.len();
+    let groups_per_row = gain.len() / units;
     if let Some((d_gain, d_shift)) = grads.as_mut() {
         d_gain.fill(0.0);
         d_shift.fill(0.0);
     }
-    for (i, inv) in inv_std.iter().enumerate() {
-        let (at, g) = (i * units, (i * units) % width);
-        let (dn, x, gain) = (
-            &dn[at..at + units],
-            &xhat[at..at + units],
-            &gain[g..g + units],
-        );
-        let (mut sum_g, mut sum_gx) = (0.0f32, 0.0f32);
-        for u in 0..units {
-            let gu = dn[u] * gain[u];
-            sum_g += gu;
-            sum_gx += gu * x[u];
+    let rows = dn.chunks_exact(units).zip(xhat.chunks_exact(units));
+    for (i, ((dn, x), dz)) in rows.zip(dz.chunks_exact_mut(units)).enumerate() {
+        let g = (i % groups_per_row) * units;
+        let gain = &gain[g..g + units];
+        // dz first holds dn * gain, the gradient with respect to xhat.
+        for ((d, &a), &b) in dz.iter_mut().zip(dn).zip(gain) {
+            *d = a * b;
         }
-        let (mean_g, mean_gx) = (sum_g / units as f32, sum_gx / units as f32);
-        for u in 0..units {
-            dz[at + u] = (dn[u] * gain[u] - mean_g - x[u] * mean_gx) * inv;
+        let mean_g = lane_sum(dz) / units as f32;
+        let mean_gx = lane_dot(dz, x) / units as f32;
+        let inv = inv_std[i];
+        for (d, &x) in dz.iter_mut().zip(x) {
+            *d = (*d - mean_g - x * mean_gx) * inv;
         }
         if let Some((d_gain, d_shift)) = grads.as_mut() {
-            for u in 0..units {
-                d_gain[g + u] += dn[u] * x[u];
-                d_shift[g + u] += dn[u];
+            let (d_gain, d_shift) = (&mut d_gain[g..g + units], &mut d_shift[g..g + units]);
+            for (((dg, ds), &a), &x) in d_gain.iter_mut().zip(d_shift.iter_mut()).zip(dn).zip(x) {
+                *dg += a * x;
+                *ds += a;
             }
         }
     }
+}
+
+/// `sum(v)` in eight interleaved partial sums: the compiler keeps float additions in order, so
+/// one accumulator is one add per cycle at best, where eight fill a vector register.
+fn lane_sum(v: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let mut chunks = v.chunks_exact(8);
+    for c in &mut chunks {
+        for (l, x) in lanes.iter_mut().zip(c) {
+            *l += x;
+        }
+    }
+    lanes.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()
+}
+
+/// `sum(a * b)`, as [`lane_sum`].
+fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let (mut ca, mut cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for ((l, x), y) in lanes.iter_mut().zip(x).zip(y) {
+            *l += x * y;
+        }
+    }
+    let rest: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    lanes.iter().sum::<f32>() + rest
 }
 
 fn shape(z: &Tensor, gain: &Tensor) -> (i64, i64, i64) {
