@@ -1,0 +1,57 @@
+//! Every `[learner]` table of the shipped experiment plans (`experiments/*.toml`: the plan's
+//! `[defaults.learner]` under each cell's `[cell.learner]`, with the cell's `algo`) is a
+//! configuration this learner accepts. The launcher forwards those tables unread, so a typo or
+//! a key that does not apply to the cell's algorithm would otherwise show only when a run of
+//! that cell starts, hours into a plan.
+
+use learner::LearnerConfig;
+
+fn merge(into: &mut toml::Table, from: &toml::Table) {
+    for (key, value) in from {
+        match (into.get_mut(key), value) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            _ => {
+                into.insert(key.clone(), value.clone());
+            }
+        }
+    }
+}
+
+fn learner_table(t: &toml::Value) -> toml::Table {
+    t.get("learner")
+        .and_then(toml::Value::as_table)
+        .cloned()
+        .unwrap_or_default()
+}
+
+#[test]
+fn every_shipped_plan_gives_its_learner_a_valid_configuration() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        let plan: toml::Table = std::fs::read_to_string(&path).unwrap().parse().unwrap();
+        let defaults = learner_table(&plan["defaults"]);
+        for cell in plan["cell"].as_array().unwrap() {
+            let mut table = defaults.clone();
+            merge(&mut table, &learner_table(cell));
+            table.insert("algo".into(), cell["algo"].clone());
+            let name = format!("{}: cell {}", path.display(), cell["name"]);
+            let cfg: LearnerConfig = table
+                .try_into()
+                .unwrap_or_else(|e| panic!("{name}: [learner] does not parse: {e}"));
+            cfg.validate()
+                .unwrap_or_else(|e| panic!("{name}: [learner] is refused: {e}"));
+            checked += 1;
+        }
+    }
+    // table2, quick, parity, paper, sb3-gap and efficiency hold more than 40 cells together.
+    assert!(
+        checked > 40,
+        "only {checked} cells found under {}",
+        dir.display()
+    );
+}
