@@ -1,9 +1,10 @@
 //! Every hyperparameter of the learner, in one serde struct with the paper's defaults.
 //!
 //! A TOML file passed with `--config` may set any subset; unknown keys are an error (a typo must
-//! not silently fall back to a default). Units are in the field names or the doc comments.
+//! not silently fall back to a default). Units are in the field names or the doc comments. The
+//! per-concern tables (`[demonstrations]`, `[sac]`, `[td3]`, `[gps]`) are in `sections.rs`, the
+//! command-line flags that override a configuration in `overrides.rs`.
 
-use shm_types::cli::{Overrides, set_if_given};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -13,6 +14,11 @@ pub use shm_types::Algorithm;
 pub use shm_types::Device;
 
 pub use crate::threads::Threads;
+pub use overrides::{LearnerOverrides, ResumeOverrides};
+pub use sections::{DemonstrationConfig, GpsConfig, SacConfig, Td3Config};
+
+mod overrides;
+mod sections;
 
 /// Why a configuration could not be read or is refused.
 #[derive(Debug, thiserror::Error)]
@@ -181,106 +187,6 @@ impl Default for LearnerConfig {
     }
 }
 
-/// Learning more from the expert's transitions. Every default is the paper's recipe: one
-/// buffer sampled uniformly, no imitation term.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DemonstrationConfig {
-    /// Share of every batch drawn from a second buffer that holds only the MPC's transitions
-    /// and never evicts them for the policy's (symmetric sampling, Ball et al. 2023, uses 0.5);
-    /// the rest comes from the main buffer as before. 0 = the paper: one buffer, uniform.
-    pub batch_fraction: f64,
-    /// Capacity of that expert buffer in transitions (preallocated only when
-    /// `batch_fraction > 0`). The default holds every MPC transition of a paper-length run.
-    pub capacity: usize,
-    /// Weight of a behaviour-cloning term in the actor's loss on the batch's MPC rows,
-    /// `bc_weight * sum_MPC rows filter * |a_pi - a_mpc|^2 / B` (Nair et al. 2018), with
-    /// `a_pi` the action the actor's loss is taken at (SAC: its reparameterised sample;
-    /// TD3: its deterministic action). 0 = off.
-    pub bc_weight: f64,
-    /// Keep the behaviour-cloning term only on rows where the critic rates the MPC's action
-    /// above the policy's (Nair et al.'s Q-filter: SAC compares min(Q1, Q2), TD3 Q1); false
-    /// clones every MPC row.
-    pub q_filter: bool,
-}
-
-impl Default for DemonstrationConfig {
-    fn default() -> Self {
-        Self {
-            batch_fraction: 0.0,
-            capacity: 1_000_000,
-            bc_weight: 0.0,
-            q_filter: true,
-        }
-    }
-}
-
-/// SAC's temperature (Haarnoja et al. 2018b, automatic entropy tuning).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SacConfig {
-    /// Initial temperature alpha.
-    pub initial_alpha: f64,
-    /// Tune alpha towards `target_entropy`; false keeps `initial_alpha` fixed.
-    pub autotune_alpha: bool,
-    /// Adam learning rate of log(alpha).
-    pub alpha_lr: f64,
-    /// Target policy entropy in nats; `None` = -|A| = -2 (the paper's heuristic).
-    pub target_entropy: Option<f64>,
-}
-
-impl Default for SacConfig {
-    fn default() -> Self {
-        Self {
-            initial_alpha: 1.0,
-            autotune_alpha: true,
-            alpha_lr: 3e-4,
-            target_entropy: None,
-        }
-    }
-}
-
-/// TD3 (Fujimoto et al. 2018).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct Td3Config {
-    /// Actor and target updates happen every this many critic updates.
-    pub policy_delay: u64,
-    /// Std of the target-policy smoothing noise (normalised action units).
-    pub target_noise: f64,
-    /// Clip of the target-policy smoothing noise.
-    pub target_noise_clip: f64,
-}
-
-impl Default for Td3Config {
-    fn default() -> Self {
-        Self {
-            policy_delay: 2,
-            target_noise: 0.2,
-            target_noise_clip: 0.5,
-        }
-    }
-}
-
-/// The Guided Policy Search baseline: the actor is regressed on the MPC's actions by MSE over
-/// the MPC transitions in the buffer. The other half of GPS lives on the expert side: with the
-/// GPS algorithm the actors send their policy's action with each expert request
-/// (`ExpertRequest::set_policy_action`) and the expert's cost penalises deviating from it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct GpsConfig {
-    /// Minimum number of MPC transitions in the buffer before regression starts.
-    pub min_mpc_transitions: u64,
-}
-
-impl Default for GpsConfig {
-    fn default() -> Self {
-        Self {
-            min_mpc_transitions: 256,
-        }
-    }
-}
-
 impl LearnerConfig {
     /// Reads a TOML file; missing keys keep their defaults.
     pub fn from_toml_file(path: &Path) -> Result<Self, ConfigError> {
@@ -392,89 +298,6 @@ impl LearnerConfig {
         self.sac
             .target_entropy
             .unwrap_or(-(shm_types::ACT_DIM as f64))
-    }
-}
-
-/// The learner's flags that change settings without changing what is learned: a resumed run
-/// takes these over its checkpoint's configuration, and nothing else.
-#[derive(Debug, Clone, Copy, Default, PartialEq, clap::Args)]
-pub struct ResumeOverrides {
-    #[arg(long, value_enum, help = format!(
-        "Where the networks live; cuda is an error without a GPU (default {})",
-        LearnerConfig::default().device
-    ))]
-    pub device: Option<Device>,
-    #[arg(long, help = format!(
-        "Torch intra-op threads: a count, or auto (time the updates, keep the fastest count) \
-         (default {})",
-        LearnerConfig::default().threads
-    ))]
-    pub threads: Option<Threads>,
-    #[arg(long, value_enum, help = format!(
-        "Float32 matrix-product precision: highest (IEEE float32), high or medium (bfloat16 \
-         inputs, float32 sums: ~1.5x faster SAC updates on CPUs with AMX); as in PyTorch \
-         (default {})",
-        LearnerConfig::default().matmul_precision.name()
-    ))]
-    pub matmul_precision: Option<MatmulPrecision>,
-    /// Stop after this many updates in total (0 = no limit).
-    #[arg(long)]
-    pub total_updates: Option<u64>,
-    /// Accept at most this many transitions in total, finish their updates, stop (0 = no limit).
-    #[arg(long)]
-    pub max_transitions: Option<u64>,
-    /// Checkpoint every N updates (0 = only at shutdown and on request).
-    #[arg(long = "checkpoint-every", value_name = "CHECKPOINT_EVERY")]
-    pub checkpoint_every_updates: Option<u64>,
-}
-
-impl Overrides for ResumeOverrides {
-    type Config = LearnerConfig;
-
-    /// Sets every field that was given; the others keep what `cfg` has.
-    fn apply(self, cfg: &mut LearnerConfig) {
-        let Self {
-            device,
-            threads,
-            matmul_precision,
-            total_updates,
-            max_transitions,
-            checkpoint_every_updates,
-        } = self;
-        set_if_given(&mut cfg.device, device);
-        set_if_given(&mut cfg.threads, threads);
-        set_if_given(&mut cfg.matmul_precision, matmul_precision);
-        set_if_given(&mut cfg.total_updates, total_updates);
-        set_if_given(&mut cfg.max_transitions, max_transitions);
-        set_if_given(&mut cfg.checkpoint_every_updates, checkpoint_every_updates);
-    }
-}
-
-/// Every flag of the learner that overrides its configuration: what a resumed run may change,
-/// plus the settings that shape what is learned (a resume refuses those).
-#[derive(Debug, Clone, Copy, Default, PartialEq, clap::Args)]
-pub struct LearnerOverrides {
-    #[arg(long, value_enum)]
-    pub algo: Option<Algorithm>,
-    #[arg(long)]
-    pub seed: Option<u64>,
-    #[command(flatten)]
-    pub resumable: ResumeOverrides,
-}
-
-impl Overrides for LearnerOverrides {
-    type Config = LearnerConfig;
-
-    /// Sets every field that was given; the others keep what `cfg` has.
-    fn apply(self, cfg: &mut LearnerConfig) {
-        let Self {
-            algo,
-            seed,
-            resumable,
-        } = self;
-        set_if_given(&mut cfg.algo, algo);
-        set_if_given(&mut cfg.seed, seed);
-        resumable.apply(cfg);
     }
 }
 
