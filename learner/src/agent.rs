@@ -165,6 +165,26 @@ fn take(state: &mut HashMap<String, Tensor>, name: &str) -> Result<Tensor, State
     })
 }
 
+/// A batch with rewards, terminals, MPC rows and actions spread out, so every term of the
+/// losses contributes to the gradients the algorithms' tests compare.
+#[cfg(test)]
+pub(crate) fn rich_batch(n: i64, seed: u64) -> TensorBatch {
+    use rand::SeedableRng;
+    let mut rng = ChaCha12Rng::seed_from_u64(seed);
+    let mut t = |cols: usize, f: &mut dyn FnMut(&mut ChaCha12Rng) -> f32| {
+        let v: Vec<f32> = (0..n as usize * cols).map(|_| f(&mut rng)).collect();
+        Tensor::from_slice(&v).view([n, cols as i64])
+    };
+    TensorBatch {
+        observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
+        action: t(ACT_DIM, &mut |r| r.random_range(-1.0..1.0)),
+        reward: t(1, &mut |r| r.random_range(-10.0..10.0)),
+        next_observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
+        done: t(1, &mut |r| f32::from(r.random_bool(0.3))),
+        mpc: t(1, &mut |r| f32::from(r.random_bool(0.4))),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -80,17 +80,22 @@ impl BehaviourCloning {
     }
 
     /// Adds the term's gradient with respect to `a_pi`, `2 weight f_i (a_pi - a) / B` on the
-    /// kept rows, into `d_action` `[B, ACT_DIM]`.
-    pub fn add_gradient(&self, rows: &ClonedRows, a_pi: &Tensor, a: &Tensor, d_action: &Tensor) {
-        let diff = a_pi.index_select(0, &rows.index) - a.index_select(0, &rows.index);
-        let scale = 2.0 * self.weight / rows.batch_rows as f64;
-        let d = diff * &rows.kept * scale;
+    /// kept rows, into `d_action` `[B, ACT_DIM]`; returns the term's value (as [`Self::loss`],
+    /// from the same differences).
+    pub fn add_gradient(
+        &self,
+        rows: &ClonedRows,
+        a_pi: &Tensor,
+        a: &Tensor,
+        d_action: &Tensor,
+    ) -> Tensor {
+        let kept_diff =
+            (a_pi.index_select(0, &rows.index) - a.index_select(0, &rows.index)) * &rows.kept;
+        let per_row = self.weight / rows.batch_rows as f64;
+        let d = &kept_diff * (2.0 * per_row);
         let _ = d_action.shallow_clone().index_add_(0, &rows.index, &d);
-    }
-
-    /// Share of the MPC rows the filter keeps (1 without the filter), for the log.
-    pub fn kept_share(rows: &ClonedRows) -> Tensor {
-        rows.kept.mean(Kind::Float)
+        // kept is 0 or 1, so (kept * diff)^2 = kept * diff^2.
+        kept_diff.square().sum(Kind::Float) * per_row
     }
 }
 
@@ -124,7 +129,8 @@ mod tests {
         let loss = bc.loss(&rows, &a_pi, &a);
         let want = Tensor::run_backward(&[&loss], &[&a_pi], false, false).remove(0);
         let got = Tensor::zeros([b, 2], opts);
-        bc.add_gradient(&rows, &a_pi.detach(), &a, &got);
+        let value = bc.add_gradient(&rows, &a_pi.detach(), &a, &got);
+        assert!((&value - &loss).abs().double_value(&[]) < 1e-6);
         assert!(
             (&got - &want).abs().max().double_value(&[]) < 1e-6,
             "{got:?} vs {want:?}"
@@ -147,7 +153,7 @@ mod tests {
         let rows = unfiltered
             .rows(&mpc, |_| panic!("no critic without the filter"), &q_policy)
             .unwrap();
-        assert_eq!(BehaviourCloning::kept_share(&rows).double_value(&[]), 1.0);
+        assert_eq!(rows.kept.mean(Kind::Float).double_value(&[]), 1.0);
         // A batch without MPC rows has nothing to clone.
         assert!(
             bc.rows(&mpc.zeros_like(), |_| unreachable!(), &q_policy)

@@ -185,24 +185,7 @@ impl Agent for Td3 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::{Rng, SeedableRng};
-    use shm_types::{ACT_DIM, OBS_DIM};
-
-    fn batch(n: i64) -> TensorBatch {
-        let mut rng = ChaCha12Rng::seed_from_u64(9);
-        let mut t = |cols: usize, f: &mut dyn FnMut(&mut ChaCha12Rng) -> f32| {
-            let v: Vec<f32> = (0..n as usize * cols).map(|_| f(&mut rng)).collect();
-            Tensor::from_slice(&v).view([n, cols as i64])
-        };
-        TensorBatch {
-            observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
-            action: t(ACT_DIM, &mut |r| r.random_range(-1.0..1.0)),
-            reward: t(1, &mut |r| r.random_range(-1.0..1.0)),
-            next_observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
-            done: t(1, &mut |_| 0.0),
-            mpc: t(1, &mut |r| f32::from(r.random_bool(0.5))),
-        }
-    }
+    use rand::SeedableRng;
 
     fn td3(bc_weight: f64, q_filter: bool) -> Td3 {
         let mut cfg = LearnerConfig {
@@ -219,7 +202,7 @@ mod tests {
     /// as computed here from the networks directly.
     #[test]
     fn cloning_adds_the_q_filtered_term_to_the_actor_loss() {
-        let b = batch(128);
+        let b = agent::rich_batch(128, 9);
         let (plain, _) = td3(0.0, true).actor_loss(&b);
         for q_filter in [true, false] {
             let agent = td3(1.5, q_filter);

@@ -240,8 +240,7 @@ impl Sac {
                 n.critic.q(&pick(&b.observation), &pick(&b.action)).min()
             };
             let rows = bc.rows(&b.mpc, q_expert, &q_min)?;
-            bc.add_gradient(&rows, &pi.action, &b.action, &d_action);
-            Some(bc.loss(&rows, &pi.action, &b.action))
+            Some(bc.add_gradient(&rows, &pi.action, &b.action, &d_action))
         });
         let inv_b = 1.0 / b.observation.size()[0] as f64;
         n.actor

@@ -80,24 +80,6 @@ fn target_critic_moves_by_tau_towards_the_online_critic() {
     }
 }
 
-/// A batch with rewards, terminals and actions spread out, so every term of the losses
-/// contributes to the gradients being compared.
-fn rich_batch(n: i64, seed: u64) -> TensorBatch {
-    let mut rng = ChaCha12Rng::seed_from_u64(seed);
-    let mut t = |cols: usize, f: &mut dyn FnMut(&mut ChaCha12Rng) -> f32| {
-        let v: Vec<f32> = (0..n as usize * cols).map(|_| f(&mut rng)).collect();
-        Tensor::from_slice(&v).view([n, cols as i64])
-    };
-    TensorBatch {
-        observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
-        action: t(ACT_DIM, &mut |r| r.random_range(-1.0..1.0)),
-        reward: t(1, &mut |r| r.random_range(-10.0..10.0)),
-        next_observation: t(OBS_DIM, &mut |r| r.random_range(0.0..1.0)),
-        done: t(1, &mut |r| f32::from(r.random_bool(0.3))),
-        mpc: t(1, &mut |r| f32::from(r.random_bool(0.4))),
-    }
-}
-
 /// A SAC whose critics and target differ and whose log-std head pushes some outputs past the
 /// clamp at LOG_STD_MAX (so the clamp's gradient mask is exercised).
 fn sac_for_gradients() -> Sac {
@@ -137,7 +119,7 @@ fn sac_for_gradients_with(cfg: LearnerConfig) -> Sac {
 fn gradient_inputs(batch_seed: u64, noise_seed: u64) -> (TensorBatch, Tensor, Tensor, Tensor) {
     let mut rng = ChaCha12Rng::seed_from_u64(noise_seed);
     (
-        rich_batch(64, batch_seed),
+        agent::rich_batch(64, batch_seed),
         agent::normal_noise(&mut rng, 64, Device::Cpu),
         agent::normal_noise(&mut rng, 64, Device::Cpu),
         Tensor::from_slice(&[0.3f32]),
