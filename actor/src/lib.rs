@@ -1,7 +1,21 @@
 //! The actor process of a run: it steps one [`navsim`] environment, lets the MPC expert or the
-//! policy drive each episode, and publishes every transition to the learner ([`process`]).
+//! policy drive each episode, and publishes every transition to the learner.
 //!
 //! The simulator itself is its own crate, so the expert's evaluation and the launcher use it
 //! without depending on this process.
+//!
+//! The rooms, in the order an episode meets them: [`config`] (the process's one config type,
+//! with its flags), [`run`] (the process: ports, worlds, episode after episode), `episode` (one
+//! episode step by step), [`expert_client`] (requests to the live experts and their answers),
+//! [`policy`] (the policy network from the learner's latest weights), [`throttle`] (the
+//! learner's rate limit).
 
-pub mod process;
+pub mod config;
+mod episode;
+pub mod expert_client;
+pub mod policy;
+pub mod run;
+pub mod throttle;
+
+pub use config::{ActorConfig, Algorithm};
+pub use run::{ActorError, ActorReport, run_actor};

@@ -4,8 +4,8 @@ use shm_types::cli::Overrides;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use actor::process::config::ActorOverrides;
-use actor::process::{ActorConfig, run_actor};
+use actor::config::ActorOverrides;
+use actor::{ActorConfig, run_actor};
 use clap::Parser;
 use foxglove_scene::LiveScene;
 use shm_types::RunNamespace;

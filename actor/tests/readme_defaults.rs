@@ -4,7 +4,7 @@
 #[path = "../../tests/support/readme_defaults.rs"]
 mod readme_defaults;
 
-use actor::process::ActorConfig;
+use actor::ActorConfig;
 use readme_defaults::{check, shown_defaults};
 
 #[test]

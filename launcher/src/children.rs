@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::cpu::{self, CpuTime};
+use crate::cpu_time::{self, CpuTime};
 
 /// What a child is in the run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -137,7 +137,7 @@ impl Supervisor {
         let mut events = Vec::new();
         for child in &mut self.children {
             if let Some(process) = &child.process
-                && let Ok(Some((status, used))) = cpu::try_reap(process)
+                && let Ok(Some((status, used))) = cpu_time::try_reap(process)
             {
                 child.process = None;
                 child.cpu += used;
@@ -274,7 +274,7 @@ impl Supervisor {
         for child in &mut self.children {
             if let Some(mut process) = child.process.take() {
                 let _ = process.kill();
-                if let Ok((_, used)) = cpu::reap(&process) {
+                if let Ok((_, used)) = cpu_time::reap(&process) {
                     child.cpu += used;
                 }
             }

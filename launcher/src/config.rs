@@ -9,7 +9,8 @@ use shm_types::cli::{Overrides, set_if_given};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
-use actor::process::{ActorConfig, Algorithm, Worlds};
+use actor::{ActorConfig, Algorithm};
+use navsim::Worlds;
 use serde::{Deserialize, Serialize};
 use shm_types::Device;
 

@@ -20,7 +20,7 @@ use shm_types::{ControlCommand, RunNamespace};
 use crate::actor_args::ActorArgs;
 use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::{LauncherConfig, RunOverrides};
-use crate::cpu::{CPU_FILE, CpuReport, CpuTime};
+use crate::cpu_time::{CPU_FILE, CpuReport, CpuTime};
 use crate::error::{Error, Result};
 use crate::progress::RunStats;
 use crate::run::{Signals, bin_dir, create_run_dir};

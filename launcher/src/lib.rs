@@ -16,7 +16,7 @@ pub mod actor_steps;
 pub mod children;
 pub mod clean;
 pub mod config;
-pub mod cpu;
+pub mod cpu_time;
 pub mod csv;
 pub mod error;
 pub mod evaluation;

@@ -105,7 +105,7 @@ enum Command {
         /// World(s) to evaluate on: a built-in name or a scenario file; several comma-separated,
         /// as in training (repeating the flag adds more).
         #[arg(long, default_value = "static")]
-        world: Vec<actor::process::Worlds>,
+        world: Vec<navsim::Worlds>,
         /// Seed of the goal sequence.
         #[arg(long, default_value_t = navsim::EVAL_SEED)]
         seed: u64,

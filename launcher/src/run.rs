@@ -9,7 +9,7 @@ use navsim::{EvalReport, Scenario};
 
 use crate::actor_args::ActorArgs;
 use crate::config::RunConfig;
-use crate::cpu::{CPU_FILE, CpuReport, CpuTime};
+use crate::cpu_time::{CPU_FILE, CpuReport, CpuTime};
 use crate::evaluation;
 use crate::metrics::MetricsWriter;
 use crate::progress::RunStats;

@@ -4,7 +4,7 @@
 
 use tch::Tensor;
 
-use crate::host;
+use crate::cpu_kernels;
 
 #[derive(Debug)]
 pub struct Adam {
@@ -38,7 +38,7 @@ impl Adam {
     }
 
     /// One step: `param -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`; one pass over host
-    /// memory on the CPU ([`host::adam`]), elsewhere tensor ops with both sides of the
+    /// memory on the CPU ([`cpu_kernels::adam`]), elsewhere tensor ops with both sides of the
     /// division scaled by `-bc1 / lr` so the last is one in-place `addcdiv_`.
     pub fn step(&mut self, param: &Tensor, grad: &Tensor) {
         tch::no_grad(|| {
@@ -47,9 +47,9 @@ impl Adam {
             let bc1 = 1.0 - self.beta1.powi(t);
             let bc2_sqrt = (1.0 - self.beta2.powi(t)).sqrt();
             let tensors = [param, grad, &self.m, &self.v];
-            if host::usable(&tensors) && tensors.iter().all(|t| t.numel() == param.numel()) {
-                host::assert_disjoint(&tensors);
-                let k = host::AdamStep {
+            if cpu_kernels::usable(&tensors) && tensors.iter().all(|t| t.numel() == param.numel()) {
+                cpu_kernels::assert_disjoint(&tensors);
+                let k = cpu_kernels::AdamStep {
                     one_minus_beta1: (1.0 - self.beta1) as f32,
                     one_minus_beta2: (1.0 - self.beta2) as f32,
                     step_size: (self.lr / bc1) as f32,
@@ -58,8 +58,17 @@ impl Adam {
                 };
                 // SAFETY: all four pass `usable` and are pairwise disjoint (checked above).
                 unsafe {
-                    let (m, v) = (host::slice_mut(&self.m), host::slice_mut(&self.v));
-                    host::adam(host::slice_mut(param), host::slice(grad), m, v, &k);
+                    let (m, v) = (
+                        cpu_kernels::slice_mut(&self.m),
+                        cpu_kernels::slice_mut(&self.v),
+                    );
+                    cpu_kernels::adam(
+                        cpu_kernels::slice_mut(param),
+                        cpu_kernels::slice(grad),
+                        m,
+                        v,
+                        &k,
+                    );
                 }
                 return;
             }
@@ -89,7 +98,7 @@ mod tests {
     /// libtorch's own Adam is the independent reference.
     #[test]
     fn matches_libtorch_adam_over_many_steps() {
-        crate::host::on_both_paths(matches_libtorch_adam);
+        crate::cpu_kernels::on_both_paths(matches_libtorch_adam);
     }
 
     fn matches_libtorch_adam(path: &str) {

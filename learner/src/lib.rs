@@ -6,7 +6,7 @@
 //! ([`ingest`]) and stored in a preallocated ring ([`replay`]; the MPC's transitions also in a
 //! ring of their own when batches mix them in). The [`trainer::Trainer`] runs gradient updates
 //! of the configured algorithm ([`sac`], [`td3`], [`gps`]; the behaviour-cloning term of [`bc`]
-//! and the critics' [`layer_norm`] as options) only as fast as the [`rate_limit`] allows, and
+//! and the critics' [`layer_norm`](sac::layer_norm) as options) only as fast as the [`rate_limit`] allows, and
 //! data leaves as
 //! - the actor's flat weights (`shm_types::policy::ActorLayout::v1()`) broadcast every K
 //!   updates with a version (`shm_types::endpoints::WeightsPublisher`),
@@ -17,8 +17,8 @@
 //! Every hyperparameter lives in [`config::LearnerConfig`]. Networks are flat tensors
 //! ([`nets`]) trained by a checkpointable Adam ([`adam`]); SAC's gradients are written out by
 //! hand for speed (`sac::grad`, tested against autograd; their matrix products, with the
-//! bfloat16 emulation, in `sac::products`; everything of SAC is under [`sac`]), [`host`] runs the elementwise rest
-//! of an update as single loops over host memory on the CPU, and [`cpu`] holds the
+//! bfloat16 emulation, in `sac::products`; everything of SAC is under [`sac`]), [`cpu_kernels`] runs the elementwise rest
+//! of an update as single loops over host memory on the CPU, and [`process_settings`] holds the
 //! process-wide settings the update speed depends on (denormals, matmul precision, the
 //! allocator) and says which precision the matrix products get on this CPU; [`threads`]
 //! chooses libtorch's thread count by timing the updates (`threads = "auto"`).
@@ -32,13 +32,13 @@ pub mod agent;
 pub mod bc;
 pub mod checkpoint;
 pub mod config;
-pub mod cpu;
+pub mod cpu_kernels;
 pub mod error;
 pub mod gps;
-pub mod host;
 pub mod ingest;
 pub mod nets;
 pub mod process;
+pub mod process_settings;
 pub mod rate_limit;
 pub mod replay;
 pub mod sac;

@@ -2,7 +2,7 @@
 //!
 //! Event loop, no busy polling: a WaitSet sleeps on the transitions and control events (and a
 //! status deadline) whenever the rate limiter allows no update; while updates are allowed it
-//! polls the events with a zero timeout between bursts of at most [`BURST`] of updates. Stops on
+//! polls the events with a zero timeout between bursts of at most `BURST` (5 ms) of updates. Stops on
 //! SIGINT/SIGTERM (iceoryx2 reports them through the WaitSet), on a `ControlCommand::Stop`, or
 //! when the update/transition budget is spent, and always writes a final checkpoint.
 

@@ -12,8 +12,8 @@ use tch::Device;
 
 use crate::agent::{Agent, UpdateStats};
 use crate::config::{Algorithm, ConfigError, LearnerConfig};
-use crate::cpu::MatmulPrecisionError;
 use crate::ingest::{Ingest, Rejection};
+use crate::process_settings::MatmulPrecisionError;
 use crate::rate_limit::RateLimiter;
 use crate::replay::{Batch, Replay};
 use crate::threads::{ThreadTuner, Threads};
@@ -95,9 +95,10 @@ impl Trainer {
     pub fn new(cfg: LearnerConfig) -> Result<Self, TrainerError> {
         cfg.validate()?;
         let device = resolve_device(cfg.device)?;
-        crate::cpu::tune(cfg.flush_denormals, cfg.matmul_precision)?;
+        crate::process_settings::tune(cfg.flush_denormals, cfg.matmul_precision)?;
         if device == Device::Cpu {
-            let (level, path) = crate::cpu::Bf16Units::detect().describe(cfg.matmul_precision);
+            let (level, path) =
+                crate::process_settings::Bf16Units::detect().describe(cfg.matmul_precision);
             if level == tracing::Level::WARN {
                 tracing::warn!("{path}");
             } else {

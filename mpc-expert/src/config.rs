@@ -6,7 +6,7 @@
 //! rejected so a typo never silently falls back to a default.
 //!
 //! What belongs to the world (arena, robot radius, velocity limits, control period) is not
-//! here: it arrives with every request ([`crate::world`]), so there is nothing to keep in step
+//! here: it arrives with every request ([`crate::expert_world`]), so there is nothing to keep in step
 //! with the actors' scenarios.
 
 use serde::{Deserialize, Serialize};

@@ -36,7 +36,7 @@ impl MpcDriver {
     /// an actor in that scenario.
     pub fn new(params: MpcParams, scenario: &Scenario) -> Result<Self, String> {
         let world = scenario.expert_world();
-        crate::world::check(&world, &params)?;
+        crate::expert_world::check(&world, &params)?;
         Ok(Self {
             expert: Expert::new(params)?,
             world,

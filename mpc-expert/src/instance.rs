@@ -10,9 +10,9 @@ use serde::Serialize;
 use serde_json::{Map, Value};
 
 use crate::config::{MpcParams, SolveMode};
+use crate::expert_world::{self, ExpertWorld};
 use crate::obstacle::Obstacle;
 use crate::sqp::{Expert, Problem, Solution, SolveStatus};
-use crate::world::{self, ExpertWorld};
 
 /// A parsed, validated instance.
 #[derive(Clone, Debug)]
@@ -201,10 +201,10 @@ impl Instance {
             Some(p) => parse_params_over(base, p, "params")?,
         };
         let world = match obj.get("world") {
-            None => world::static_world(),
-            Some(w) => world::from_json(w, world::static_world(), "world")?,
+            None => expert_world::static_world(),
+            Some(w) => expert_world::from_json(w, expert_world::static_world(), "world")?,
         };
-        world::check(&world, &params)?;
+        expert_world::check(&world, &params)?;
         if !world.contains(goal) {
             return Err(format!(
                 "goal {goal:?} is outside the arena (world.arena_x_m {:?}, world.arena_y_m {:?})",
@@ -242,7 +242,7 @@ impl Instance {
             qp_iterations: s.qp_iterations,
             solve_us: s.solve_us,
             params: self.params.clone(),
-            world: world::to_json(&self.world),
+            world: expert_world::to_json(&self.world),
         })
     }
 }

@@ -17,7 +17,7 @@
 //! solved by one clarabel solver built once and refreshed in place ([`qp`]), tracking a
 //! look-ahead point on a grid shortest path ([`planner`]) under a hard linearised clearance
 //! constraint ([`ocp`]). Every tuning number is a field of [`config::MpcParams`]; every property
-//! of the world comes with the request ([`world`]).
+//! of the world comes with the request ([`expert_world`]).
 
 // The 3x3 / 3x2 matrix and per-stage block code indexes several arrays with one index; the
 // iterator forms clippy suggests would hide which row meets which column.
@@ -26,6 +26,7 @@
 pub mod config;
 pub mod dynamics;
 pub mod eval;
+pub mod expert_world;
 pub mod instance;
 pub mod obstacle;
 pub mod ocp;
@@ -34,4 +35,3 @@ pub mod qp;
 pub mod run_watch;
 pub mod server;
 pub mod sqp;
-pub mod world;

@@ -294,7 +294,7 @@ impl Planner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::world::static_world;
+    use crate::expert_world::static_world;
 
     fn min_clearance(path: &[[f64; 2]], o: &Obstacle) -> f64 {
         path.iter()

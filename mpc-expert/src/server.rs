@@ -66,7 +66,7 @@ impl ExpertCore {
         let x0 = req.state.map(f64::from);
         let goal = req.goal_m.map(f64::from);
         let world = req.world;
-        if let Err(why) = crate::world::check(&world, &p) {
+        if let Err(why) = crate::expert_world::check(&world, &p) {
             return self.reject(req, &why);
         }
         if !x0.iter().all(|v| v.is_finite()) {
@@ -271,7 +271,7 @@ mod tests {
     use super::*;
     use shm_types::{ExpertObstacle, ExpertWorld};
 
-    use crate::world::static_world;
+    use crate::expert_world::static_world;
 
     fn request(id: u64, actor: u32, state: [f32; 3], goal: [f32; 2]) -> ExpertRequest {
         ExpertRequest::new(id, actor, static_world(), state, goal)

@@ -4,7 +4,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use mpc_expert::world::static_world;
+use mpc_expert::expert_world::static_world;
 use shm_types::cleanup::RunFilesGuard;
 use shm_types::endpoints::ExpertClient;
 use shm_types::{ExpertObstacle, ExpertRequest, ExpertStatus, RunNamespace};

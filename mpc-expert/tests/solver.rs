@@ -4,11 +4,11 @@
 
 use mpc_expert::config::{MpcParams, Preset, SoftObstacles, SolveMode};
 use mpc_expert::dynamics::{rk4, rk4_with_sensitivities};
+use mpc_expert::expert_world::{ExpertWorld, static_world};
 use mpc_expert::obstacle::Obstacle;
 use mpc_expert::ocp::{Ocp, Trajectory, heading_reference};
 use mpc_expert::qp::{Linearisation, QpSolver};
 use mpc_expert::sqp::{Expert, Problem, SolveStatus, WarmStart};
-use mpc_expert::world::{ExpertWorld, static_world};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

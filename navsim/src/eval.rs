@@ -7,8 +7,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::observation::{Observation, StepOutcome};
+use crate::pose::Pose;
+use crate::scenario::Scenario;
 use crate::sim::{Env, EnvView, sample_free_point};
-use crate::{Observation, Pose, Scenario, StepOutcome};
 
 /// The protocol's seed of the goal sequence, unless a user gives another: every evaluation of
 /// the launcher, the plans and `mpc-expert eval` scores on the same 70 goals by default.

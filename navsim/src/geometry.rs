@@ -5,7 +5,7 @@
 //! simulator, the validator, the expert view and the renderer agree without sharing state,
 //! and the tests can check them against hand-computed values.
 
-use crate::RoundedBox;
+use serde::{Deserialize, Serialize};
 
 /// The shape of an obstacle in its own frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -314,4 +314,22 @@ pub fn clearance_m(half_size_m: f64, obstacles: &[ObstacleState], x: f64, y: f64
         .iter()
         .map(|o| o.signed_distance_m(x, y))
         .fold(wall, f64::min)
+}
+
+/// An obstacle now as the NMPC expert consumes it: every point within `radius_m` of a
+/// rectangle with half extents (`half_x_m`, `half_y_m`) about (`x_m`, `y_m`), turned by
+/// `angle_rad` (a disc has extents 0, a box radius 0), moving as a rigid body with its centre's
+/// velocity and turn rate `omega_radps`. One per obstacle of the scenario; arena walls are not
+/// included (the expert has the arena as a constraint).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RoundedBox {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub angle_rad: f64,
+    pub half_x_m: f64,
+    pub half_y_m: f64,
+    pub radius_m: f64,
+    pub vx_mps: f64,
+    pub vy_mps: f64,
+    pub omega_radps: f64,
 }

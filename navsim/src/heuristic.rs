@@ -5,8 +5,9 @@
 use std::f64::consts::PI;
 
 use crate::eval::Controller;
+use crate::observation::Observation;
 use crate::sim::EnvView;
-use crate::{LIDAR_RAYS, Observation};
+use shm_types::LIDAR_RAYS;
 
 /// Parameters of the reactive controller.
 #[derive(Debug, Clone, Copy, PartialEq)]

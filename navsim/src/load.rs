@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use crate::Scenario;
+use crate::scenario::Scenario;
 use crate::validate::{self, ScenarioError};
 
 /// Built-in worlds: (name, TOML text). The files in `worlds/` are the source of truth, so

@@ -7,8 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::Pose;
 use crate::geometry::{Motion, Obstacle, Shape};
+use crate::pose::Pose;
 
 /// A complete world and task description. See the crate README for the file format.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -4,10 +4,13 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use crate::colliders::Colliders;
+use crate::geometry::RoundedBox;
 use crate::geometry::{ObstacleState, clearance_m, wrap_angle_rad};
+use crate::observation::{Observation, StepOutcome};
+use crate::pose::Pose;
 use crate::scenario::Scenario;
-use crate::world::World;
-use crate::{LIDAR_RAYS, OBS_DIM, Observation, Pose, RoundedBox, StepOutcome};
+use shm_types::{LIDAR_RAYS, OBS_DIM};
 
 /// RNG streams derived from the one seed, so that e.g. switching noise on does not change
 /// the goal sequence.
@@ -26,7 +29,7 @@ const GOAL_TRIES: usize = 10_000;
 /// be clear of every obstacle's swept region, so a reset is safe at any time.
 pub struct Env {
     scenario: Scenario,
-    world: World,
+    colliders: Colliders,
     pose: Pose,
     goal: (f64, f64),
     world_steps: u64,
@@ -64,7 +67,7 @@ impl Env {
                 .and_then(Result::ok)
         };
         let mut env = Env {
-            world: World::new(scenario),
+            colliders: Colliders::new(scenario),
             pose: scenario.robot.start,
             goal: (0.0, 0.0),
             world_steps: 0,
@@ -117,11 +120,14 @@ impl Env {
         let after = unicycle_arc(self.pose, v, w, dt);
         self.world_steps += 1;
         self.episode_steps += 1;
-        self.world.set_time(self.world_steps as f64 * dt);
+        self.colliders.set_time(self.world_steps as f64 * dt);
         self.pose = after;
-        self.world.set_robot(after.x_m, after.y_m, after.theta_rad);
+        self.colliders
+            .set_robot(after.x_m, after.y_m, after.theta_rad);
 
-        let collided = self.world.robot_collides(after.x_m, after.y_m, r.radius_m);
+        let collided = self
+            .colliders
+            .robot_collides(after.x_m, after.y_m, r.radius_m);
         let goal_reached = !collided && self.goal_distance_m() <= t.goal_tolerance_m;
         // The window restarts where the robot left the radius, so a stay anywhere counts.
         let (ax, ay) = self.stuck_anchor;
@@ -183,7 +189,7 @@ impl Env {
         };
         self.stuck_anchor = (pose.x_m, pose.y_m);
         self.stuck_count = 0;
-        self.world.set_robot(pose.x_m, pose.y_m, pose.theta_rad);
+        self.colliders.set_robot(pose.x_m, pose.y_m, pose.theta_rad);
     }
 
     /// A uniform position whose robot disk keeps the goals' clearance from walls and
@@ -193,7 +199,7 @@ impl Env {
         let (x_m, y_m) = sample_free_point(
             &mut self.start_rng,
             s.arena.half_size_m,
-            self.world.states(),
+            self.colliders.states(),
             s.random_start_clearance_m(),
             &[],
             0.0,
@@ -213,7 +219,7 @@ impl Env {
         sample_free_point(
             &mut self.goal_rng,
             s.arena.half_size_m,
-            self.world.states(),
+            self.colliders.states(),
             s.task.goal_clearance_m,
             &robot,
             s.task.goal_min_robot_distance_m,
@@ -228,7 +234,7 @@ impl Env {
     fn sense(&mut self) -> Observation {
         let max = self.scenario.lidar.max_range_m;
         let p = self.pose;
-        self.world
+        self.colliders
             .lidar(p.x_m, p.y_m, p.theta_rad, max, &mut self.ranges_m);
         if let Some(n) = self.lidar_noise {
             for r in &mut self.ranges_m {
@@ -276,7 +282,7 @@ impl Env {
     }
     /// World time: steps since construction times dt (runs on across resets).
     pub fn time_s(&self) -> f64 {
-        self.world.time_s()
+        self.colliders.time_s()
     }
     pub fn episode_steps(&self) -> u32 {
         self.episode_steps
@@ -297,18 +303,18 @@ impl Env {
     }
     /// Exact pose and velocity of every obstacle now (scenario order).
     pub fn obstacle_states(&self) -> &[ObstacleState] {
-        self.world.states()
+        self.colliders.states()
     }
     /// Whether a robot disk centred at (x, y) would collide now (the env's own rule).
     pub fn collides_at(&self, x_m: f64, y_m: f64) -> bool {
-        self.world
+        self.colliders
             .robot_collides(x_m, y_m, self.scenario.robot.radius_m)
     }
     /// Distance from (x, y) to the nearest wall or obstacle surface now.
     pub fn clearance_at_m(&self, x_m: f64, y_m: f64) -> f64 {
         clearance_m(
             self.scenario.arena.half_size_m,
-            self.world.states(),
+            self.colliders.states(),
             x_m,
             y_m,
         )
@@ -316,7 +322,7 @@ impl Env {
     /// A rapier query pipeline over walls and obstacles (robot excluded), for callers that
     /// want their own ray or shape casts.
     pub fn query_pipeline(&self) -> rapier2d::prelude::QueryPipeline<'_> {
-        self.world.query()
+        self.colliders.query()
     }
 
     /// The nearest lidar return in world coordinates, None if every beam is at max range.
@@ -332,7 +338,7 @@ impl Env {
     /// Every obstacle now, with its current velocity, in the expert's form (privileged state
     /// for the MPC expert); arena walls are left out (the MPC has the arena as a constraint).
     pub fn expert_obstacles(&self) -> Vec<RoundedBox> {
-        self.world
+        self.colliders
             .states()
             .iter()
             .map(ObstacleState::expert_view)

@@ -3,8 +3,10 @@
 use serde::{Deserialize, Serialize};
 
 use crate::eval::{Controller, EvalObserver, EvalReport, TraceStep, evaluate_observed};
+use crate::observation::StepOutcome;
+use crate::pose::Pose;
+use crate::scenario::Scenario;
 use crate::sim::{Env, EnvView};
-use crate::{Pose, Scenario, StepOutcome};
 
 /// A driven run: start, every step, and the goals in the order they were in force.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -31,7 +33,7 @@ impl EpisodeTrace {
     /// An empty trace for an evaluation of `scenario`, to pass to
     /// [`crate::evaluate_observed`]: evaluations start at t = 0 at the scenario's start pose
     /// (random starts are training's).
-    pub fn of_evaluation(scenario: &crate::Scenario) -> EpisodeTrace {
+    pub fn of_evaluation(scenario: &Scenario) -> EpisodeTrace {
         EpisodeTrace {
             scenario_name: scenario.name.clone(),
             start: scenario.robot.start,

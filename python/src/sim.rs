@@ -42,7 +42,8 @@ impl Sim {
     fn new(world: &str, seed: u64, expert_params: Option<&str>, record: bool) -> PyResult<Self> {
         let scenario = load_scenario(world)?;
         let expert_params = parse_expert_params(expert_params)?;
-        mpc_expert::world::check(&scenario.expert_world(), &expert_params).map_err(value_error)?;
+        mpc_expert::expert_world::check(&scenario.expert_world(), &expert_params)
+            .map_err(value_error)?;
         let env = navsim::Env::new(&scenario, seed);
         let trace = record.then(|| EpisodeTrace::begin(&env));
         Ok(Self {
@@ -152,7 +153,7 @@ impl Sim {
             "x0": [p.x_m, p.y_m, p.theta_rad],
             "goal": [gx, gy],
             "obstacles": obstacles,
-            "world": mpc_expert::world::to_json(&self.scenario.expert_world()),
+            "world": mpc_expert::expert_world::to_json(&self.scenario.expert_world()),
             "params": self.expert_params,
         })
         .to_string()

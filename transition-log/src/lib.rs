@@ -23,17 +23,17 @@
 
 pub mod cdr;
 mod config;
-pub mod dynamic;
 mod error;
+mod feed;
 mod metadata;
 mod reader;
-mod replay;
 pub mod schema;
+pub mod schema_decoder;
 mod writer;
 
 pub use config::{ChunkCompression, RecordOptions, ReplayOptions, TransitionLogConfig};
 pub use error::{ReadError, WriteError};
+pub use feed::{FileReplay, ReplayError, ReplayReport, ReplayStop, replay_into_run};
 pub use metadata::{RunMetadata, rfc3339_utc, unix_now_ns};
 pub use reader::{ReadReport, StampedTransition, TranscriptReader};
-pub use replay::{FileReplay, ReplayError, ReplayReport, ReplayStop, replay_into_run};
 pub use writer::{TranscriptWriter, WriteSummary, next_free_segment};

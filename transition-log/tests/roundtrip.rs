@@ -5,8 +5,8 @@ mod common;
 
 use common::{metadata, small_chunks, transition, write_recording};
 use shm_types::Transition;
-use transition_log::dynamic::{MessageDefinition, Value};
 use transition_log::schema::{SCHEMA_NAME, SCHEMA_TEXT, TOPIC};
+use transition_log::schema_decoder::{MessageDefinition, Value};
 use transition_log::{
     ChunkCompression, RecordOptions, TranscriptReader, TranscriptWriter, WriteError,
     next_free_segment,

@@ -39,7 +39,8 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use actor::process::{Algorithm, Worlds};
+use actor::Algorithm;
+use navsim::Worlds;
 use serde::Deserialize;
 
 use crate::config::RunConfig;

@@ -15,7 +15,7 @@ pub(super) fn keep(kept: &Path, run_dir: &Path, log_path: &Path) -> Result<()> {
         "episodes.csv",
         "learner.csv",
         "eval.json",
-        crate::cpu::CPU_FILE,
+        crate::cpu_time::CPU_FILE,
     ] {
         let from = run_dir.join(name);
         if from.is_file() {

@@ -10,7 +10,7 @@ use super::setup::{Ports, RunDir};
 use crate::actor_args::ActorArgs;
 use crate::children::{ChildEvent, Role, Supervisor};
 use crate::config::LauncherConfig;
-use crate::cpu::CpuTime;
+use crate::cpu_time::CpuTime;
 use crate::metrics::MetricsWriter;
 use crate::progress::{ProgressView, RunStats};
 use crate::training_eval::TrainingEvaluator;

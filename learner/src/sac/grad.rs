@@ -5,7 +5,7 @@
 //! Why not autograd, which TD3 and GPS use: at these sizes (batch 256, 256-unit layers) one SAC
 //! update is 16 matrix products of 256 x 256 x 256, some small ones and ~100 elementwise ops, and
 //! with libtorch's autograd it took 1.4x as long on the CPU (100-106 against 142-148 updates/s,
-//! one thread, before the other fixes of `crate::cpu`). Autograd records a graph node per op and,
+//! one thread, before the other fixes of `crate::process_settings`). Autograd records a graph node per op and,
 //! because every layer is a view of a flat parameter tensor, its backward zero-fills a
 //! full-size gradient per view and adds them all up. Written out, each weight gradient is one
 //! `mm` straight into its slot of the flat gradient, nothing is computed that no loss needs
@@ -24,7 +24,7 @@ use tch::{Kind, Tensor};
 
 use super::layer_norm::{self, NormCache};
 use super::products::Products;
-use crate::host;
+use crate::cpu_kernels;
 use crate::nets::{TwinSlot, squashed_log_prob, twin_norm_slots, twin_slots};
 
 /// A dense layer's weight `[out, in]` and bias `[out]`, as views into a flat tensor, and how
@@ -87,10 +87,12 @@ fn relu(mut z: Tensor) -> Tensor {
 /// ReLU's backward for the layer output `h` and the gradient `d` with respect to it (`d` is
 /// consumed: on the host it is masked in place).
 fn relu_backward(h: &Tensor, d: Tensor) -> Tensor {
-    if host::usable(&[h, &d]) && h.size() == d.size() {
-        host::assert_disjoint(&[h, &d]);
+    if cpu_kernels::usable(&[h, &d]) && h.size() == d.size() {
+        cpu_kernels::assert_disjoint(&[h, &d]);
         // SAFETY: both pass `usable`, are disjoint, and only `d` is written.
-        unsafe { host::relu_backward_in_place(host::slice_mut(&d), host::slice(h)) };
+        unsafe {
+            cpu_kernels::relu_backward_in_place(cpu_kernels::slice_mut(&d), cpu_kernels::slice(h))
+        };
         d
     } else {
         h.threshold_backward(&d, 0.0)
@@ -160,19 +162,22 @@ impl ActorNet {
         let h2 = relu(self.fc2.forward(&h1));
         let mean = self.mean.forward(&h2);
         let log_std_unclamped = self.log_std.forward(&h2);
-        let (std, action, log_prob) = if host::usable(&[&mean, &log_std_unclamped, noise]) {
+        let (std, action, log_prob) = if cpu_kernels::usable(&[&mean, &log_std_unclamped, noise]) {
             let rows = mean.size()[0];
-            let [std, action] = [0; 2].map(|_| host::output(&[rows, ACT_DIM as i64]));
-            let log_prob = host::output(&[rows, 1]);
+            let [std, action] = [0; 2].map(|_| cpu_kernels::output(&[rows, ACT_DIM as i64]));
+            let log_prob = cpu_kernels::output(&[rows, 1]);
             // SAFETY: the inputs pass `usable`; the outputs are fresh, so nothing aliases them.
             unsafe {
-                let out = host::SquashedSample {
-                    std: host::slice_mut(&std),
-                    action: host::slice_mut(&action),
-                    log_prob: host::slice_mut(&log_prob),
+                let out = cpu_kernels::SquashedSample {
+                    std: cpu_kernels::slice_mut(&std),
+                    action: cpu_kernels::slice_mut(&action),
+                    log_prob: cpu_kernels::slice_mut(&log_prob),
                 };
-                let (mean, raw) = (host::slice(&mean), host::slice(&log_std_unclamped));
-                host::squashed_gaussian(ACT_DIM, mean, raw, host::slice(noise), out);
+                let (mean, raw) = (
+                    cpu_kernels::slice(&mean),
+                    cpu_kernels::slice(&log_std_unclamped),
+                );
+                cpu_kernels::squashed_gaussian(ACT_DIM, mean, raw, cpu_kernels::slice(noise), out);
             }
             (std, action, log_prob)
         } else {
@@ -231,21 +236,21 @@ fn squashed_backward(s: &ActorSample, d_action: &Tensor, d_log_prob: &Tensor) ->
         &s.noise,
         &s.log_std_unclamped,
     ];
-    if host::usable(&inputs) && d_log_prob.numel() == 1 {
+    if cpu_kernels::usable(&inputs) && d_log_prob.numel() == 1 {
         let shape = s.action.size();
-        let [d_pre, d_log_std] = [0; 2].map(|_| host::output(&shape));
+        let [d_pre, d_log_std] = [0; 2].map(|_| cpu_kernels::output(&shape));
         // SAFETY: the inputs pass `usable` and are only read; the outputs are fresh.
         unsafe {
-            host::squashed_gaussian_backward(
-                host::slice(d_action),
-                host::slice(d_log_prob)[0],
-                host::slice(&s.action),
-                host::slice(&s.std),
-                host::slice(&s.noise),
-                host::slice(&s.log_std_unclamped),
-                host::SquashedGradient {
-                    d_pre: host::slice_mut(&d_pre),
-                    d_log_std_raw: host::slice_mut(&d_log_std),
+            cpu_kernels::squashed_gaussian_backward(
+                cpu_kernels::slice(d_action),
+                cpu_kernels::slice(d_log_prob)[0],
+                cpu_kernels::slice(&s.action),
+                cpu_kernels::slice(&s.std),
+                cpu_kernels::slice(&s.noise),
+                cpu_kernels::slice(&s.log_std_unclamped),
+                cpu_kernels::SquashedGradient {
+                    d_pre: cpu_kernels::slice_mut(&d_pre),
+                    d_log_std_raw: cpu_kernels::slice_mut(&d_log_std),
                 },
             );
         }

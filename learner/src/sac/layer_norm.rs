@@ -13,14 +13,14 @@
 //! `dz = (g - mean(g) - xhat * mean(g * xhat)) / sqrt(var + eps)`, `dgain = sum_rows dn * xhat`,
 //! `dshift = sum_rows dn`.
 //!
-//! On the CPU both passes run as one loop over each row's groups ([`crate::host`]'s reasons:
+//! On the CPU both passes run as one loop over each row's groups ([`crate::cpu_kernels`]'s reasons:
 //! the ten-odd libtorch ops per pass on `[256, 512]` tensors made LayerNorm critics cost SAC a
 //! quarter of its update rate); the tensor expressions stay for other devices, and the tests
 //! check both paths against libtorch's own `layer_norm` under autograd.
 
 use tch::{Kind, Tensor};
 
-use crate::host;
+use crate::cpu_kernels;
 
 pub use crate::nets::LAYER_NORM_EPS as EPS;
 
@@ -37,21 +37,25 @@ pub struct NormCache {
 /// and shifts them by `gain` and `shift` (`[G, H]`). Returns `[B, G * H]` and the cache.
 pub fn forward(z: &Tensor, gain: &Tensor, shift: &Tensor) -> (Tensor, NormCache) {
     let (rows, groups, units) = shape(z, gain);
-    if host::usable(&[z, gain, shift]) {
-        let n = host::output(&[rows, groups * units]);
-        let xhat = host::output(&[rows, groups, units]);
-        let inv_std = host::output(&[rows, groups, 1]);
+    if cpu_kernels::usable(&[z, gain, shift]) {
+        let n = cpu_kernels::output(&[rows, groups * units]);
+        let xhat = cpu_kernels::output(&[rows, groups, units]);
+        let inv_std = cpu_kernels::output(&[rows, groups, 1]);
         // SAFETY: the inputs pass `usable` and are only read; the outputs are fresh.
         unsafe {
-            let (z, gain, shift) = (host::slice(z), host::slice(gain), host::slice(shift));
-            let out = (host::slice_mut(&n), host::slice_mut(&xhat));
+            let (z, gain, shift) = (
+                cpu_kernels::slice(z),
+                cpu_kernels::slice(gain),
+                cpu_kernels::slice(shift),
+            );
+            let out = (cpu_kernels::slice_mut(&n), cpu_kernels::slice_mut(&xhat));
             forward_rows(
                 z,
                 gain,
                 shift,
                 units as usize,
                 out,
-                host::slice_mut(&inv_std),
+                cpu_kernels::slice_mut(&inv_std),
             );
         }
         return (n, NormCache { xhat, inv_std });
@@ -79,24 +83,24 @@ pub fn backward(
         cache.xhat.size()[1],
         cache.xhat.size()[2],
     );
-    if host::usable(&[&cache.xhat, &cache.inv_std, dn, gain])
-        && grads.is_none_or(|(g, s)| host::usable(&[g, s]))
+    if cpu_kernels::usable(&[&cache.xhat, &cache.inv_std, dn, gain])
+        && grads.is_none_or(|(g, s)| cpu_kernels::usable(&[g, s]))
     {
-        let dz = host::output(&[rows, groups * units]);
+        let dz = cpu_kernels::output(&[rows, groups * units]);
         if let Some((g, s)) = grads {
-            host::assert_disjoint(&[g, s]);
+            cpu_kernels::assert_disjoint(&[g, s]);
         }
         // SAFETY: the inputs pass `usable` and are only read; `dz` is fresh and the two
         // gradient views are disjoint slots of the gradient tensor.
         unsafe {
-            let grads = grads.map(|(g, s)| (host::slice_mut(g), host::slice_mut(s)));
+            let grads = grads.map(|(g, s)| (cpu_kernels::slice_mut(g), cpu_kernels::slice_mut(s)));
             backward_rows(
-                host::slice(dn),
-                host::slice(&cache.xhat),
-                host::slice(&cache.inv_std),
-                host::slice(gain),
+                cpu_kernels::slice(dn),
+                cpu_kernels::slice(&cache.xhat),
+                cpu_kernels::slice(&cache.inv_std),
+                cpu_kernels::slice(gain),
                 units as usize,
-                host::slice_mut(&dz),
+                cpu_kernels::slice_mut(&dz),
                 grads,
             );
         }
@@ -247,7 +251,7 @@ mod tests {
     /// The forward pass against a computation by hand in f64, group by group.
     #[test]
     fn forward_normalises_each_group_by_hand() {
-        crate::host::on_both_paths(forward_by_hand);
+        crate::cpu_kernels::on_both_paths(forward_by_hand);
     }
 
     fn forward_by_hand(path: &str) {
@@ -282,7 +286,7 @@ mod tests {
     /// at a time (it normalises the last dimension with one gain and shift).
     #[test]
     fn forward_and_gradients_equal_libtorch_autograd() {
-        crate::host::on_both_paths(equal_libtorch_autograd);
+        crate::cpu_kernels::on_both_paths(equal_libtorch_autograd);
     }
 
     fn equal_libtorch_autograd(path: &str) {

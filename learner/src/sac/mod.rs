@@ -27,7 +27,7 @@ use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
 use crate::bc::BehaviourCloning;
 use crate::config::{Algorithm, LearnerConfig};
-use crate::host;
+use crate::cpu_kernels;
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
 use crate::replay::{Batch, Replay};
 use grad::{ActorNet, ActorSample, TwinNet, TwinValues};
@@ -190,23 +190,26 @@ impl Sac {
         scale: f64,
     ) -> ([Tensor; 2], [Tensor; 2]) {
         let inputs = [&q.q[0], &q.q[1], &q_next.q[0], &q_next.q[1], log_prob_next];
-        if host::usable(&inputs) && host::usable(&[&b.reward, &b.done, alpha]) {
+        if cpu_kernels::usable(&inputs) && cpu_kernels::usable(&[&b.reward, &b.done, alpha]) {
             let rows = b.reward.size()[0];
-            let [e0, e1, d0, d1] = [0; 4].map(|_| host::output(&[rows, 1]));
+            let [e0, e1, d0, d1] = [0; 4].map(|_| cpu_kernels::output(&[rows, 1]));
             // SAFETY: the inputs pass `usable` and are only read; the outputs are fresh.
             unsafe {
-                let bellman = host::Bellman {
-                    q: [host::slice(&q.q[0]), host::slice(&q.q[1])],
-                    q_next_target: [host::slice(&q_next.q[0]), host::slice(&q_next.q[1])],
-                    log_prob_next: host::slice(log_prob_next),
-                    reward: host::slice(&b.reward),
-                    done: host::slice(&b.done),
-                    alpha: host::slice(alpha)[0],
+                let bellman = cpu_kernels::Bellman {
+                    q: [cpu_kernels::slice(&q.q[0]), cpu_kernels::slice(&q.q[1])],
+                    q_next_target: [
+                        cpu_kernels::slice(&q_next.q[0]),
+                        cpu_kernels::slice(&q_next.q[1]),
+                    ],
+                    log_prob_next: cpu_kernels::slice(log_prob_next),
+                    reward: cpu_kernels::slice(&b.reward),
+                    done: cpu_kernels::slice(&b.done),
+                    alpha: cpu_kernels::slice(alpha)[0],
                     gamma: self.gamma as f32,
                 };
-                let errors = [host::slice_mut(&e0), host::slice_mut(&e1)];
-                let d_q = [host::slice_mut(&d0), host::slice_mut(&d1)];
-                host::twin_td_errors(&bellman, scale as f32, errors, d_q);
+                let errors = [cpu_kernels::slice_mut(&e0), cpu_kernels::slice_mut(&e1)];
+                let d_q = [cpu_kernels::slice_mut(&d0), cpu_kernels::slice_mut(&d1)];
+                cpu_kernels::twin_td_errors(&bellman, scale as f32, errors, d_q);
             }
             return ([e0, e1], [d0, d1]);
         }
@@ -256,14 +259,14 @@ impl Sac {
 /// d/dQ_i of `-mean(min(Q_1, Q_2))` (`-1/B` on whichever critic is smaller, per sample), and
 /// the minimum.
 fn min_q_gradient(q: &TwinValues) -> ([Tensor; 2], Tensor) {
-    if host::usable(&[&q.q[0], &q.q[1]]) {
+    if cpu_kernels::usable(&[&q.q[0], &q.q[1]]) {
         let rows = q.q[0].size()[0];
-        let [d0, d1, q_min] = [0; 3].map(|_| host::output(&[rows, 1]));
+        let [d0, d1, q_min] = [0; 3].map(|_| cpu_kernels::output(&[rows, 1]));
         // SAFETY: the inputs pass `usable` and are only read; the outputs are fresh.
         unsafe {
-            let d_q = [host::slice_mut(&d0), host::slice_mut(&d1)];
-            let q = [host::slice(&q.q[0]), host::slice(&q.q[1])];
-            host::min_q_gradient(q, d_q, host::slice_mut(&q_min));
+            let d_q = [cpu_kernels::slice_mut(&d0), cpu_kernels::slice_mut(&d1)];
+            let q = [cpu_kernels::slice(&q.q[0]), cpu_kernels::slice(&q.q[1])];
+            cpu_kernels::min_q_gradient(q, d_q, cpu_kernels::slice_mut(&q_min));
         }
         return ([d0, d1], q_min);
     }

@@ -139,7 +139,7 @@ fn autograd(loss: &Tensor, wrt: &Tensor) -> Tensor {
 
 #[test]
 fn hand_written_critic_gradient_equals_autograd() {
-    crate::host::on_both_paths(critic_gradient_equals_autograd);
+    crate::cpu_kernels::on_both_paths(critic_gradient_equals_autograd);
 }
 
 fn critic_gradient_equals_autograd(path: &str) {
@@ -171,7 +171,7 @@ fn sac_with_layer_norm() -> Sac {
 
 #[test]
 fn hand_written_gradients_with_layer_norm_equal_autograd() {
-    crate::host::on_both_paths(|path| {
+    crate::cpu_kernels::on_both_paths(|path| {
         let sac = sac_with_layer_norm();
         critic_gradient_matches_autograd(&sac, path);
         actor_gradient_matches_autograd(&sac, path);
@@ -204,7 +204,7 @@ fn critic_gradient_matches_autograd(sac: &Sac, path: &str) {
 
 #[test]
 fn hand_written_actor_gradient_equals_autograd() {
-    crate::host::on_both_paths(actor_gradient_equals_autograd);
+    crate::cpu_kernels::on_both_paths(actor_gradient_equals_autograd);
 }
 
 fn actor_gradient_equals_autograd(path: &str) {
@@ -240,7 +240,7 @@ fn actor_gradient_matches_autograd(sac: &Sac, path: &str) {
 
 #[test]
 fn hand_written_actor_gradient_with_q_filtered_cloning_equals_autograd() {
-    crate::host::on_both_paths(actor_gradient_with_cloning_equals_autograd);
+    crate::cpu_kernels::on_both_paths(actor_gradient_with_cloning_equals_autograd);
 }
 
 /// The actor's gradient with the behaviour-cloning term (weight 2.5, Q-filter on) against

@@ -169,7 +169,7 @@ fn eval(
     );
     println!(
         "world {}",
-        mpc_expert::world::to_json(&scenario.expert_world())
+        mpc_expert::expert_world::to_json(&scenario.expert_world())
     );
     let evaluated = match scene {
         Some(path) => foxglove_scene::SceneRecorder::create(path, &scenario)

@@ -5,7 +5,7 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 use shm_types::cli::{Overrides, set_if_given};
 
-pub use super::worlds::Worlds;
+use navsim::Worlds;
 
 pub use shm_types::Algorithm;
 

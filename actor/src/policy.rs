@@ -6,7 +6,7 @@ use shm_types::endpoints::WeightsReceiver;
 use shm_types::policy::ActorNetwork;
 use shm_types::{ACT_DIM, OBS_DIM};
 
-use super::config::Algorithm;
+use crate::config::Algorithm;
 
 /// The actor's copy of the policy, refreshed from the weights service without ever blocking.
 pub struct PolicyRunner {

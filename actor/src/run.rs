@@ -1,23 +1,16 @@
-//! The actor process: steps one environment, draws MPC or policy per episode, and publishes
+//! One actor's run: steps one environment, draws MPC or policy per episode, and publishes
 //! every transition to the learner.
 //!
 //! Data in: policy weights (pub-sub, never waited for), the learner's status (the rate
 //! limiter's allowance), expert answers (request-response) and launcher commands. Data out:
 //! [`Transition`](shm_types::Transition)s (with their source and policy version) and one
 //! [`EpisodeSummary`] per episode. An MPC episode waits for every expert answer (by default;
-//! see [`config::ExpertWait`]), but nothing blocks without a limit: a dead expert means the
+//! see [`crate::config::ExpertWait`]), but nothing blocks without a limit: a dead expert means the
 //! policy takes over the episode, a dead learner means the actor stops waiting for its
 //! allowance, and a signal or Stop ends any wait.
 //!
 //! [`run_actor`] reads as its phases: open the ports, seed the worlds, then episode after
-//! episode: plan it (MPC or policy, which world), run it step by step ([`episode`]), report it.
-
-pub mod config;
-mod episode;
-pub mod expert_client;
-pub mod policy;
-pub mod throttle;
-pub mod worlds;
+//! episode: plan it (MPC or policy, which world), run it step by step (`episode.rs`), report it.
 
 use std::time::Duration;
 
@@ -33,14 +26,12 @@ use shm_types::{
     ActionSource, AllowanceGate, EpisodeEnd, EpisodeSummary, Limit, NamespaceError, RunNamespace,
 };
 
-pub use config::{ActorConfig, Algorithm, Worlds};
-use episode::{EpisodeOutcome, EpisodePlan};
-use expert_client::ExpertPool;
+use crate::config::ActorConfig;
+use crate::episode::{self, EpisodeOutcome, EpisodePlan};
+use crate::expert_client::ExpertPool;
+use crate::policy::PolicyRunner;
+use crate::throttle::Throttle;
 use navsim::{Env, Scenario, ScenarioError};
-use policy::PolicyRunner;
-use throttle::Throttle;
-
-pub use episode::normalise_action;
 
 /// Why an actor could not run.
 #[derive(Debug, thiserror::Error)]
@@ -72,16 +63,16 @@ pub struct ActorReport {
 }
 
 /// Everything the actor talks to: the run's services and the experts.
-struct Ports {
-    node: Node<ipc::Service>,
-    transitions: TransitionSender,
-    episodes: EpisodePublisher,
-    control: ControlReceiver,
-    throttle: Throttle,
-    policy: PolicyRunner,
-    experts: ExpertPool,
+pub(crate) struct Ports {
+    pub(crate) node: Node<ipc::Service>,
+    pub(crate) transitions: TransitionSender,
+    pub(crate) episodes: EpisodePublisher,
+    pub(crate) control: ControlReceiver,
+    pub(crate) throttle: Throttle,
+    pub(crate) policy: PolicyRunner,
+    pub(crate) experts: ExpertPool,
     /// This actor's episodes served to the Foxglove app (`launcher --live`), if asked.
-    live: Option<LiveScene>,
+    pub(crate) live: Option<LiveScene>,
 }
 
 impl Ports {

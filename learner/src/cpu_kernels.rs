@@ -12,7 +12,7 @@
 //! devices). The tests below check each kernel against the same expression written out in the
 //! test (not by calling the twin in `crate::sac` / `crate::sac::grad`); `crate::sac`'s and
 //! `crate::adam`'s tests check the whole gradient against autograd (and Adam against
-//! libtorch's) twice, through the kernels and through the twins ([`with_tensor_twins`] makes a
+//! libtorch's) twice, through the kernels and through the twins (`with_tensor_twins`, a test helper, makes a
 //! CPU test take the path another device takes), so neither path can drift unseen.
 
 use shm_types::policy::{LOG_STD_MAX, LOG_STD_MIN};

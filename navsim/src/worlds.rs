@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use navsim::Scenario;
+use crate::scenario::Scenario;
 
 /// One world or several, each a built-in name (`static`, `train1`, ...) or a scenario TOML
 /// path. In a run file: a string (`"static"`, or `"train1,train2"`) or an array of strings;

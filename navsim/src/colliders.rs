@@ -17,7 +17,7 @@ use rapier2d::prelude::{
 use crate::geometry::{Obstacle, ObstacleState, clearance_m};
 use crate::scenario::Scenario;
 
-pub(crate) struct World {
+pub(crate) struct Colliders {
     colliders: ColliderSet,
     bodies: RigidBodySet,
     bvh: Bvh,
@@ -50,8 +50,8 @@ fn collider_for(st: &ObstacleState) -> Collider {
     b.position(rpose(st.x_m, st.y_m, st.angle_rad)).build()
 }
 
-impl World {
-    pub(crate) fn new(s: &Scenario) -> World {
+impl Colliders {
+    pub(crate) fn new(s: &Scenario) -> Colliders {
         let mut colliders = ColliderSet::new();
         let half = s.arena.half_size_m;
         let t = s.arena.wall_thickness_m;
@@ -90,7 +90,7 @@ impl World {
                 .iter()
                 .map(|(h, c)| (leaf(h) as usize, c.compute_aabb())),
         );
-        World {
+        Colliders {
             colliders,
             bodies: RigidBodySet::new(),
             bvh,

@@ -7,11 +7,11 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use shm_types::{ActionSource, EpisodeEnd, ExpertObstacle, ExpertRequest, OBS_DIM, Transition};
 
-use super::config::{ActorConfig, Algorithm};
-use super::expert_client::ExpertError;
-use super::policy::PolicyRunner;
-use super::throttle::StopReason;
-use super::{ActorReport, Ports};
+use crate::config::{ActorConfig, Algorithm};
+use crate::expert_client::ExpertError;
+use crate::policy::PolicyRunner;
+use crate::run::{ActorReport, Ports};
+use crate::throttle::StopReason;
 use navsim::{Env, Scenario, StepOutcome, TraceStep};
 
 /// What was decided before the episode's first step.
