@@ -5,6 +5,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::MAX_EXPERT_OBSTACLES;
+use crate::codes::wire_codes;
 
 /// An obstacle as the expert predicts it: a rounded rectangle moving as a rigid body.
 ///
@@ -198,32 +199,21 @@ impl ExpertRequest {
     }
 }
 
-/// How an expert's solve went.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum ExpertStatus {
-    /// Converged (or completed its real-time iterations) to a usable action.
-    Solved = 0,
-    /// Stopped at its iteration limit; the action is the best iterate and usable.
-    IterationLimit = 1,
-    /// The solver failed; the action is a safe fallback (stop), do not imitate it.
-    Failed = 2,
-    /// The request was malformed (non-finite state, goal outside the arena); action is zero.
-    Rejected = 3,
+wire_codes! {
+    /// How an expert's solve went.
+    pub enum ExpertStatus {
+        /// Converged (or completed its real-time iterations) to a usable action.
+        Solved = 0 => "solved",
+        /// Stopped at its iteration limit; the action is the best iterate and usable.
+        IterationLimit = 1 => "iteration_limit",
+        /// The solver failed; the action is a safe fallback (stop), do not imitate it.
+        Failed = 2 => "failed",
+        /// The request was malformed (non-finite state, goal outside the arena); action is zero.
+        Rejected = 3 => "rejected",
+    }
 }
 
 impl ExpertStatus {
-    /// Decodes a wire code; `None` for codes this build does not know.
-    pub fn from_code(code: u8) -> Option<Self> {
-        match code {
-            0 => Some(Self::Solved),
-            1 => Some(Self::IterationLimit),
-            2 => Some(Self::Failed),
-            3 => Some(Self::Rejected),
-            _ => None,
-        }
-    }
-
     /// Whether the action may drive the robot and be stored as a demonstration.
     pub fn is_usable(self) -> bool {
         matches!(self, Self::Solved | Self::IterationLimit)

@@ -24,6 +24,7 @@
 mod allowance;
 pub mod cleanup;
 pub mod cli;
+mod codes;
 pub mod endpoints;
 mod expert;
 mod messages;

@@ -8,39 +8,19 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+use crate::codes::wire_codes;
 use crate::{ACT_DIM, OBS_DIM};
 
-/// Who chose the action of a transition.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum ActionSource {
-    /// The NMPC expert drove the episode.
-    Mpc = 0,
-    /// The learned policy drove the episode.
-    Policy = 1,
-    /// Read back from a recording (replayed transitions keep their original source in MCAP;
-    /// this code marks synthetic or unknown origin).
-    Replay = 2,
-}
-
-impl ActionSource {
-    /// Decodes a wire code; `None` for codes this build does not know.
-    pub fn from_code(code: u8) -> Option<Self> {
-        match code {
-            0 => Some(Self::Mpc),
-            1 => Some(Self::Policy),
-            2 => Some(Self::Replay),
-            _ => None,
-        }
-    }
-
-    /// Lower-case name, as used in logs, CSV files and recordings.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Mpc => "mpc",
-            Self::Policy => "policy",
-            Self::Replay => "replay",
-        }
+wire_codes! {
+    /// Who chose the action of a transition.
+    pub enum ActionSource {
+        /// The NMPC expert drove the episode.
+        Mpc = 0 => "mpc",
+        /// The learned policy drove the episode.
+        Policy = 1 => "policy",
+        /// Read back from a recording (replayed transitions keep their original source in MCAP;
+        /// this code marks synthetic or unknown origin).
+        Replay = 2 => "replay",
     }
 }
 
@@ -271,35 +251,17 @@ impl LearnerStatus {
     }
 }
 
-/// How an episode ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum EpisodeEnd {
-    Collision = 0,
-    Stuck = 1,
-    Truncated = 2,
-    /// The actor stopped mid-episode (shutdown).
-    Interrupted = 3,
-}
-
-impl EpisodeEnd {
-    pub fn from_code(code: u8) -> Option<Self> {
-        match code {
-            0 => Some(Self::Collision),
-            1 => Some(Self::Stuck),
-            2 => Some(Self::Truncated),
-            3 => Some(Self::Interrupted),
-            _ => None,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Collision => "collision",
-            Self::Stuck => "stuck",
-            Self::Truncated => "truncated",
-            Self::Interrupted => "interrupted",
-        }
+wire_codes! {
+    /// How an episode ended.
+    pub enum EpisodeEnd {
+        /// The robot touched an obstacle or a wall.
+        Collision = 0 => "collision",
+        /// The stuck rule fired: too little progress over its window.
+        Stuck = 1 => "stuck",
+        /// The step limit was reached.
+        Truncated = 2 => "truncated",
+        /// The actor stopped mid-episode (shutdown).
+        Interrupted = 3 => "interrupted",
     }
 }
 

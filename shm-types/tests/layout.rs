@@ -103,23 +103,68 @@ fn type_names_carry_the_project_and_version() {
 
 #[test]
 fn codes_round_trip_and_reject_unknown_values() {
-    for s in [
-        ActionSource::Mpc,
-        ActionSource::Policy,
-        ActionSource::Replay,
-    ] {
-        assert_eq!(ActionSource::from_code(s as u8), Some(s));
+    // Every one of the 256 codes against the list of values: a known code decodes to the value
+    // that encodes to it, every other code is None, and names are distinct and lower case.
+    fn check<T: Copy + PartialEq + std::fmt::Debug>(
+        all: &[T],
+        from_code: fn(u8) -> Option<T>,
+        code: fn(T) -> u8,
+        name: fn(T) -> &'static str,
+        from_name: fn(&str) -> Option<T>,
+    ) {
+        for c in 0..=u8::MAX {
+            match all.iter().find(|v| code(**v) == c) {
+                Some(v) => assert_eq!(from_code(c), Some(*v)),
+                None => assert_eq!(from_code(c), None, "code {c}"),
+            }
+        }
+        for v in all {
+            assert_eq!(from_name(name(*v)), Some(*v));
+        }
+        assert_eq!(from_name("no such name"), None);
+        let names: std::collections::HashSet<_> = all.iter().map(|v| name(*v)).collect();
+        assert_eq!(names.len(), all.len());
+        assert!(
+            names
+                .iter()
+                .all(|n| *n == n.to_lowercase() && !n.is_empty())
+        );
     }
-    assert_eq!(ActionSource::from_code(9), None);
-    for s in [
-        ExpertStatus::Solved,
-        ExpertStatus::IterationLimit,
-        ExpertStatus::Failed,
-        ExpertStatus::Rejected,
-    ] {
-        assert_eq!(ExpertStatus::from_code(s as u8), Some(s));
-    }
-    assert_eq!(ExpertStatus::from_code(200), None);
+    check(
+        ActionSource::ALL,
+        ActionSource::from_code,
+        ActionSource::code,
+        ActionSource::name,
+        ActionSource::from_name,
+    );
+    check(
+        ExpertStatus::ALL,
+        ExpertStatus::from_code,
+        ExpertStatus::code,
+        ExpertStatus::name,
+        ExpertStatus::from_name,
+    );
+    check(
+        EpisodeEnd::ALL,
+        EpisodeEnd::from_code,
+        EpisodeEnd::code,
+        EpisodeEnd::name,
+        EpisodeEnd::from_name,
+    );
+    // The codes are the contract: pinned here, not read from the macro.
+    assert_eq!(
+        [
+            ActionSource::Mpc as u8,
+            ActionSource::Policy as u8,
+            ActionSource::Replay as u8
+        ],
+        [0, 1, 2]
+    );
+    assert_eq!(ActionSource::ALL.len(), 3);
+    assert_eq!(ExpertStatus::ALL.len(), 4);
+    assert_eq!(EpisodeEnd::ALL.len(), 4);
+    assert_eq!(ExpertStatus::Rejected as u8, 3);
+    assert_eq!(EpisodeEnd::Interrupted as u8, 3);
     let mut request = ExpertRequest::new(1, 0, world(), [0.0; 3], [1.0, 1.0]);
     request.obstacle_count = 1000; // corrupt count from a bad peer
     assert_eq!(request.obstacles().len(), MAX_EXPERT_OBSTACLES);

@@ -7,6 +7,8 @@ use crate::error::Result;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use shm_types::EpisodeEnd;
+
 /// Mean and standard error of the mean (sample standard deviation / sqrt(n)); the standard
 /// error is None for fewer than two values.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -155,7 +157,7 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodePoint>> {
             continue;
         };
         run_steps.record(a, s);
-        if end.is_some_and(|c| r[c] == "interrupted") {
+        if end.is_some_and(|c| r[c] == EpisodeEnd::Interrupted.name()) {
             continue;
         }
         out.push(EpisodePoint {

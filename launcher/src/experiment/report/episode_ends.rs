@@ -7,6 +7,8 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
+use shm_types::EpisodeEnd;
+
 use crate::csv::Csv;
 use crate::error::Result;
 
@@ -42,11 +44,11 @@ impl EpisodeEnds {
             self.fallback_steps += r[fallbacks].parse::<u64>().unwrap_or(0);
             self.experts_lost += lost.map_or(0, |c| r[c].parse::<u64>().unwrap_or(0));
             let e = self.by_source.entry(r[source].clone()).or_default();
-            match r[end].as_str() {
-                "collision" => e.collision += 1,
-                "stuck" => e.stuck += 1,
-                "truncated" => e.truncated += 1,
-                _ => continue,
+            match EpisodeEnd::from_name(&r[end]) {
+                Some(EpisodeEnd::Collision) => e.collision += 1,
+                Some(EpisodeEnd::Stuck) => e.stuck += 1,
+                Some(EpisodeEnd::Truncated) => e.truncated += 1,
+                Some(EpisodeEnd::Interrupted) | None => continue,
             }
             e.episodes += 1;
         }
