@@ -3,7 +3,6 @@
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
-use shm_types::cli::{Overrides, set_if_given};
 
 use navsim::Worlds;
 
@@ -211,57 +210,34 @@ impl ExpertWait {
     }
 }
 
-/// The actor's flags that override its configuration (file or defaults); each is `None` when
-/// not given.
-#[derive(Debug, Clone, Default, PartialEq, clap::Args)]
-pub struct ActorOverrides {
-    /// World: a built-in name (static, dynamic, train1..train5, unseen) or a TOML path;
-    /// several, comma-separated, taken in shuffled rounds of one episode each.
-    #[arg(long)]
-    pub world: Option<Worlds>,
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// sac, td3 or gps.
-    #[arg(long = "algo", value_name = "ALGO")]
-    pub algorithm: Option<Algorithm>,
-    /// Initial MPC rate eps_0.
-    #[arg(long)]
-    pub eps0: Option<f64>,
-    /// Number of actors in the run (the MPC-rate schedule counts the run's episodes).
-    #[arg(long = "actors", value_name = "ACTORS")]
-    pub run_actors: Option<u32>,
-    /// Run episodes done before this actor started (resume).
-    #[arg(long)]
-    pub start_run_episode: Option<u64>,
-    /// Stop after this many environment steps.
-    #[arg(long = "max-steps", value_name = "MAX_STEPS")]
-    pub max_env_steps: Option<u64>,
-}
-
-impl Overrides for ActorOverrides {
-    type Config = ActorConfig;
-
-    /// Sets every field that was given; the others keep what `config` has. The algorithm is
-    /// set as given: a GPS schedule must come with it (`validate` says so), not be implied.
-    fn apply(self, config: &mut ActorConfig) {
-        let Self {
-            world,
-            seed,
-            algorithm,
-            eps0,
-            run_actors,
-            start_run_episode,
-            max_env_steps,
-        } = self;
-        set_if_given(&mut config.world, world);
-        set_if_given(&mut config.seed, seed);
-        set_if_given(&mut config.algorithm, algorithm);
-        set_if_given(&mut config.eps0, eps0);
-        set_if_given(&mut config.run_actors, run_actors);
-        set_if_given(&mut config.start_run_episode, start_run_episode);
-        if max_env_steps.is_some() {
-            config.max_env_steps = max_env_steps;
-        }
+shm_types::overrides! {
+    /// The actor's flags that override its configuration (file or defaults); each is `None`
+    /// when not given. The algorithm is set as given: a GPS schedule must come with it
+    /// (`validate` says so), not be implied.
+    #[derive(Debug, Clone, Default, PartialEq, clap::Args)]
+    pub struct ActorOverrides for ActorConfig {
+        /// World: a built-in name (static, dynamic, train1..train5, unseen) or a TOML path;
+        /// several, comma-separated, taken in shuffled rounds of one episode each.
+        #[arg(long)]
+        world: Option<Worlds> => set (world),
+        /// Base seed of the run; the actor's environment uses seed + its id.
+        #[arg(long)]
+        seed: Option<u64> => set (seed),
+        /// sac, td3 or gps.
+        #[arg(long = "algo", value_name = "ALGO")]
+        algorithm: Option<Algorithm> => set (algorithm),
+        /// Initial MPC rate eps_0.
+        #[arg(long)]
+        eps0: Option<f64> => set (eps0),
+        /// Number of actors in the run (the MPC-rate schedule counts the run's episodes).
+        #[arg(long = "actors", value_name = "ACTORS")]
+        run_actors: Option<u32> => set (run_actors),
+        /// Run episodes done before this actor started (resume).
+        #[arg(long)]
+        start_run_episode: Option<u64> => set (start_run_episode),
+        /// Stop after this many environment steps.
+        #[arg(long = "max-steps", value_name = "MAX_STEPS")]
+        max_env_steps: Option<u64> => some (max_env_steps),
     }
 }
 

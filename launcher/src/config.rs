@@ -5,7 +5,6 @@
 //! verbatim to those processes (each validates its own), so every process keeps exactly one
 //! config type.
 
-use shm_types::cli::{Overrides, set_if_given};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
@@ -193,141 +192,93 @@ impl RunConfig {
     }
 }
 
-/// The training flags that override the run file (or the defaults); a flag left out leaves
-/// the config as it is. The help texts take their defaults from [`LauncherConfig::default`],
-/// so they cannot drift from what runs.
-#[derive(Debug, Clone, Default, clap::Args)]
-pub struct RunOverrides {
-    #[arg(long, help = format!("Actor processes (default {})", LauncherConfig::default().actors))]
-    pub actors: Option<u32>,
-    #[arg(long, help = format!(
-        "MPC expert processes (default {}; attach more by hand while the run goes on)",
-        LauncherConfig::default().experts
-    ))]
-    pub experts: Option<u32>,
-    /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path; several,
-    /// comma-separated, taken in shuffled rounds of one episode each (multi-world training).
-    #[arg(long)]
-    pub world: Option<Worlds>,
-    /// World(s) the evaluations run on (default: the training worlds).
-    #[arg(long, value_name = "WORLD,...")]
-    pub eval_world: Option<Worlds>,
-    #[arg(long, value_name = "STEPS", help = format!(
-        "Evaluate the current policy every this many env steps (default {}; 0: only at the end)",
-        LauncherConfig::default().eval_every_env_steps
-    ))]
-    pub eval_every: Option<u64>,
-    /// sac, td3 or gps (gps: the MPC drives every episode, so eps0 = 1).
-    #[arg(long)]
-    pub algo: Option<Algorithm>,
-    /// Initial MPC rate (share of episodes driven by the expert).
-    #[arg(long)]
-    pub eps0: Option<f64>,
-    #[arg(long, help = format!(
-        "Environment steps of the whole run (default {})",
-        LauncherConfig::default().env_steps
-    ))]
-    pub steps: Option<u64>,
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Learner device (auto: CUDA when libtorch sees a GPU).
-    #[arg(long, value_enum)]
-    pub device: Option<Device>,
-    #[arg(long, value_name = "DIR", help = format!(
-        "Directory under which the run directory is created (default ./{})",
-        LauncherConfig::default().runs_root.display()
-    ))]
-    pub runs_root: Option<PathBuf>,
-    /// Skip the final evaluation.
-    #[arg(long)]
-    pub no_eval: bool,
-    /// Record every transition the learner accepts to this MCAP file (relative paths land in
-    /// the run directory).
-    #[arg(long, value_name = "FILE.mcap")]
-    pub record: Option<PathBuf>,
-    /// Accept actor hosts (`launcher --join`) on this Zenoh endpoint, e.g. tcp/127.0.0.1:7447;
-    /// a non-loopback address needs --secret-file. With --actors 0 this host only learns.
-    #[arg(long, value_name = "tcp/HOST:PORT")]
-    pub listen: Option<String>,
-    /// File whose first line is the shared secret of --listen / --join (the same on every host).
-    #[arg(long, value_name = "FILE")]
-    pub secret_file: Option<PathBuf>,
-    /// Serve actor 0's episodes live to the Foxglove app (a Foxglove WebSocket connection to
-    /// this address; loopback unless you give another).
-    #[arg(
-        long,
-        value_name = "HOST:PORT",
-        num_args = 0..=1,
-        default_missing_value = foxglove_scene::live::DEFAULT_ADDR
-    )]
-    pub live: Option<String>,
-}
-
-impl Overrides for RunOverrides {
-    type Config = RunConfig;
-
-    /// Sets what the flags say. The algorithm goes before eps0, since choosing gps sets eps0.
-    fn apply(self, config: &mut RunConfig) {
-        let l = &mut config.launcher;
-        set_if_given(&mut l.actors, self.actors);
-        set_if_given(&mut l.experts, self.experts);
-        set_if_given(&mut l.env_steps, self.steps);
-        set_if_given(&mut l.device, self.device);
-        set_if_given(&mut l.runs_root, self.runs_root);
-        if self.no_eval {
-            l.evaluate_at_end = false;
-        }
-        if self.record.is_some() {
-            l.record = self.record;
-        }
-        if self.listen.is_some() {
-            l.listen = self.listen;
-        }
-        if self.secret_file.is_some() {
-            l.secret_file = self.secret_file;
-        }
-        if self.live.is_some() {
-            l.live = self.live;
-        }
-        if self.eval_world.is_some() {
-            l.eval_world = self.eval_world;
-        }
-        set_if_given(&mut l.eval_every_env_steps, self.eval_every);
-        let a = &mut config.actor;
-        set_if_given(&mut a.world, self.world);
-        if let Some(v) = self.algo {
-            a.set_algorithm(v);
-        }
-        set_if_given(&mut a.eps0, self.eps0);
-        set_if_given(&mut a.seed, self.seed);
+shm_types::overrides! {
+    /// The training flags that override the run file (or the defaults); a flag left out leaves
+    /// the config as it is. The help texts take their defaults from [`LauncherConfig::default`],
+    /// so they cannot drift from what runs. Applied in this order: the algorithm goes before
+    /// eps0, since choosing gps sets eps0.
+    #[derive(Debug, Clone, Default, clap::Args)]
+    pub struct RunOverrides for RunConfig {
+        #[arg(long, help = format!("Actor processes (default {})", LauncherConfig::default().actors))]
+        actors: Option<u32> => set (launcher.actors),
+        #[arg(long, help = format!(
+            "MPC expert processes (default {}; attach more by hand while the run goes on)",
+            LauncherConfig::default().experts
+        ))]
+        experts: Option<u32> => set (launcher.experts),
+        /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path; several,
+        /// comma-separated, taken in shuffled rounds of one episode each (multi-world training).
+        #[arg(long)]
+        world: Option<Worlds> => set (actor.world),
+        /// World(s) the evaluations run on (default: the training worlds).
+        #[arg(long, value_name = "WORLD,...")]
+        eval_world: Option<Worlds> => some (launcher.eval_world),
+        #[arg(long, value_name = "STEPS", help = format!(
+            "Evaluate the current policy every this many env steps (default {}; 0: only at the end)",
+            LauncherConfig::default().eval_every_env_steps
+        ))]
+        eval_every: Option<u64> => set (launcher.eval_every_env_steps),
+        /// sac, td3 or gps (gps: the MPC drives every episode, so eps0 = 1).
+        #[arg(long)]
+        algo: Option<Algorithm> => call (actor.set_algorithm),
+        /// Initial MPC rate (share of episodes driven by the expert).
+        #[arg(long)]
+        eps0: Option<f64> => set (actor.eps0),
+        #[arg(long, help = format!(
+            "Environment steps of the whole run (default {})",
+            LauncherConfig::default().env_steps
+        ))]
+        steps: Option<u64> => set (launcher.env_steps),
+        /// Base seed of the run (networks, actors' streams, training goals).
+        #[arg(long)]
+        seed: Option<u64> => set (actor.seed),
+        /// Learner device (auto: CUDA when libtorch sees a GPU).
+        #[arg(long, value_enum)]
+        device: Option<Device> => set (launcher.device),
+        #[arg(long, value_name = "DIR", help = format!(
+            "Directory under which the run directory is created (default ./{})",
+            LauncherConfig::default().runs_root.display()
+        ))]
+        runs_root: Option<PathBuf> => set (launcher.runs_root),
+        /// Skip the final evaluation.
+        #[arg(long)]
+        no_eval: bool => flag (launcher.evaluate_at_end = false),
+        /// Record every transition the learner accepts to this MCAP file (relative paths land in
+        /// the run directory).
+        #[arg(long, value_name = "FILE.mcap")]
+        record: Option<PathBuf> => some (launcher.record),
+        /// Accept actor hosts (`launcher --join`) on this Zenoh endpoint, e.g. tcp/127.0.0.1:7447;
+        /// a non-loopback address needs --secret-file. With --actors 0 this host only learns.
+        #[arg(long, value_name = "tcp/HOST:PORT")]
+        listen: Option<String> => some (launcher.listen),
+        /// File whose first line is the shared secret of --listen / --join (the same on every host).
+        #[arg(long, value_name = "FILE")]
+        secret_file: Option<PathBuf> => some (launcher.secret_file),
+        /// Serve actor 0's episodes live to the Foxglove app (a Foxglove WebSocket connection to
+        /// this address; loopback unless you give another).
+        #[arg(
+            long,
+            value_name = "HOST:PORT",
+            num_args = 0..=1,
+            default_missing_value = foxglove_scene::live::DEFAULT_ADDR
+        )]
+        live: Option<String> => some (launcher.live),
     }
 }
 
-/// The flags of `launcher replay` that override its run file.
-#[derive(Debug, Clone, Default, clap::Args)]
-pub struct ReplayOverrides {
-    /// sac, td3 or gps.
-    #[arg(long)]
-    pub algo: Option<Algorithm>,
-    #[arg(long, value_name = "DIR")]
-    pub runs_root: Option<PathBuf>,
-    #[arg(long)]
-    pub no_eval: bool,
-}
-
-impl Overrides for ReplayOverrides {
-    type Config = RunConfig;
-
-    fn apply(self, config: &mut RunConfig) {
-        if let Some(v) = self.runs_root {
-            config.launcher.runs_root = v;
-        }
-        if self.no_eval {
-            config.launcher.evaluate_at_end = false;
-        }
-        if let Some(v) = self.algo {
-            config.actor.set_algorithm(v);
-        }
+shm_types::overrides! {
+    /// The flags of `launcher replay` that override its run file.
+    #[derive(Debug, Clone, Default, clap::Args)]
+    pub struct ReplayOverrides for RunConfig {
+        /// sac, td3 or gps.
+        #[arg(long)]
+        algo: Option<Algorithm> => call (actor.set_algorithm),
+        /// Directory under which the run directory is created.
+        #[arg(long, value_name = "DIR")]
+        runs_root: Option<PathBuf> => set (launcher.runs_root),
+        /// Skip the final evaluation.
+        #[arg(long)]
+        no_eval: bool => flag (launcher.evaluate_at_end = false),
     }
 }
 
@@ -356,6 +307,7 @@ pub(crate) const TRAINING_FLAG_SAMPLES: &[&[&str]] = &[
 #[cfg(test)]
 mod tests {
     use clap::Parser;
+    use shm_types::cli::Overrides;
 
     use super::*;
 

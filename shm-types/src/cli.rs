@@ -45,6 +45,89 @@ pub fn set_if_given<T>(field: &mut T, value: Option<T>) {
     }
 }
 
+/// Declares a configuration's command-line overrides once: each flag is one entry, its clap
+/// attributes, its name and type, and what it does to the configuration; the macro writes the
+/// [`Overrides`] struct and its `apply` (in entry order) from that one list.
+///
+/// What an entry does, after `=>`:
+/// - `set (a.b)`: a given value replaces `config.a.b` (the field has the flag's inner type);
+/// - `some (a.b)`: a given value becomes `config.a.b = Some(value)` (an optional setting);
+/// - `call (a.method)`: a given value is passed to `config.a.method(value)` (a setter that
+///   changes more than one field);
+/// - `flag (a.b = value)`: a `bool` flag that, when present, sets `config.a.b = value`;
+/// - `nested ()`: a `#[command(flatten)]` field of another [`Overrides`] on the same config.
+///
+/// ```
+/// #[derive(Default)]
+/// pub struct Config { steps: u64, record: Option<String>, eval: bool }
+/// shm_types::overrides! {
+///     /// The example's flags.
+///     #[derive(Debug, Default, clap::Args)]
+///     pub struct ExampleOverrides for Config {
+///         /// Environment steps.
+///         #[arg(long)]
+///         steps: Option<u64> => set (steps),
+///         /// Record to this file.
+///         #[arg(long)]
+///         record: Option<String> => some (record),
+///         /// Skip the evaluation.
+///         #[arg(long)]
+///         no_eval: bool => flag (eval = false),
+///     }
+/// }
+/// let config = shm_types::cli::apply_flags::<ExampleOverrides>(
+///     Config { eval: true, ..Config::default() },
+///     &["--steps", "7", "--no-eval"],
+/// ).unwrap();
+/// assert_eq!((config.steps, config.record, config.eval), (7, None, false));
+/// ```
+#[macro_export]
+macro_rules! overrides {
+    (
+        $(#[$meta:meta])*
+        $vis:vis struct $name:ident for $config:ty {
+            $(
+                $(#[$field_meta:meta])*
+                $field:ident : $ty:ty => $how:ident $target:tt
+            ),* $(,)?
+        }
+    ) => {
+        $(#[$meta])*
+        $vis struct $name {
+            $( $(#[$field_meta])* pub $field: $ty, )*
+        }
+
+        impl $crate::cli::Overrides for $name {
+            type Config = $config;
+
+            fn apply(self, config: &mut $config) {
+                $( $crate::overrides!(@apply config, self.$field, $how $target); )*
+            }
+        }
+    };
+    (@apply $c:ident, $v:expr, set ($($path:ident).+)) => {
+        $crate::cli::set_if_given(&mut $c.$($path).+, $v)
+    };
+    (@apply $c:ident, $v:expr, some ($($path:ident).+)) => {
+        if let Some(value) = $v {
+            $c.$($path).+ = Some(value);
+        }
+    };
+    (@apply $c:ident, $v:expr, call ($($path:ident).+)) => {
+        if let Some(value) = $v {
+            $c.$($path).+(value);
+        }
+    };
+    (@apply $c:ident, $v:expr, flag ($($path:ident).+ = $value:expr)) => {
+        if $v {
+            $c.$($path).+ = $value;
+        }
+    };
+    (@apply $c:ident, $v:expr, nested ()) => {
+        $crate::cli::Overrides::apply($v, $c)
+    };
+}
+
 /// Sets up logging (`tracing` to stderr, level from `RUST_LOG`, default `info`; colours only
 /// on a terminal and without `NO_COLOR`; iceoryx2's own log at `warn` unless `IOX2_LOG_LEVEL`
 /// says otherwise), then parses the command line.
