@@ -2,10 +2,13 @@
 """Independent MCAP writer and decoder for the transition-log interop tests.
 
 Uses only the official `mcap` Python package and `mcap-ros2-support` (their own ros2msg parser
-and CDR encoder/decoder), and the schema exactly as documented in transition-log/README.md.
+and CDR encoder/decoder). The schema is the one an mpcnav recording carries (its single
+definition is the Rust writer's), read from that file, never copied here.
 
-  mcap_interop.py write PATH N [zstd|lz4|none]   write N transitions, print them as JSON
-  mcap_interop.py decode PATH                    decode every message, print JSON
+  mcap_interop.py write PATH N zstd|lz4|none SCHEMA_FROM.mcap
+      write N transitions with the schema of the recording SCHEMA_FROM, print them as JSON
+  mcap_interop.py decode PATH
+      decode every message by the file's own schema, print JSON
 """
 import json
 import sys
@@ -15,28 +18,26 @@ from mcap.writer import CompressionType
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer
 
-SCHEMA_NAME = "mpcnav_msgs/msg/Transition"
-# Copied from the README's "Schema" section (the comment lines are optional).
-SCHEMA_TEXT = """\
-uint8 SOURCE_MPC=0
-uint8 SOURCE_POLICY=1
-uint8 SOURCE_REPLAY=2
-uint32 actor_id
-uint64 episode
-uint32 step
-float32[24] observation
-float32[2] action
-float32 reward
-float32[24] next_observation
-bool terminal
-bool truncated
-uint8 source
-uint64 policy_version
-"""
-FIELDS = [
-    "actor_id", "episode", "step", "observation", "action", "reward",
-    "next_observation", "terminal", "truncated", "source", "policy_version",
-]
+def recorded_schema(path):
+    """The (name, text) of the transition schema an mpcnav recording carries: the one
+    definition of it is the Rust writer's, so this script reads it instead of keeping a copy."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = list(summary.schemas.values()) if summary else []
+    if len(schemas) != 1:
+        sys.exit(f"{path}: expected one schema, found {len(schemas)}")
+    return schemas[0].name, schemas[0].data.decode()
+
+
+def field_names(schema_text):
+    """The message's field names in order: every `type name` line (constants `type NAME=v` and
+    comments are not fields)."""
+    names = []
+    for line in schema_text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line and "=" not in line:
+            names.append(line.split()[1])
+    return names
 
 
 def transition(i):
@@ -57,7 +58,7 @@ def transition(i):
     }
 
 
-def write(path, n, compression):
+def write(path, n, compression, schema_from):
     kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
     messages = [transition(i) for i in range(n)]
     with open(path, "wb") as f:
@@ -67,7 +68,7 @@ def write(path, n, compression):
             "project_version": "python-interop", "schema_version": "1",
             "created_unix_ns": "1700000000000000000",
         })
-        schema = writer.register_msgdef(SCHEMA_NAME, SCHEMA_TEXT)
+        schema = writer.register_msgdef(*recorded_schema(schema_from))
         for i, m in enumerate(messages):
             t = 1_700_000_000_000_000_000 + i * 1000
             writer.write_message("/python/transitions", schema, m, log_time=t, publish_time=t, sequence=i)
@@ -77,12 +78,13 @@ def write(path, n, compression):
 
 def decode(path):
     out = {"messages": [], "metadata": {}, "schemas": set(), "encodings": set()}
+    fields = field_names(recorded_schema(path)[1])
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             out["schemas"].add(f"{schema.name}/{schema.encoding}")
             out["encodings"].add(channel.message_encoding)
-            row = {name: getattr(decoded, name) for name in FIELDS}
+            row = {name: getattr(decoded, name) for name in fields}
             row["log_time"] = message.log_time
             out["messages"].append(row)
         for record in reader.iter_metadata():
@@ -93,8 +95,8 @@ def decode(path):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) >= 4 and sys.argv[1] == "write":
-        write(sys.argv[2], int(sys.argv[3]), sys.argv[4] if len(sys.argv) > 4 else "zstd")
+    if len(sys.argv) == 6 and sys.argv[1] == "write":
+        write(sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5])
     elif len(sys.argv) == 3 and sys.argv[1] == "decode":
         decode(sys.argv[2])
     else:

@@ -94,11 +94,20 @@ fn from_json(m: &Value) -> Transition {
 fn file_written_by_python_mcap_reads_and_replays() {
     let Some(python) = python() else { return };
     let dir = tempfile::tempdir().unwrap();
+    // The script takes the schema from a recording of ours: one definition, the writer's.
+    let ours = dir.path().join("ours.mcap");
+    write_recording(&ours, 1, &small_chunks());
     for compression in ["zstd", "lz4", "none"] {
         let path = dir.path().join(format!("python-{compression}.mcap"));
         let written = run_script(
             &python,
-            &["write", path.to_str().unwrap(), "40", compression],
+            &[
+                "write",
+                path.to_str().unwrap(),
+                "40",
+                compression,
+                ours.to_str().unwrap(),
+            ],
         );
         let want: Vec<Transition> = written["messages"]
             .as_array()
