@@ -1,16 +1,8 @@
-//! The crate's one configuration struct, for programs that embed this crate (in TOML:
-//! `[transition_log.record]` and `[transition_log.replay]`). The launcher's run file has no
-//! such table: its recordings and replays use the defaults.
+//! The settings of the writer ([`RecordOptions`]) and of the feeder ([`ReplayOptions`]), for
+//! programs that embed this crate (serde, unknown keys rejected, every field defaulted). The
+//! launcher's run file has no table for them: its recordings and replays use the defaults.
 
 use serde::{Deserialize, Serialize};
-
-/// How transitions are recorded and replayed.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct TransitionLogConfig {
-    pub record: RecordOptions,
-    pub replay: ReplayOptions,
-}
 
 /// Chunk compression of a recording.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -102,14 +94,15 @@ mod tests {
 
     #[test]
     fn partial_toml_fills_defaults_and_unknown_keys_are_rejected() {
-        let cfg: TransitionLogConfig =
-            toml::from_str("[record]\ncompression = \"lz4\"\n[replay]\nignore_allowance = true\n")
-                .unwrap();
-        assert_eq!(cfg.record.compression, ChunkCompression::Lz4);
-        assert_eq!(cfg.record.chunk_size_bytes, 1024 * 1024);
-        assert!(cfg.replay.ignore_allowance);
-        assert_eq!(cfg.replay.learner_timeout_ms, 5000);
-        let err = toml::from_str::<TransitionLogConfig>("[record]\nchunk_size = 1\n").unwrap_err();
+        let record: RecordOptions = toml::from_str("compression = \"lz4\"\n").unwrap();
+        assert_eq!(record.compression, ChunkCompression::Lz4);
+        assert_eq!(record.chunk_size_bytes, 1024 * 1024);
+        let replay: ReplayOptions = toml::from_str("ignore_allowance = true\n").unwrap();
+        assert!(replay.ignore_allowance);
+        assert_eq!(replay.learner_timeout_ms, 5000);
+        let err = toml::from_str::<RecordOptions>("chunk_size = 1\n").unwrap_err();
         assert!(err.to_string().contains("chunk_size"), "{err}");
+        let err = toml::from_str::<ReplayOptions>("notify = 1\n").unwrap_err();
+        assert!(err.to_string().contains("notify"), "{err}");
     }
 }

@@ -31,7 +31,7 @@ pub mod schema;
 pub mod schema_decoder;
 mod writer;
 
-pub use config::{ChunkCompression, RecordOptions, ReplayOptions, TransitionLogConfig};
+pub use config::{ChunkCompression, RecordOptions, ReplayOptions};
 pub use error::{ReadError, WriteError};
 pub use feed::{FileReplay, ReplayError, ReplayReport, ReplayStop, replay_into_run};
 pub use metadata::{RunMetadata, rfc3339_utc, unix_now_ns};
