@@ -53,9 +53,10 @@ enum Command {
         /// Run file (its [learner] and [launcher] tables apply).
         #[arg(long, value_name = "FILE.toml")]
         config: Option<PathBuf>,
-        /// World to evaluate the trained policy on (default: the recording's world).
-        #[arg(long)]
-        world: Option<String>,
+        /// World(s) to evaluate the trained policy on, comma-separated as in training
+        /// (default: the recording's world).
+        #[arg(long, value_name = "WORLD,...")]
+        world: Option<navsim::Worlds>,
         #[command(flatten)]
         overrides: ReplayOverrides,
     },
@@ -103,9 +104,9 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         checkpoint: PathBuf,
         /// World(s) to evaluate on: a built-in name or a scenario file; several comma-separated,
-        /// as in training (repeating the flag adds more).
-        #[arg(long, default_value = "static")]
-        world: Vec<navsim::Worlds>,
+        /// as in training.
+        #[arg(long, value_name = "WORLD,...", default_value = "static")]
+        world: navsim::Worlds,
         /// Seed of the goal sequence.
         #[arg(long, default_value_t = navsim::EVAL_SEED)]
         seed: u64,
@@ -130,10 +131,7 @@ fn main() -> ExitCode {
             seed,
             render,
             scene,
-        }) => {
-            let worlds: Vec<String> = world.iter().flat_map(|w| w.names().to_vec()).collect();
-            eval(&checkpoint, &worlds, seed, render, scene)
-        }
+        }) => eval(&checkpoint, world.names(), seed, render, scene),
         Some(Command::Replay {
             mcap,
             config,
@@ -272,7 +270,7 @@ fn finish(
 fn replay(
     files: Vec<PathBuf>,
     config: Option<PathBuf>,
-    world: Option<String>,
+    world: Option<navsim::Worlds>,
     overrides: ReplayOverrides,
 ) -> anyhow::Result<ExitCode> {
     let config = match &config {

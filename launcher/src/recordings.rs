@@ -8,6 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
+use navsim::Worlds;
 use shm_types::RunNamespace;
 use transition_log::{FileReplay, ReplayOptions, ReplayReport, TranscriptReader};
 
@@ -47,7 +48,7 @@ pub fn count_transitions(files: &[PathBuf]) -> Result<u64> {
 pub fn replay_config(
     mut config: RunConfig,
     files: &[PathBuf],
-    world: Option<String>,
+    world: Option<Worlds>,
     flags: ReplayOverrides,
 ) -> Result<(RunConfig, u64)> {
     use shm_types::cli::Overrides;
@@ -60,8 +61,10 @@ pub fn replay_config(
     l.experts = 0;
     l.env_steps = total;
     flags.apply(&mut config);
-    if let Some(world) = world.or(recorded_world) {
-        config.actor.world = world.parse().map_err(Error::Config)?;
+    match (world, recorded_world) {
+        (Some(world), _) => config.actor.world = world,
+        (None, Some(recorded)) => config.actor.world = recorded.parse().map_err(Error::Config)?,
+        (None, None) => {}
     }
     Ok((config, total))
 }
