@@ -18,6 +18,11 @@ pub struct ActorConfig {
     pub world: Worlds,
     /// Base seed of the run; the actor's environment uses `seed + actor_id`.
     pub seed: u64,
+    /// The run's learning algorithm (default SAC). It decides how policy steps explore (SAC
+    /// samples its squashed Gaussian; TD3 and GPS add `exploration_noise` to the mean
+    /// action), and with GPS the MPC drives every episode and is told the policy's action,
+    /// which needs `eps0 = eps_decay = 1` ([`set_algorithm`](Self::set_algorithm) sets them,
+    /// [`validate`](Self::validate) insists).
     pub algorithm: Algorithm,
     /// MPC rate at the start, eps_0 (the paper: 0.25).
     pub eps0: f64,

@@ -16,17 +16,35 @@ use shm_types::{ExpertRequest, ExpertResponse, ExpertStatus, RunNamespace};
 /// Why no expert action came back.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ExpertError {
+    /// No expert to ask: none is known to the pool yet, or none of the known ones has a
+    /// server connected (all gone, or not up yet). One of the two errors for which
+    /// [`expert_is_gone`](Self::expert_is_gone) holds.
     #[error("no expert is serving this run")]
     NoExpert,
+    /// The expert asked did not answer within the limit for the request (warm or cold, from
+    /// `ExpertWait::limits`). Whether that means dead or late is the caller's `ExpertWait`.
     #[error("expert {expert} did not answer within {limit:?}")]
-    Timeout { expert: u32, limit: Duration },
+    Timeout {
+        /// The expert asked.
+        expert: u32,
+        /// The wait that ran out.
+        limit: Duration,
+    },
+    /// The expert (its id inside) dropped the request without answering: its server, usually
+    /// its process, is gone. The other error for which
+    /// [`expert_is_gone`](Self::expert_is_gone) holds.
     #[error("expert {0} dropped the request unanswered (its process ended?)")]
     Disconnected(u32),
+    /// The expert answered, but its status forbids using the action (`failed`, `rejected`,
+    /// or a code this build does not know).
     #[error("expert {expert} answered with status {status:?}")]
     Unusable {
+        /// The expert that answered.
         expert: u32,
+        /// Its decoded status; `None` for an unknown code.
         status: Option<ExpertStatus>,
     },
+    /// Sending the request or receiving the answer failed in iceoryx2 (the error, formatted).
     #[error("expert IPC failed: {0}")]
     Ipc(String),
     /// The actor was told to stop (the reason) while it waited.

@@ -10,6 +10,8 @@
 //! [`policy`] (the policy network from the learner's latest weights), [`throttle`] (the
 //! learner's rate limit).
 
+#![warn(missing_docs)]
+
 pub mod config;
 mod episode;
 pub mod expert_client;

@@ -19,6 +19,9 @@ pub struct PolicyRunner {
 }
 
 impl PolicyRunner {
+    /// A runner on `weights` that explores as `algorithm` does (`exploration_noise`: the
+    /// standard deviation of TD3's and GPS's Gaussian noise, normalised action units). Until
+    /// the first broadcast it runs a network of zero weights, as version 0.
     pub fn new(weights: WeightsReceiver, algorithm: Algorithm, exploration_noise: f32) -> Self {
         Self {
             weights,

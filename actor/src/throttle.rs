@@ -31,6 +31,8 @@ pub struct Throttle {
 }
 
 impl Throttle {
+    /// Throttles by `gate` (its timeout is the actor's `learner_timeout_s`); the learner
+    /// counts as present until the gate first reports it silent.
     pub fn new(gate: AllowanceGate) -> Self {
         Self {
             gate,

@@ -6,11 +6,19 @@ use tch::Tensor;
 
 use crate::cpu_kernels;
 
+/// Adam's state for one flat parameter tensor. A checkpoint stores the moments and the step
+/// (`<prefix>.m`, `.v`, `.step`, see [`crate::agent::save_adam`]); the hyperparameters come from
+/// the configuration again.
 #[derive(Debug)]
 pub struct Adam {
+    /// Step size: the configuration's `actor_lr`, `critic_lr` or `[sac] alpha_lr` (3e-4 by
+    /// default).
     pub lr: f64,
+    /// Decay of the first moment, 0.9 (PyTorch's default).
     pub beta1: f64,
+    /// Decay of the second moment, 0.999 (PyTorch's default).
     pub beta2: f64,
+    /// Added to the bias-corrected `sqrt(v)` in the denominator, 1e-8 (PyTorch's default).
     pub eps: f64,
     /// Steps taken (drives the bias corrections).
     pub step: u64,

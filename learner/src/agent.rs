@@ -17,10 +17,13 @@ use crate::replay::{Batch, Replay};
 /// A sampled batch as tensors on the learner's device.
 #[derive(Debug)]
 pub struct TensorBatch {
+    /// `[B, OBS_DIM]`: the state `s` the action was taken in.
     pub observation: Tensor,
+    /// `[B, ACT_DIM]`: the executed action `a` (the MPC's or the policy's), in [-1, 1].
     pub action: Tensor,
     /// `[B, 1]`
     pub reward: Tensor,
+    /// `[B, OBS_DIM]`: the state `s'` after the step, bootstrapped from unless `done`.
     pub next_observation: Tensor,
     /// `[B, 1]`, 1.0 where terminal.
     pub done: Tensor,
@@ -29,6 +32,7 @@ pub struct TensorBatch {
 }
 
 impl TensorBatch {
+    /// Copies a host batch of `b.size` rows into `[B, columns]` float32 tensors on `device`.
     pub fn from_host(b: &Batch, device: Device) -> Self {
         let n = b.size as i64;
         let t = |v: &[f32], cols: usize| {
@@ -50,7 +54,11 @@ impl TensorBatch {
 /// Losses of the latest update (read back lazily: a device sync per status, not per update).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct UpdateStats {
+    /// SAC and TD3: `sum_i mean (Q_i(s, a) - y)^2` over both critics; 0 for GPS.
     pub critic_loss: f32,
+    /// SAC: `mean (alpha log pi(a~|s) - min_i Q_i(s, a~))`; TD3: `-mean Q_1(s, pi(s))` of its
+    /// latest delayed actor update; both plus the behaviour-cloning term when it is on. GPS: the
+    /// regression's mean squared error.
     pub actor_loss: f32,
     /// SAC's temperature; 0 for the others.
     pub alpha: f32,
@@ -61,6 +69,7 @@ pub struct UpdateStats {
 
 /// One learning algorithm.
 pub trait Agent {
+    /// The algorithm this agent implements (the configuration's `algo`).
     fn algo(&self) -> Algorithm;
     /// One gradient update from `replay`. Returns false when the algorithm had nothing to learn
     /// from (GPS before enough MPC data); the caller still counts the update slot so the rate
@@ -68,6 +77,8 @@ pub trait Agent {
     fn update(&mut self, replay: &Replay, rng: &mut ChaCha12Rng, scratch: &mut Batch) -> bool;
     /// The policy that actors run.
     fn actor(&self) -> &Actor;
+    /// The losses of the latest update (all 0 before the first). Reading them back waits for the
+    /// device, so the learner asks once per status or curve point, not per update.
     fn stats(&self) -> UpdateStats;
     /// Every tensor needed to resume (parameters, targets, optimiser moments and steps).
     fn state(&self) -> Vec<(String, Tensor)>;
@@ -78,16 +89,32 @@ pub trait Agent {
 /// Why a saved agent state does not fit this build's agent.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum StateError {
+    /// The checkpoint holds no tensor of this name: usually one written by another algorithm.
     #[error("checkpoint lacks tensor {tensor} (written by another algorithm?)")]
-    Missing { tensor: String },
+    Missing {
+        /// The missing tensor's name, e.g. `critic_opt.m`.
+        tensor: String,
+    },
+    /// A tensor's shape differs from the one this build's agent holds: a checkpoint of other
+    /// network sizes, or a malformed Adam step (expected `[1]`).
     #[error("checkpoint tensor {tensor} has shape {found:?}, this build expects {expected:?}")]
     Shape {
+        /// The tensor's name in the checkpoint.
         tensor: String,
+        /// Its shape in the checkpoint.
         found: Vec<i64>,
+        /// The shape this build's agent has.
         expected: Vec<i64>,
     },
+    /// A tensor holds a value no training produces (e.g. a negative Adam step count): the file
+    /// is corrupt or was edited.
     #[error("checkpoint tensor {tensor} holds {reason}, which no training writes")]
-    Value { tensor: String, reason: String },
+    Value {
+        /// The tensor's name in the checkpoint.
+        tensor: String,
+        /// What it holds, as the message says it (`a step count of -5`).
+        reason: String,
+    },
 }
 
 /// `rows x ACT_DIM` standard-normal noise from the learner's own RNG: all randomness of an

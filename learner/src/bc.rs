@@ -18,7 +18,11 @@ use crate::config::DemonstrationConfig;
 /// The term's settings; `None` from [`Self::from_config`] when it is off.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BehaviourCloning {
+    /// `[demonstrations] bc_weight`: the term's weight against the actor's Q term; always > 0 here
+    /// (0 turns the term off).
     pub weight: f64,
+    /// `[demonstrations] q_filter`: keep a row only where the critic rates the MPC's action above
+    /// the policy's (`f_i` above); false clones every MPC row.
     pub q_filter: bool,
 }
 
@@ -34,6 +38,7 @@ pub struct ClonedRows {
 }
 
 impl BehaviourCloning {
+    /// The term as `[demonstrations]` configures it; `None` when `bc_weight` is 0.
     pub fn from_config(d: &DemonstrationConfig) -> Option<Self> {
         (d.bc_weight > 0.0).then_some(Self {
             weight: d.bc_weight,

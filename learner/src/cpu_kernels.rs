@@ -106,12 +106,15 @@ pub fn assert_disjoint(tensors: &[&Tensor]) {
 /// The per-step constants of one Adam step (`crate::adam`).
 #[derive(Debug, Clone, Copy)]
 pub struct AdamStep {
+    /// `1 - beta1` (0.1 by default): the first moment's interpolation weight.
     pub one_minus_beta1: f32,
+    /// `1 - beta2` (0.001 by default): the second moment's interpolation weight.
     pub one_minus_beta2: f32,
     /// `lr / (1 - beta1^t)`.
     pub step_size: f32,
     /// `sqrt(1 - beta2^t)`.
     pub bias_correction2_sqrt: f32,
+    /// Added to `sqrt(v) / sqrt(1 - beta2^t)` in the denominator (1e-8 by default).
     pub eps: f32,
 }
 
@@ -192,7 +195,9 @@ fn relu_backward_loop(d: &mut [f32], h: &[f32]) {
 
 /// The squashed Gaussian's outputs for `B` rows of `ACT_DIM` (row-major).
 pub struct SquashedSample<'a> {
+    /// `exp(clamp(log_std_raw))`, `B x ACT_DIM`; the backward pass reads it again.
     pub std: &'a mut [f32],
+    /// `tanh(mean + std * noise)`, `B x ACT_DIM`, in [-1, 1].
     pub action: &'a mut [f32],
     /// One per row.
     pub log_prob: &'a mut [f32],
@@ -274,12 +279,19 @@ pub fn squashed_gaussian_backward(
 
 /// The inputs of the critics' regression onto the soft Bellman target, one value per row.
 pub struct Bellman<'a> {
+    /// `Q_i(s, a)` of each online critic, one per row.
     pub q: [&'a [f32]; 2],
+    /// `Q'_i(s', a')` of each target critic at the sampled next action `a' ~ pi(s')`.
     pub q_next_target: [&'a [f32]; 2],
+    /// `log pi(a' | s')` of that next action.
     pub log_prob_next: &'a [f32],
+    /// The step's reward `r`.
     pub reward: &'a [f32],
+    /// 1.0 where `s'` is terminal (no bootstrap), else 0.0.
     pub done: &'a [f32],
+    /// This update's temperature `exp(log_alpha)`.
     pub alpha: f32,
+    /// The discount (`gamma`, 0.99 by default).
     pub gamma: f32,
 }
 

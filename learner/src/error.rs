@@ -12,33 +12,60 @@ use crate::config::ConfigError;
 use crate::trainer::TrainerError;
 use crate::wal::WalError;
 
+/// Why the learner process, or a resume, failed. Each variant's message is the failing part's own
+/// one-line error.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
+    /// The `--run` prefix is not a valid run namespace, or the learner's iceoryx2 node could not be
+    /// created.
     #[error(transparent)]
     Namespace(#[from] shm_types::NamespaceError),
+    /// A service of the run could not be opened, or a port on it failed: e.g. a process of another
+    /// mpcnav version on the same prefix.
     #[error(transparent)]
     Port(#[from] shm_types::endpoints::PortError),
+    /// A libtorch error outside the checkpoint's files (those are [`CheckpointError`]s).
     #[error(transparent)]
     Tch(#[from] tch::TchError),
+    /// An I/O error without a more specific variant (the run directory, `curves.csv`, checkpoints
+    /// and the write-ahead log each have one that names the path).
     #[error(transparent)]
     Io(#[from] std::io::Error),
+    /// The configuration file could not be read or was refused.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The trainer could not be built: configuration, device or matmul precision.
     #[error(transparent)]
     Trainer(#[from] TrainerError),
+    /// A checkpoint could not be written, found or read back.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// The write-ahead log could not be recovered or opened at start (once running, a failing log
+    /// is logged and dropped, and training goes on).
     #[error(transparent)]
     Wal(#[from] WalError),
+    /// The run directory could not be created.
     #[error("cannot create run dir {}: {err}", .path.display())]
-    RunDir { path: PathBuf, err: std::io::Error },
+    RunDir {
+        /// The directory given with `--run-dir`.
+        path: PathBuf,
+        /// What the operating system reported.
+        err: std::io::Error,
+    },
     /// `curves.csv` next to the checkpoints.
     #[error("cannot write {}: {err}", .path.display())]
-    Curves { path: PathBuf, err: std::io::Error },
+    Curves {
+        /// `<run dir>/curves.csv`.
+        path: PathBuf,
+        /// Writing `curves.csv.partial` or renaming it into place failed with this.
+        err: std::io::Error,
+    },
     /// The iceoryx2 WaitSet the event loop sleeps on (`action`: what was being done).
     #[error("{action}: {reason}")]
     WaitSet {
+        /// What was being done, e.g. `cannot attach the transitions event`.
         action: &'static str,
+        /// iceoryx2's error, `Debug`-formatted (its types say nothing through `Display`).
         reason: String,
     },
 }

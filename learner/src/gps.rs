@@ -17,16 +17,23 @@ use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::Actor;
 use crate::replay::{Batch, Replay};
 
+/// The GPS baseline's learner: the actor and its optimiser, regressed on the MPC's actions of the
+/// main replay buffer once it holds `[gps] min_mpc_transitions` of them.
 pub struct Gps {
     batch_size: usize,
     min_mpc: usize,
     device: Device,
+    /// The policy that is broadcast; its log_std head stays zero (the actors run `tanh(mean)` plus
+    /// their own exploration noise).
     pub actor: Actor,
+    /// Adam on `actor.theta`, at `actor_lr`.
     pub actor_opt: Adam,
     last: Option<Tensor>,
 }
 
 impl Gps {
+    /// A fresh actor drawn from `rng` (log_std head zeroed), with `batch_size`, `actor_lr` and
+    /// `[gps] min_mpc_transitions` from `cfg`.
     pub fn new(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Self {
         let actor = Actor::new(rng, device, true);
         Self {

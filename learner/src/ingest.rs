@@ -40,10 +40,13 @@ pub fn validate(t: &Transition, max_actors: u32) -> Result<(), Rejection> {
 /// Counters of everything offered to the learner, over the whole run (resumes included).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct IngestCounters {
+    /// Transitions that passed validation and were stored; also the write-ahead log's next index.
     pub accepted: u64,
     /// Rejections by reason, in the order of [`Rejection::ALL`].
     pub rejected_by_reason: [u64; REJECTION_REASONS],
+    /// Of `accepted`, those whose action the MPC chose.
     pub accepted_mpc: u64,
+    /// Of `accepted`, those whose action the policy chose.
     pub accepted_policy: u64,
     /// Episodes that ended (terminal or truncated) in accepted transitions.
     pub episodes_finished: u64,
@@ -57,6 +60,7 @@ pub struct IngestCounters {
 }
 
 impl IngestCounters {
+    /// Rejected transitions, summed over every reason.
     pub fn rejected(&self) -> u64 {
         self.rejected_by_reason.iter().sum()
     }
@@ -66,10 +70,13 @@ impl IngestCounters {
 #[derive(Debug, Clone)]
 pub struct Ingest {
     max_actors: u32,
+    /// The run's counters, checkpointed in `state.json` and restored by a resume.
     pub counters: IngestCounters,
 }
 
 impl Ingest {
+    /// Validation for actor ids below `max_actors`, with zeroed counters (`episodes_seen` has one
+    /// entry per id).
     pub fn new(max_actors: u32) -> Self {
         Self {
             max_actors,

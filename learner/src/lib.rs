@@ -27,6 +27,8 @@
 //! `checkpoint::CheckpointError`, `wal::WalError`, ...); [`Error`] gathers them for the
 //! process. Only the binaries use `anyhow`, to add which step failed.
 
+#![warn(missing_docs)]
+
 pub mod adam;
 pub mod agent;
 pub mod bc;

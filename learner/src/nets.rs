@@ -45,6 +45,8 @@ fn linear(x: &Tensor, theta: &Tensor, slot: &LinearSlot) -> Tensor {
 /// The policy: obs -> 256 -> 256 -> (mean, log_std), ReLU, in `ActorLayout::v1()`.
 #[derive(Debug)]
 pub struct Actor {
+    /// Every parameter in one flat leaf tensor (`requires_grad`), in `ActorLayout::v1()` order:
+    /// `[param_count]`, 73,220 floats for the 24-d observation and 2x256 layers.
     pub theta: Tensor,
     slots: [LinearSlot; 4],
 }
@@ -188,6 +190,8 @@ pub fn twin_param_count(layer_norm: bool) -> usize {
 /// each hidden layer when `layer_norm` (`crate::sac::layer_norm` writes it out for SAC).
 #[derive(Debug)]
 pub struct TwinCritic {
+    /// Both critics' parameters in one flat leaf tensor (`requires_grad`),
+    /// `[twin_param_count(layer_norm)]`, in the layer-major layout the module describes.
     pub theta: Tensor,
     slots: [TwinSlot; 3],
     norm: Option<[NormSlot; 2]>,
@@ -210,6 +214,8 @@ impl TwinCritic {
         Self::from_flat(&flat, device, layer_norm)
     }
 
+    /// Critics with the given flat parameters in the twin layout; panics unless `flat` holds
+    /// [`twin_param_count`]`(layer_norm)` values.
     pub fn from_flat(flat: &[f32], device: Device, layer_norm: bool) -> Self {
         assert_eq!(
             flat.len(),
@@ -263,6 +269,7 @@ impl TwinCritic {
         h
     }
 
+    /// Q values of both critics with the online parameters, `[2, B, 1]`.
     pub fn q(&self, obs: &Tensor, action: &Tensor) -> Tensor {
         self.q_with(&self.theta, obs, action)
     }

@@ -37,14 +37,21 @@ pub enum StopReason {
     Signal,
 }
 
+/// What [`run`] returns after a clean stop: why the learner stopped, the run's final counts, and
+/// where its final checkpoint is.
 #[derive(Debug, Clone)]
 pub struct RunSummary {
+    /// Budget spent, `ControlCommand::Stop`, or a signal.
     pub reason: StopReason,
+    /// Update slots run over the whole run (resumed segments included).
     pub updates: u64,
+    /// Transitions accepted over the whole run.
     pub accepted: u64,
+    /// Transitions refused by validation over the whole run, every reason together.
     pub rejected: u64,
     /// Valid transitions dropped because the budget was full (see `IngestCounters`).
     pub past_budget: u64,
+    /// Directory of the checkpoint written at the stop, `<run dir>/checkpoints/ckpt-...`.
     pub final_checkpoint: PathBuf,
 }
 

@@ -110,6 +110,7 @@ impl Bf16Units {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("libtorch refused matmul precision {precision:?}")]
 pub struct MatmulPrecisionError {
+    /// The configured precision as the user spells it ([`MatmulPrecision::name`]).
     pub precision: &'static str,
 }
 

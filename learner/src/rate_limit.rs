@@ -57,6 +57,8 @@ impl RateLimiter {
         (self.ratio * data as f64 + 1e-9).floor() as u64
     }
 
+    /// Whether, after `updates` updates, the `accepted` transitions allow one more:
+    /// `updates < updates_allowed(accepted)`.
     pub fn may_update(&self, updates: u64, accepted: u64) -> bool {
         updates < self.updates_allowed(accepted)
     }

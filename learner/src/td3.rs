@@ -23,6 +23,8 @@ use crate::config::{Algorithm, LearnerConfig};
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
 use crate::replay::{Batch, Replay};
 
+/// TD3's networks, target networks and optimisers, with the settings of an update copied from the
+/// configuration.
 pub struct Td3 {
     gamma: f64,
     tau: f64,
@@ -32,11 +34,21 @@ pub struct Td3 {
     target_noise_clip: f64,
     bc: Option<BehaviourCloning>,
     device: Device,
+    /// The deterministic policy `tanh(mean)` that is broadcast; its log_std head is zero and never
+    /// trained.
     pub actor: Actor,
+    /// Polyak-averaged copy of `actor` that gives the target action `a'`; moves with the actor,
+    /// every `policy_delay` critic updates.
     pub actor_target: Actor,
+    /// The twin critics `Q_1`, `Q_2` in one flat tensor.
     pub critic: TwinCritic,
+    /// Polyak-averaged copy of `critic.theta` (the same layout) for the Bellman target; updated
+    /// together with `actor_target`.
     pub critic_target: Tensor,
+    /// Adam on `actor.theta`, at `actor_lr`; steps every `policy_delay` updates.
     pub actor_opt: Adam,
+    /// Adam on `critic.theta`, at `critic_lr`; its step count is the critic-update count that the
+    /// policy delay is timed by.
     pub critic_opt: Adam,
     /// Critic loss, actor loss and mean Q1 of the policy's action of the latest update. (The
     /// policy delay counts critic updates through `critic_opt.step`, so it is checkpointed
@@ -45,6 +57,8 @@ pub struct Td3 {
 }
 
 impl Td3 {
+    /// Fresh networks drawn from `rng` (the actor first, then the critics; the targets start as
+    /// copies), and an update's settings from `cfg`.
     pub fn new(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Self {
         let actor = Actor::new(rng, device, true);
         let actor_target = Actor::from_flat(&actor.to_flat(), device);

@@ -25,7 +25,10 @@ use std::time::Duration;
 /// `LearnerConfig::threads`: a number of threads, or `"auto"` (TOML, JSON and `--threads`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Threads {
+    /// Always this many threads (>= 1): the setting under which a run repeats bit for bit.
     Fixed(usize),
+    /// Start at one thread, time the updates and move between the counts of [`ladder`] (see the
+    /// module).
     Auto,
 }
 
@@ -161,9 +164,14 @@ enum Phase {
 /// A change of the thread count that `auto` made, and the means it was based on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Switch {
+    /// The thread count before the move.
     pub from: usize,
+    /// The thread count after the move.
     pub to: usize,
+    /// Mean update time at `from` in the reference window just before the probes.
     pub from_mean: Duration,
+    /// Mean update time at `to` in its probe window, more than [`SWITCH_MARGIN`] (5 %) below
+    /// `from_mean`.
     pub to_mean: Duration,
 }
 

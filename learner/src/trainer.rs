@@ -21,17 +21,28 @@ use crate::threads::{ThreadTuner, Threads};
 /// One point of the learning curve (also written to `curves.csv`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
+    /// Update slots run so far (skipped ones included).
     pub updates: u64,
+    /// Transitions accepted so far.
     pub accepted: u64,
+    /// Transitions rejected so far, every reason together.
     pub rejected: u64,
+    /// Transitions in the main replay buffer.
     pub buffer_len: u64,
+    /// Of those, the MPC's.
     pub mpc_in_buffer: u64,
+    /// Version of the latest broadcast weights.
     pub policy_version: u64,
     /// Training wall time, seconds, summed over resumed segments.
     pub wall_s: f64,
+    /// Updates per second of wall time since the previous point of this segment (a resume restarts
+    /// the clock).
     pub updates_per_s: f64,
+    /// The latest update's critic loss ([`UpdateStats::critic_loss`]).
     pub critic_loss: f32,
+    /// The latest update's actor loss ([`UpdateStats::actor_loss`]).
     pub actor_loss: f32,
+    /// SAC's temperature then; 0 for TD3 and GPS.
     pub alpha: f32,
 }
 
@@ -49,6 +60,7 @@ pub fn resolve_device(choice: shm_types::Device) -> Result<Device, DeviceError> 
 /// The configured device cannot be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum DeviceError {
+    /// `device = "cuda"` but libtorch sees no CUDA device (a CPU-only libtorch, or no GPU visible).
     #[error("--device cuda: no CUDA device is visible to libtorch (use --device cpu or auto)")]
     CudaUnavailable,
 }
@@ -56,29 +68,46 @@ pub enum DeviceError {
 /// Why [`Trainer::new`] could not build a learner.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainerError {
+    /// The configuration is refused: by [`LearnerConfig::validate`], or the rate limiter's lead is
+    /// too small for the ratio.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The configured device cannot be used.
     #[error(transparent)]
     Device(#[from] DeviceError),
+    /// libtorch refused the configured matrix-product precision.
     #[error(transparent)]
     MatmulPrecision(#[from] MatmulPrecisionError),
 }
 
 /// Everything the learner owns, and the only state a checkpoint needs.
 pub struct Trainer {
+    /// The run's configuration (a resumed run's is its checkpoint's, with the
+    /// [`crate::config::ResumeOverrides`] applied).
     pub cfg: LearnerConfig,
+    /// libtorch's device for the networks and batches, resolved from `cfg.device`.
     pub device: Device,
+    /// The configured algorithm: [`crate::sac::Sac`], [`crate::td3::Td3`] or [`crate::gps::Gps`].
     pub agent: Box<dyn Agent>,
+    /// Where every accepted transition goes: the main buffer, and the expert buffer when batches
+    /// mix.
     pub replay: Replay,
+    /// Validation, and the run's counters of what was offered.
     pub ingest: Ingest,
+    /// The update-to-data arithmetic of `update_to_data_ratio`, `learning_starts` and
+    /// `allowance_lead`.
     pub limiter: RateLimiter,
     /// The learner's one random stream: batch indices and all noise.
     pub rng: ChaCha12Rng,
+    /// Update slots run over the whole run (resumes included), skipped ones counted: what the rate
+    /// limiter and `total_updates` hold against.
     pub updates: u64,
     /// Update slots in which the algorithm had nothing to learn from (GPS without MPC data).
     pub skipped_updates: u64,
     /// Latest broadcast policy version (0 = none yet).
     pub policy_version: u64,
+    /// The learning curve, a point every `curve_every_updates` over the whole run; checkpointed,
+    /// and written to `curves.csv`.
     pub curves: Vec<CurvePoint>,
     /// Wall time of earlier segments (before the last resume).
     pub wall_before_s: f64,
@@ -217,6 +246,8 @@ impl Trainer {
         self.thread_tuner.as_ref()
     }
 
+    /// Wall time of the run, seconds: the earlier segments plus this one since [`Trainer::new`] or
+    /// the resume (waiting included, not only updates).
     pub fn wall_s(&self) -> f64 {
         self.wall_before_s + self.started.elapsed().as_secs_f64()
     }
@@ -334,6 +365,8 @@ fn build_agent(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Bo
     }
 }
 
+/// Nanoseconds since the Unix epoch by the system clock (0 if the clock reads before 1970): the
+/// status's `published_unix_ns` and, in milliseconds, checkpoint names.
 pub fn unix_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)

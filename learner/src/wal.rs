@@ -35,18 +35,43 @@ struct Segment {
 /// Why the write-ahead log could not be read, written or cleaned up.
 #[derive(Debug, thiserror::Error)]
 pub enum WalError {
+    /// An entry of the log's directory could not be read while listing its segments.
     #[error("cannot read {}: {err}", .dir.display())]
-    ReadDir { dir: PathBuf, err: std::io::Error },
+    ReadDir {
+        /// The log's directory, `<run dir>/wal`.
+        dir: PathBuf,
+        /// What the operating system reported.
+        err: std::io::Error,
+    },
+    /// A `wal-*.mcap` file whose name does not parse as `wal-<index>-<ms>.mcap`: the learner does
+    /// not guess where it belongs in the stream.
     #[error(
         "{}: not a write-ahead log segment name (wal-<index>-<ms>.mcap); move it out of {}",
         .path.display(),
         .dir.display()
     )]
-    SegmentName { path: PathBuf, dir: PathBuf },
+    SegmentName {
+        /// The misnamed file.
+        path: PathBuf,
+        /// The log's directory, to move it out of.
+        dir: PathBuf,
+    },
+    /// The log's directory could not be created.
     #[error("cannot create {}: {err}", .dir.display())]
-    CreateDir { dir: PathBuf, err: std::io::Error },
+    CreateDir {
+        /// The log's directory, `<run dir>/wal`.
+        dir: PathBuf,
+        /// What the operating system reported.
+        err: std::io::Error,
+    },
+    /// A segment that a checkpoint covers could not be deleted.
     #[error("cannot remove {}: {err}", .path.display())]
-    Remove { path: PathBuf, err: std::io::Error },
+    Remove {
+        /// The covered segment, `wal-<index>-<ms>.mcap`.
+        path: PathBuf,
+        /// What the operating system reported.
+        err: std::io::Error,
+    },
     /// Creating, appending to, flushing or finishing a segment (the error names the file).
     #[error(transparent)]
     Segment(#[from] transition_log::WriteError),
@@ -93,6 +118,8 @@ fn segments(dir: &Path) -> Result<Vec<Segment>, WalError> {
 /// What [`recover`] found.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Recovery {
+    /// Segments opened and read, at any index (an unreadable one, skipped with a warning, is not
+    /// counted).
     pub segments: usize,
     /// Transitions at or above the starting index, offered again.
     pub offered: u64,

@@ -136,10 +136,14 @@ pub struct RunFilesGuard {
 }
 
 impl RunFilesGuard {
+    /// Takes charge of `namespace`'s files: dropping the guard calls
+    /// [`RunNamespace::remove_files`](crate::RunNamespace::remove_files) and only warns on
+    /// stderr if that fails. Drop it after every process and node of the run is gone.
     pub fn new(namespace: crate::RunNamespace) -> Self {
         Self { namespace }
     }
 
+    /// The run whose files this guard removes, to open nodes and endpoints on.
     pub fn namespace(&self) -> &crate::RunNamespace {
         &self.namespace
     }

@@ -13,6 +13,7 @@ use clap::Args;
 /// Every binary overrides its config this one way, so a flag cannot parse and do nothing
 /// without [`apply_flags`] showing it in that crate's tests.
 pub trait Overrides: Args {
+    /// The configuration these flags override (the binary's serde config struct).
     type Config;
     /// Sets every field that was given on the command line; the others keep what `config` has.
     fn apply(self, config: &mut Self::Config);

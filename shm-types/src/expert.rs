@@ -19,14 +19,26 @@ use crate::codes::wire_codes;
 #[type_name("mpcnav.v2.ExpertObstacle")]
 #[repr(C)]
 pub struct ExpertObstacle {
+    /// Centre, x in world coordinates, metres, at the request's `time_s`.
     pub x_m: f32,
+    /// Centre, y in world coordinates, metres, at the request's `time_s`.
     pub y_m: f32,
+    /// Rounding radius around the rectangle, metres: a disc's radius, 0 for a box or a wall.
     pub radius_m: f32,
+    /// Velocity of the centre along x, m/s, held constant over the horizon.
     pub vx_mps: f32,
+    /// Velocity of the centre along y, m/s, held constant over the horizon.
     pub vy_mps: f32,
+    /// Half extent along the rectangle's own x axis (before the turn by `angle_rad`), metres;
+    /// 0 for a disc.
     pub half_x_m: f32,
+    /// Half extent along the rectangle's own y axis, metres; 0 for a disc.
     pub half_y_m: f32,
+    /// Orientation: the rectangle's x axis, counter-clockwise from the world x axis, radians
+    /// (0 for a disc, whose orientation does not matter).
     pub angle_rad: f32,
+    /// Turn rate of the orientation, rad/s, counter-clockwise positive, held constant over the
+    /// horizon (0 for a disc).
     pub omega_radps: f32,
 }
 
@@ -243,6 +255,8 @@ pub struct ExpertResponse {
 }
 
 impl ExpertResponse {
+    /// An answer from expert `expert_id` to request `request_id`: `action` in physical units
+    /// (v m/s, w rad/s), the solve's `cost`, wall time `solve_time_us` and SQP `iterations`.
     pub fn new(
         request_id: u64,
         expert_id: u32,

@@ -21,6 +21,8 @@
 //! Data enters as plain Rust values, leaves as shared-memory samples, and is read back in place
 //! by the receiving process; nothing here allocates on the hot path.
 
+#![warn(missing_docs)]
+
 mod allowance;
 pub mod cleanup;
 pub mod cli;

@@ -117,8 +117,12 @@ pub struct WeightsHeader {
     pub updates: u64,
     /// Identifies the flat layout; a reader rejects layouts it does not know.
     pub layout_id: u32,
+    /// Input width of the layout ([`OBS_DIM`] for layout 1). Like `act_dim` and `hidden` it
+    /// describes the payload for tools; receivers check `layout_id` and the slice length.
     pub obs_dim: u32,
+    /// Output width of each head ([`ACT_DIM`] for layout 1).
     pub act_dim: u32,
+    /// Width of both hidden layers ([`HIDDEN`](crate::HIDDEN) for layout 1).
     pub hidden: u32,
     /// Number of f32 values in the payload.
     pub param_count: u32,
@@ -126,6 +130,8 @@ pub struct WeightsHeader {
 }
 
 impl WeightsHeader {
+    /// The header the learner sends with version `version` of the weights, taken after
+    /// `updates` gradient updates and flattened in `layout` (its id, widths and length).
     pub fn new(version: u64, updates: u64, layout: &crate::policy::ActorLayout) -> Self {
         Self {
             version,
@@ -176,7 +182,13 @@ pub struct LearnerStatus {
     pub updates_per_s: f32,
     /// SAC temperature (0 for algorithms without one).
     pub alpha: f32,
+    /// Critic loss of the latest update: the squared TD errors of both Q networks, each
+    /// averaged over the batch, summed (0 for GPS, which has no critic).
     pub critic_loss: f32,
+    /// Actor loss of the latest update, averaged over the batch (SAC: `alpha * log_prob - Q`,
+    /// TD3: `-Q1`, each plus the behaviour-cloning term when it is on; GPS: the regression
+    /// loss on the MPC's actions). TD3 updates its actor every `policy_delay` critic updates
+    /// and repeats the latest value in between.
     pub actor_loss: f32,
     /// Mean over the latest batch of the critic's value of the policy's action (SAC: the
     /// smaller of its two Q estimates; TD3: Q1); 0 for algorithms without a critic.
@@ -192,19 +204,28 @@ pub struct LearnerStatus {
 /// untrusted input).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Rejection {
+    /// A NaN or an infinity in `observation`, `next_observation`, `action` or `reward`: one
+    /// would poison every network through the critic's targets.
     #[error("non-finite value in observation, next observation, action or reward")]
     NonFinite,
+    /// An action component outside [-1, 1]: the producer sent physical units, or did not
+    /// clamp.
     #[error("action outside [-1, 1] (actions travel normalised)")]
     ActionOutOfRange,
+    /// `actor_id` at or above the learner's `max_actors` setting.
     #[error("actor id at or above the configured max_actors")]
     UnknownActor,
+    /// A `source` byte that is no [`ActionSource`] code of this build.
     #[error("unknown action source code")]
     UnknownSource,
+    /// A `terminal` or `truncated` byte other than 0 or 1.
     #[error("terminal/truncated flag is neither 0 nor 1")]
     BadFlag,
 }
 
 impl Rejection {
+    /// Every reason, in the order the learner checks them (a transition counts under the
+    /// first it fails) and of [`LearnerStatus::rejected_by_reason`].
     pub const ALL: [Rejection; REJECTION_REASONS] = [
         Self::NonFinite,
         Self::ActionOutOfRange,
@@ -270,17 +291,23 @@ wire_codes! {
 #[type_name("mpcnav.v1.EpisodeSummary")]
 #[repr(C)]
 pub struct EpisodeSummary {
+    /// The actor's episode counter, from 0: the `episode` of the episode's transitions.
     pub episode: u64,
     /// Environment steps this actor has taken in total.
     pub actor_env_steps: u64,
     /// Policy version at the end of the episode.
     pub policy_version: u64,
+    /// Actor that ran the episode (0-based, its `--id`).
     pub actor_id: u32,
+    /// Environment steps of the episode (actors report only episodes that took one).
     pub steps: u32,
+    /// Goals reached during the episode: a reached goal respawns elsewhere and the episode
+    /// goes on, so there can be several.
     pub goals_reached: u32,
     /// Steps of an episode drawn for the MPC that the policy took: failed or late expert
     /// answers, and every step after a hand-over (0 when the MPC drove it all).
     pub expert_fallbacks: u32,
+    /// Undiscounted sum of the episode's rewards.
     pub episode_return: f32,
     /// Median expert round trip over the episode in microseconds (0 without expert).
     pub expert_latency_p50_us: f32,
@@ -300,6 +327,8 @@ pub struct EpisodeSummary {
 }
 
 impl EpisodeSummary {
+    /// A summary with the given counts; `expert_fallbacks`, `expert_latency_p50_us`,
+    /// `mpc_rate`, `world` and `expert_lost` start at 0 for the caller to set.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         actor_id: u32,
@@ -331,10 +360,13 @@ impl EpisodeSummary {
         }
     }
 
+    /// Who drove the episode from its first step, decoded (an MPC episode that the policy
+    /// took over still reads `Mpc`); `None` for an unknown code.
     pub fn action_source(&self) -> Option<ActionSource> {
         ActionSource::from_code(self.source)
     }
 
+    /// How the episode ended, decoded; `None` for an unknown code.
     pub fn episode_end(&self) -> Option<EpisodeEnd> {
         EpisodeEnd::from_code(self.end)
     }
@@ -363,6 +395,7 @@ pub struct ControlMessage {
 }
 
 impl ControlMessage {
+    /// Message number `sequence` (the publisher's count, from 1) carrying `command`.
     pub fn new(sequence: u64, command: ControlCommand) -> Self {
         Self {
             sequence,
@@ -371,6 +404,7 @@ impl ControlMessage {
         }
     }
 
+    /// The decoded command; `None` for a code this build does not know (a newer launcher).
     pub fn control_command(&self) -> Option<ControlCommand> {
         match self.command {
             1 => Some(ControlCommand::Stop),

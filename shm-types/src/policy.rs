@@ -27,8 +27,11 @@ pub const LOG_STD_MAX: f32 = 2.0;
 pub struct ActorLayout {
     /// Identifies this layout on the wire (see [`crate::WeightsHeader`]).
     pub layout_id: u32,
+    /// Input width of fc1: the observation length.
     pub obs_dim: usize,
+    /// Width of both hidden layers (fc1's outputs, fc2's inputs and outputs).
     pub hidden: usize,
+    /// Output width of each head (mean and log_std): the action length.
     pub act_dim: usize,
 }
 
@@ -39,7 +42,9 @@ pub struct LinearSlot {
     pub weight: usize,
     /// Offset of the bias (`[out]`).
     pub bias: usize,
+    /// The layer's input width (the weight's columns).
     pub inputs: usize,
+    /// The layer's output width (the weight's rows and the bias's length).
     pub outputs: usize,
 }
 
@@ -88,18 +93,34 @@ impl ActorLayout {
 /// Why a weight slice cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WeightsError {
+    /// The weights name a layout this build cannot evaluate: the learner (or the file) comes
+    /// from another version.
     #[error(
         "policy layout {found} is not supported by this build (expects {expected}): rebuild the actors and the learner from the same version"
     )]
-    UnknownLayout { found: u32, expected: u32 },
+    UnknownLayout {
+        /// The layout id the weights carry.
+        found: u32,
+        /// The one layout this build knows ([`ActorLayout::v1`]'s id).
+        expected: u32,
+    },
+    /// The slice does not hold exactly as many values as its layout needs (for a policy
+    /// file: as its header announces, i.e. the file is truncated or padded).
     #[error("policy weights have {found} values, layout {layout} needs {expected}")]
     WrongLength {
+        /// The layout id the weights carry.
         layout: u32,
+        /// Values present.
         found: usize,
+        /// Values needed.
         expected: usize,
     },
+    /// A NaN or an infinity among the weights: the network would act with NaNs.
     #[error("policy weights contain a non-finite value at index {index}")]
-    NonFinite { index: usize },
+    NonFinite {
+        /// Position of the first non-finite value in the flat slice.
+        index: usize,
+    },
 }
 
 /// The actor network evaluated with nalgebra from a flat weight slice.

@@ -15,26 +15,48 @@ const MAGIC: &[u8; 8] = b"MPCNAVP1";
 /// A policy read back from disk.
 #[derive(Debug, Clone)]
 pub struct PolicyFile {
+    /// The learner's policy version when it wrote the file: the
+    /// [`WeightsHeader::version`](crate::WeightsHeader::version) of its latest broadcast (the
+    /// weights are the actor's at writing time, updates since that broadcast included).
     pub version: u64,
+    /// Gradient updates the learner had done when it wrote the file.
     pub updates: u64,
+    /// The flat layout of `params` (see [`ActorLayout`]); checked by
+    /// [`network`](Self::network), not by [`read`](Self::read).
     pub layout_id: u32,
+    /// The actor network's weights, flat in the layout's order, as many as the header said.
     pub params: Vec<f32>,
 }
 
 /// Why a policy file could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyFileError {
+    /// The file could not be opened or read (missing, no permission, ...).
     #[error("{path}: {source}")]
     Io {
+        /// The file read (a directory's `policy.bin`), as displayed.
         path: String,
+        /// The operating system's error.
         source: std::io::Error,
     },
+    /// The file is shorter than the 32-byte header or does not start with the magic
+    /// `MPCNAVP1`: it is not a policy file.
     #[error(
         "{path}: not an mpcnav policy file (bad magic): pass a checkpoint directory or its policy.bin"
     )]
-    BadMagic { path: String },
+    BadMagic {
+        /// The file read, as displayed.
+        path: String,
+    },
+    /// The header is valid but the values after it are not the `param_count` it announces
+    /// (a truncated or padded file).
     #[error("{path}: {source}")]
-    Weights { path: String, source: WeightsError },
+    Weights {
+        /// The file read, as displayed.
+        path: String,
+        /// What is wrong with the weights.
+        source: WeightsError,
+    },
 }
 
 impl PolicyFile {

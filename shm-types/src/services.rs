@@ -56,16 +56,36 @@ pub(crate) type WeightsService = PubSubService<[f32], WeightsHeader>;
 /// Why a namespace or one of its services could not be set up.
 #[derive(Debug, thiserror::Error)]
 pub enum NamespaceError {
+    /// The run prefix (`--run`) is empty, longer than 40 bytes, has a character outside
+    /// `[A-Za-z0-9_-]`, or is no valid iceoryx2 file name.
     #[error(
         "invalid run prefix {prefix:?}: use 1-40 characters from [A-Za-z0-9_-], ending in '_' is conventional"
     )]
-    InvalidPrefix { prefix: String },
+    InvalidPrefix {
+        /// The prefix as given.
+        prefix: String,
+    },
+    /// iceoryx2 could not create a node of the run (an invalid node name, or its files could
+    /// not be created under the run's prefix).
     #[error("cannot create iceoryx2 node {name:?}: {reason}")]
-    Node { name: String, reason: String },
+    Node {
+        /// The node name asked for (`"actor-3"`, [`LAUNCHER_NODE`], ...).
+        name: String,
+        /// iceoryx2's error, `Debug`-formatted.
+        reason: String,
+    },
+    /// A service of the run could not be opened or created, for example because it exists
+    /// with another payload type (the `mpcnav.v<N>` type name changed) or other limits: a
+    /// process of another mpcnav version runs on the same prefix.
     #[error(
         "cannot open service {service:?}: {reason} (a process of another mpcnav version on the same run prefix?)"
     )]
-    Service { service: String, reason: String },
+    Service {
+        /// The service's name in the run, e.g. `mpcnav/transitions`.
+        service: String,
+        /// iceoryx2's error, `Debug`-formatted.
+        reason: String,
+    },
 }
 
 /// The shared-memory namespace of one run: every process of the run is handed the same prefix.

@@ -58,6 +58,7 @@ impl std::fmt::Display for Algorithm {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Device {
+    /// The CPU, always available (the learner's own default).
     Cpu,
     /// The first CUDA GPU; an error where libtorch sees none.
     Cuda,

@@ -23,19 +23,42 @@ mod sections;
 /// Why a configuration could not be read or is refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
+    /// The `--config` file could not be read (missing, unreadable, not UTF-8).
     #[error("cannot read config {}: {err}", .path.display())]
-    Read { path: PathBuf, err: std::io::Error },
+    Read {
+        /// The file given with `--config`.
+        path: PathBuf,
+        /// What the operating system reported.
+        err: std::io::Error,
+    },
     /// toml's message spans lines (it quotes the offending line): joined into one.
     #[error("config {}: {}", .path.display(), .err.to_string().replace('\n', " "))]
-    Parse { path: PathBuf, err: toml::de::Error },
+    Parse {
+        /// The file given with `--config`.
+        path: PathBuf,
+        /// toml's error: a syntax error, a value of the wrong type, or a key that
+        /// `LearnerConfig` does not have (unknown keys are refused).
+        err: toml::de::Error,
+    },
     /// A value outside what the learner can run with; `key` as spelled in the TOML file.
     #[error("invalid config: {key} must be {allowed}")]
-    Invalid { key: &'static str, allowed: String },
+    Invalid {
+        /// The key with its table, e.g. `demonstrations.bc_weight`.
+        key: &'static str,
+        /// What the key accepts, completing "must be" (`> 0`, `in [0, 1]`, ...).
+        allowed: String,
+    },
     /// The rate limiter's lead cannot cover one update's worth of data (see `rate_limit`).
     #[error(
         "invalid config: allowance_lead {lead} is below 1/update_to_data_ratio = {min_lead}: the actors could never reach the next update"
     )]
-    LeadTooSmall { lead: u64, min_lead: u64 },
+    LeadTooSmall {
+        /// The configured `allowance_lead`, transitions.
+        lead: u64,
+        /// `ceil(1 / update_to_data_ratio)`: the smallest lead with which the actors can always
+        /// bring the learner to its next update.
+        min_lead: u64,
+    },
 }
 
 /// How float32 matrix products may be computed: PyTorch's
@@ -60,6 +83,8 @@ pub enum MatmulPrecision {
 }
 
 impl MatmulPrecision {
+    /// The name in configuration files, `--matmul-precision` and logs: PyTorch's (`highest`,
+    /// `high`, `medium`), or `medium-emulated`.
     pub fn name(self) -> &'static str {
         match self {
             Self::Highest => "highest",
@@ -83,6 +108,7 @@ impl MatmulPrecision {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LearnerConfig {
+    /// The algorithm trained: `sac` (default, the paper's agent), `td3` or `gps`.
     pub algo: Algorithm,
     /// Seeds network initialisation and the learner's random stream (batch indices, noise).
     pub seed: u64,
@@ -128,10 +154,13 @@ pub struct LearnerConfig {
     /// fixed count repeats bit for bit.
     pub threads: Threads,
     /// Flush subnormal floats to zero on the CPU: Adam's moments of dead units otherwise turn
-    /// subnormal in long runs and slow every update many times over (see `learner::cpu`).
+    /// subnormal in long runs and slow every update many times over (see
+    /// `learner::process_settings`).
     pub flush_denormals: bool,
     /// Precision of float32 matrix products; `medium` trades mantissa bits for speed.
     pub matmul_precision: MatmulPrecision,
+    /// Where the networks and batches live: `cpu` (default), `cuda` (an error where libtorch sees
+    /// no GPU) or `auto` (CUDA when one is visible, else the CPU).
     pub device: Device,
     /// Stop after this many updates (0 = no limit).
     pub total_updates: u64,
@@ -146,8 +175,12 @@ pub struct LearnerConfig {
     /// How much the learner makes of the MPC's transitions beyond the paper's one uniform
     /// buffer (SAC and TD3).
     pub demonstrations: DemonstrationConfig,
+    /// `[sac]`: the temperature (initial value, automatic tuning, its learning rate, the target
+    /// entropy).
     pub sac: SacConfig,
+    /// `[td3]`: the policy delay and the target-policy smoothing (Fujimoto's defaults).
     pub td3: Td3Config,
+    /// `[gps]`: how much MPC data the GPS baseline waits for before it regresses.
     pub gps: GpsConfig,
 }
 

@@ -8,17 +8,20 @@ shm_types::overrides! {
     /// run takes these over its checkpoint's configuration, and nothing else.
     #[derive(Debug, Clone, Copy, Default, PartialEq, clap::Args)]
     pub struct ResumeOverrides for LearnerConfig {
+        /// `--device`; `None` keeps the configuration's (or the checkpoint's) `device`.
         #[arg(long, value_enum, help = format!(
             "Where the networks live; cuda is an error without a GPU (default {})",
             LearnerConfig::default().device
         ))]
         device: Option<Device> => set (device),
+        /// `--threads`; `None` keeps the configuration's (or the checkpoint's) `threads`.
         #[arg(long, help = format!(
             "Torch intra-op threads: a count, or auto (time the updates, keep the fastest count) \
              (default {})",
             LearnerConfig::default().threads
         ))]
         threads: Option<Threads> => set (threads),
+        /// `--matmul-precision`; `None` keeps the configuration's (or the checkpoint's) value.
         #[arg(long, value_enum, help = format!(
             "Float32 matrix-product precision: highest (IEEE float32), high or medium (bfloat16 \
              inputs, float32 sums: ~1.5x faster SAC updates on CPUs with AMX); as in PyTorch \
@@ -49,6 +52,7 @@ shm_types::overrides! {
         /// Seeds network initialisation and the learner's random stream (batch indices, noise).
         #[arg(long)]
         seed: Option<u64> => set (seed),
+        /// The flags a resumed run may also take (`--device` to `--checkpoint-every`).
         #[command(flatten)]
         resumable: ResumeOverrides => nested (),
     }

@@ -59,6 +59,7 @@ impl Replay {
         self.main.len()
     }
 
+    /// True until the first transition is stored; no batch can be drawn before.
     pub fn is_empty(&self) -> bool {
         self.main.is_empty()
     }

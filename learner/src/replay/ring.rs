@@ -14,10 +14,15 @@ use shm_types::{ACT_DIM, ActionSource, OBS_DIM, Transition};
 /// One sampled batch in host memory, row-major (`batch x dim`).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Batch {
+    /// Rows `B`: every column holds `size` rows once filled.
     pub size: usize,
+    /// `B x OBS_DIM`: the state `s` the action was taken in.
     pub observation: Vec<f32>,
+    /// `B x ACT_DIM`: the executed action, in [-1, 1].
     pub action: Vec<f32>,
+    /// `B`: the step's reward.
     pub reward: Vec<f32>,
+    /// `B x OBS_DIM`: the state `s'` after the step.
     pub next_observation: Vec<f32>,
     /// 1.0 where the transition was terminal (no bootstrap); truncations bootstrap, so 0.0.
     pub done: Vec<f32>,
@@ -89,14 +94,18 @@ impl ReplayBuffer {
         }
     }
 
+    /// Transitions the ring holds before it overwrites its oldest: `replay_capacity`, or
+    /// `[demonstrations] capacity` for the expert ring.
     pub fn capacity(&self) -> usize {
         self.capacity
     }
 
+    /// Transitions held now, at most [`Self::capacity`].
     pub fn len(&self) -> usize {
         self.len
     }
 
+    /// True until the first push; sampling an empty ring panics.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
@@ -306,20 +315,38 @@ impl ReplayBuffer {
 /// Why a replay buffer file could not be read back.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
+    /// The file does not start with `MPCNAVRB`: not a replay buffer.
     #[error("not an mpcnav replay buffer file (bad magic)")]
     BadMagic,
+    /// The file's format version is not the one this build reads (1).
     #[error("replay buffer format {found} is not supported (this build reads {FORMAT_VERSION})")]
-    Version { found: u32 },
+    Version {
+        /// The version the file states.
+        found: u32,
+    },
+    /// The buffer was written for other observation or action dimensions than this build's
+    /// `OBS_DIM` and `ACT_DIM`.
     #[error(
         "replay buffer holds {obs}-d observations and {act}-d actions, this build uses {OBS_DIM} and {ACT_DIM}"
     )]
-    Shape { obs: usize, act: usize },
+    Shape {
+        /// The observation dimension in the file.
+        obs: usize,
+        /// The action dimension in the file.
+        act: usize,
+    },
+    /// The header contradicts itself (capacity 0, more transitions than capacity, the head outside
+    /// the ring, or a partly filled ring whose head is not at its length): the file is corrupt.
     #[error("corrupt replay buffer header (capacity {capacity}, len {len}, head {head})")]
     Header {
+        /// The capacity the header states, transitions.
         capacity: usize,
+        /// The transitions the header says are held.
         len: usize,
+        /// The slot the header says the next push writes.
         head: usize,
     },
+    /// The CRC-32 after the columns does not match them: the file is corrupt or cut short.
     #[error("replay buffer checksum mismatch: the file is corrupt or truncated")]
     Checksum,
     /// A read failed or the file ended early.

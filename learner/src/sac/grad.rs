@@ -346,6 +346,8 @@ impl TwinNet {
         t.narrow(0, c as i64, 1)
     }
 
+    /// Both critics' forward pass on `obs` `[B, OBS_DIM]` and `action` `[B, ACT_DIM]`, keeping what
+    /// [`Self::backward`] needs; each critic's `Q(s, a)` is in `q`.
     pub fn q(&self, obs: &Tensor, action: &Tensor) -> TwinValues {
         let x = Tensor::cat(&[obs, action], 1);
         let z1 = self.fc1.forward(&x);

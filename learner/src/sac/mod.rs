@@ -33,6 +33,9 @@ use crate::replay::{Batch, Replay};
 use grad::{ActorNet, ActorSample, TwinNet, TwinValues};
 use products::Products;
 
+/// SAC's networks, target critics, temperature and optimisers, with the settings of an update
+/// copied from the configuration. The parameters are flat tensors; the hand-written passes work on
+/// layer views into them (and into the gradients) that share their storage.
 pub struct Sac {
     gamma: f64,
     tau: f64,
@@ -41,16 +44,26 @@ pub struct Sac {
     autotune: bool,
     bc: Option<BehaviourCloning>,
     device: Device,
+    /// The squashed-Gaussian policy that is broadcast; both its mean and its log_std heads are
+    /// trained.
     pub actor: Actor,
+    /// The twin critics `Q_1`, `Q_2` in one flat tensor (with LayerNorm gains and shifts when
+    /// `critic_layer_norm`).
     pub critic: TwinCritic,
+    /// The target critics `theta'`: a Polyak-averaged copy of `critic.theta` (the same layout),
+    /// moved by `tau` after every update.
     pub critic_target: Tensor,
     /// log(alpha), shape `[1]`; optimised in log space so alpha stays positive.
     pub log_alpha: Tensor,
+    /// Adam on `actor.theta`, at `actor_lr`.
     pub actor_opt: Adam,
+    /// Adam on `critic.theta`, at `critic_lr`.
     pub critic_opt: Adam,
+    /// Adam on `log_alpha`, at `[sac] alpha_lr`; steps only with `autotune_alpha`.
     pub alpha_opt: Adam,
     /// Flat gradients, filled by the hand-written backward passes of [`grad`].
     pub actor_grad: Tensor,
+    /// The critics' flat gradient, in the layout of `critic.theta`.
     pub critic_grad: Tensor,
     nets: Views,
     last: Option<Last>,
@@ -76,6 +89,9 @@ struct Last {
 }
 
 impl Sac {
+    /// Fresh networks drawn from `rng` (the actor first, then the critics; the target starts as a
+    /// copy), `log_alpha = ln([sac] initial_alpha)`, and an update's settings from `cfg`, including
+    /// the precision of the hand-written matrix products.
     pub fn new(cfg: &LearnerConfig, rng: &mut ChaCha12Rng, device: Device) -> Self {
         let actor = Actor::new(rng, device, false);
         let critic = TwinCritic::new(rng, device, cfg.critic_layer_norm);
@@ -251,6 +267,7 @@ impl Sac {
         (q_min, bc_loss)
     }
 
+    /// The temperature `alpha = exp(log_alpha)` now, read back from the device.
     pub fn alpha(&self) -> f64 {
         self.log_alpha.exp().double_value(&[0])
     }

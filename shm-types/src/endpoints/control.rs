@@ -22,6 +22,8 @@ pub struct ControlPublisher {
 }
 
 impl ControlPublisher {
+    /// Opens the `control` service's publisher and the notifier of its wake event on `node`;
+    /// the first message sent is number 1.
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let name = RunNamespace::service_name(CONTROL);
         let publisher = ns
@@ -54,7 +56,10 @@ impl ControlPublisher {
 /// The commands that arrived since the last look.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ControlCommands {
+    /// A `Stop` arrived: finish the current work, write what must be written and exit.
     pub stop: bool,
+    /// A `Checkpoint` arrived: write one now and go on (the learner acts on it; actors and
+    /// experts have nothing to write).
     pub checkpoint: bool,
     /// Codes this binary does not know (a newer launcher), to be logged and ignored.
     pub unknown: Vec<u32>,
@@ -69,6 +74,9 @@ pub struct ControlReceiver {
 }
 
 impl ControlReceiver {
+    /// Subscribes to the `control` service and opens the listener of its wake event on
+    /// `node`. The service keeps its newest message as history, so a process that starts late
+    /// can still be handed a command sent before it subscribed.
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let name = RunNamespace::service_name(CONTROL);
         let subscriber = ns
@@ -128,6 +136,7 @@ pub struct EpisodePublisher {
 }
 
 impl EpisodePublisher {
+    /// Opens a publisher on the `episodes` service on `node` (the service has no wake event).
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let publisher = ns
             .episodes(node)?
@@ -140,6 +149,9 @@ impl EpisodePublisher {
         Ok(Self { publisher })
     }
 
+    /// Publishes one finished episode to the launcher, without waking it: it reads them on
+    /// its supervision tick. Never blocks; a backlog the launcher's buffer cannot hold loses
+    /// its oldest summaries.
     pub fn send(&self, episode: EpisodeSummary) -> Result<(), PortError> {
         self.publisher
             .send_copy(episode)
@@ -157,6 +169,8 @@ pub struct EpisodeReceiver {
 }
 
 impl EpisodeReceiver {
+    /// Subscribes to the `episodes` service on `node`; there is no wake event to sleep on,
+    /// the launcher drains it with [`receive`](Self::receive) on its supervision tick.
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let subscriber = ns
             .episodes(node)?

@@ -35,6 +35,9 @@ pub struct ExpertClient {
 }
 
 impl ExpertClient {
+    /// Opens (or creates) expert `id`'s service, a client on it and the notifier of the
+    /// expert's wake event on `node`. Succeeds whether or not an expert serves `id` yet:
+    /// [`send`](Self::send) tells.
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>, id: u32) -> Result<Self, PortError> {
         let name = RunNamespace::expert_service_name(id);
         let service = ns.expert(node, id)?;
@@ -77,12 +80,29 @@ impl ExpertClient {
 /// Why an expert could not claim an id.
 #[derive(Debug, thiserror::Error)]
 pub enum ClaimError {
+    /// The id asked for already has a server in the run (another expert holds it); without
+    /// an id the expert would take the lowest free one.
     #[error("expert id {id} is already served in run {run}; omit --id to take a free one")]
-    Taken { id: u32, run: String },
+    Taken {
+        /// The id asked for.
+        id: u32,
+        /// The run's prefix.
+        run: String,
+    },
+    /// Another expert created a server for the id asked for at the same moment; this one
+    /// stepped aside. (Without an id asked for, a lost race moves on to the next id instead.)
     #[error("expert id {id} was claimed concurrently by another process")]
-    Raced { id: u32 },
+    Raced {
+        /// The id both experts claimed.
+        id: u32,
+    },
+    /// Every id below [`MAX_EXPERTS`] already has a server in the run.
     #[error("all {MAX_EXPERTS} expert ids of run {run} are taken")]
-    Full { run: String },
+    Full {
+        /// The run's prefix.
+        run: String,
+    },
+    /// Opening an id's service, its server or its wake event failed.
     #[error(transparent)]
     Port(#[from] PortError),
 }

@@ -25,6 +25,8 @@ pub struct StatusPublisher {
 }
 
 impl StatusPublisher {
+    /// Opens the `learner-status` service's publisher and the notifier of its wake event on
+    /// `node` (the learner's; a run has one learner).
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let name = RunNamespace::service_name(LEARNER_STATUS);
         let publisher = ns
@@ -56,6 +58,8 @@ pub struct StatusReceiver {
 }
 
 impl StatusReceiver {
+    /// Subscribes to the `learner-status` service and opens the listener of its wake event on
+    /// `node`.
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let name = RunNamespace::service_name(LEARNER_STATUS);
         let subscriber = ns
@@ -103,6 +107,9 @@ pub struct WeightsPublisher {
 }
 
 impl WeightsPublisher {
+    /// Opens the `weights` service's publisher on `node`, its samples sized for
+    /// [`ActorLayout::v1`] ([`ActorLayout::param_count`] values), and the notifier of its wake
+    /// event.
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let name = RunNamespace::service_name(WEIGHTS);
         let layout = ActorLayout::v1();
@@ -154,6 +161,8 @@ pub struct WeightsReceiver {
 }
 
 impl WeightsReceiver {
+    /// Subscribes to the `weights` service on `node`. No wake event: the reader polls with
+    /// [`receive`](Self::receive) between its steps.
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let subscriber = ns
             .weights(node)?

@@ -43,18 +43,33 @@ use crate::{NamespaceError, RunNamespace};
 /// Why an endpoint could not be opened or used.
 #[derive(Debug, thiserror::Error)]
 pub enum PortError {
+    /// The service (or its wake event) could not be opened or created in the run's namespace;
+    /// the inner error names it and why (for example a binary of another mpcnav version on the
+    /// same prefix, whose payload type or QoS differs).
     #[error(transparent)]
     Namespace(#[from] NamespaceError),
+    /// The service is open, but iceoryx2 refused this process a port on it (for example the
+    /// service's limit of publishers, subscribers or clients is reached).
     #[error("service {service:?}: cannot create the {port}: {reason}")]
     Create {
+        /// The service's name in the run, e.g. `mpcnav/transitions` or `mpcnav/expert/3`.
         service: String,
+        /// The port that could not be made, in words (`"transition publisher"`,
+        /// `"wake-event listener"`, ...).
         port: &'static str,
+        /// iceoryx2's error, `Debug`-formatted.
         reason: String,
     },
+    /// A send, receive or loan on an open port failed, or a payload did not fit the service
+    /// (weights of the wrong length).
     #[error("service {service:?}: {action} failed: {reason}")]
     Io {
+        /// The service's name in the run, e.g. `mpcnav/weights`.
         service: String,
+        /// What was being done, in words (`"sending a command"`, `"receiving transitions"`,
+        /// ...).
         action: &'static str,
+        /// iceoryx2's error, `Debug`-formatted, or what was wrong with the payload.
         reason: String,
     },
 }

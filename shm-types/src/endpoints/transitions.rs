@@ -23,6 +23,9 @@ pub struct TransitionSender {
 }
 
 impl TransitionSender {
+    /// Opens a publisher on the `transitions` service and the notifier of its wake event on
+    /// `node`. The service has room for [`MAX_ACTORS`](crate::MAX_ACTORS) publishers plus 8
+    /// for replay feeders and tools; one more is a [`PortError::Create`].
     pub fn open(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let name = RunNamespace::service_name(TRANSITIONS);
         let publisher = ns
