@@ -16,7 +16,8 @@ pub struct ActorConfig {
     /// several (an array, or a comma-separated string) for multi-world training, where each
     /// actor takes the worlds in shuffled rounds, one per episode.
     pub world: Worlds,
-    /// Base seed of the run; the actor's environment uses `seed + actor_id`.
+    /// Base seed of the run; each actor derives its own streams (worlds, goals, noise, MPC
+    /// draws) from it, its id and the run episode it starts at.
     pub seed: u64,
     /// The run's learning algorithm (default SAC). It decides how policy steps explore (SAC
     /// samples its squashed Gaussian; TD3 and GPS add `exploration_noise` to the mean
@@ -225,7 +226,8 @@ shm_types::overrides! {
         /// several, comma-separated, taken in shuffled rounds of one episode each.
         #[arg(long)]
         world: Option<Worlds> => set (world),
-        /// Base seed of the run; the actor's environment uses seed + its id.
+        /// Base seed of the run; each actor derives its own streams from it, its id and the run
+        /// episode it starts at.
         #[arg(long)]
         seed: Option<u64> => set (seed),
         /// sac, td3 or gps.

@@ -21,7 +21,7 @@ struct Cli {
     /// This actor's id within the run (0-based).
     #[arg(long, default_value_t = 0)]
     id: u32,
-    /// TOML file with an [`ActorConfig`]; flags below override it.
+    /// TOML file with the actor's configuration (ActorConfig); flags below override it.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Serve this actor's episodes to the Foxglove app on HOST:PORT as they happen (the

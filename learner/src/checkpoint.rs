@@ -569,21 +569,17 @@ fn read_ring(
         path: path.clone(),
         err,
     })?;
-    let ring = ReplayBuffer::read_from(BufReader::with_capacity(1 << 22, file)).map_err(|err| {
-        CheckpointError::Replay {
-            path: path.clone(),
-            err,
+    ReplayBuffer::read_from(BufReader::with_capacity(1 << 22, file), configured).map_err(|err| {
+        match err {
+            ReplayError::Capacity { found, .. } => CheckpointError::ReplayCapacity {
+                path,
+                key,
+                found,
+                configured,
+            },
+            err => CheckpointError::Replay { path, err },
         }
-    })?;
-    if ring.capacity() != configured {
-        return Err(CheckpointError::ReplayCapacity {
-            path,
-            key,
-            found: ring.capacity(),
-            configured,
-        });
-    }
-    Ok(ring)
+    })
 }
 
 fn file_crc32(path: &Path) -> std::io::Result<u32> {

@@ -78,8 +78,17 @@ pub enum WalError {
 }
 
 fn segments(dir: &Path) -> Result<Vec<Segment>, WalError> {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return Ok(Vec::new());
+    // No log directory is no log (a run with `wal_flush_interval_ms = 0`, or before the first
+    // flush); an unreadable one is an error, not an empty log to recover nothing from.
+    let entries = match std::fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(err) if err.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(err) => {
+            return Err(WalError::ReadDir {
+                dir: dir.to_path_buf(),
+                err,
+            });
+        }
     };
     let mut found = Vec::new();
     for entry in entries {

@@ -24,8 +24,8 @@ shm_types::overrides! {
         /// `--matmul-precision`; `None` keeps the configuration's (or the checkpoint's) value.
         #[arg(long, value_enum, help = format!(
             "Float32 matrix-product precision: highest (IEEE float32), high or medium (bfloat16 \
-             inputs, float32 sums: ~1.5x faster SAC updates on CPUs with AMX); as in PyTorch \
-             (default {})",
+             inputs, float32 sums: ~1.5x faster SAC updates on CPUs with AMX), as in PyTorch; or \
+             medium-emulated (medium's numerics on any CPU, SAC only, slower) (default {})",
             LearnerConfig::default().matmul_precision.name()
         ))]
         matmul_precision: Option<MatmulPrecision> => set (matmul_precision),

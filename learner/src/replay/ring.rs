@@ -256,9 +256,10 @@ impl ReplayBuffer {
         w.inner.flush()
     }
 
-    /// Reads what [`Self::write_to`] wrote; a wrong magic, version, shape or checksum is an
-    /// error that names the problem.
-    pub fn read_from<R: Read>(r: R) -> Result<Self, ReplayError> {
+    /// Reads what [`Self::write_to`] wrote into a ring of `expected_capacity`; a wrong magic,
+    /// version, shape, capacity or checksum is an error that names the problem. The capacity is
+    /// checked before anything is allocated, so a corrupt header cannot ask for terabytes.
+    pub fn read_from<R: Read>(r: R, expected_capacity: usize) -> Result<Self, ReplayError> {
         let mut r = CrcReader::new(r);
         let mut magic = [0u8; 8];
         r.read_exact(&mut magic)?;
@@ -276,6 +277,12 @@ impl ReplayBuffer {
         let capacity = read_u64(&mut r)? as usize;
         let len = read_u64(&mut r)? as usize;
         let head = read_u64(&mut r)? as usize;
+        if capacity != expected_capacity {
+            return Err(ReplayError::Capacity {
+                found: capacity,
+                expected: expected_capacity,
+            });
+        }
         if !(capacity > 0 && len <= capacity && head < capacity && (len == capacity || head == len))
         {
             return Err(ReplayError::Header {
@@ -345,6 +352,14 @@ pub enum ReplayError {
         len: usize,
         /// The slot the header says the next push writes.
         head: usize,
+    },
+    /// The file holds a ring of another capacity than the one it is read into (the config's).
+    #[error("replay buffer has capacity {found}, {expected} expected")]
+    Capacity {
+        /// The capacity the header states, transitions.
+        found: usize,
+        /// The capacity of the ring being restored, transitions.
+        expected: usize,
     },
     /// The CRC-32 after the columns does not match them: the file is corrupt or cut short.
     #[error("replay buffer checksum mismatch: the file is corrupt or truncated")]
@@ -559,12 +574,23 @@ pub(crate) mod tests {
         }
         let mut bytes = Vec::new();
         b.write_to(&mut bytes).unwrap();
-        let back = ReplayBuffer::read_from(&bytes[..]).unwrap();
+        let back = ReplayBuffer::read_from(&bytes[..], 7).unwrap();
         assert_eq!(back, b);
         let mut bad = bytes.clone();
         bad[60] ^= 1;
-        let err = ReplayBuffer::read_from(&bad[..]).unwrap_err().to_string();
+        let err = ReplayBuffer::read_from(&bad[..], 7)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("checksum"), "{err}");
-        assert!(ReplayBuffer::read_from(&bytes[..bytes.len() - 3]).is_err());
+        assert!(ReplayBuffer::read_from(&bytes[..bytes.len() - 3], 7).is_err());
+        // A header claiming an absurd capacity is refused before any allocation (the capacity
+        // is the u64 after magic, version and the two dims: bytes 20..28).
+        let mut huge = bytes.clone();
+        huge[20..28].copy_from_slice(&(1u64 << 60).to_le_bytes());
+        let err = ReplayBuffer::read_from(&huge[..], 7).unwrap_err();
+        assert!(
+            matches!(err, ReplayError::Capacity { found, expected: 7 } if found == 1 << 60),
+            "{err}"
+        );
     }
 }
