@@ -16,6 +16,10 @@ pub struct ActorArgs {
 }
 
 impl ActorArgs {
+    /// The arguments for a host's actors: `prefix` is the run's iceoryx2 prefix, `config_file`
+    /// the `actor.toml` they read, `run_actors` the N of the schedule (the whole run's actors,
+    /// more than this host's on a multi-host run), and `live` the id of the actor that serves
+    /// Foxglove with the address it serves on (`None` without `--live`).
     pub fn new(
         prefix: &str,
         config_file: PathBuf,

@@ -32,6 +32,8 @@ impl ActorSteps {
         *entry = steps;
     }
 
+    /// The run's env steps so far: the steps before the count started (a resumed run's), the
+    /// counts that restarted actors dropped, and every actor's latest count.
     pub fn total(&self) -> u64 {
         self.before_restarts + self.latest.values().sum::<u64>()
     }

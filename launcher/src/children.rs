@@ -15,8 +15,12 @@ use crate::cpu_time::{self, CpuTime};
 /// What a child is in the run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Role {
+    /// The learner; restarted from its newest checkpoint when it dies.
     Learner,
+    /// The MPC expert with this id (the launcher's own are numbered from 0).
     Expert(u32),
+    /// The actor with this id, unique over the whole run (on an actor host, counted from the
+    /// host's first actor id).
     Actor(u32),
     /// Replays recorded transitions into the learner.
     Feeder,
@@ -52,12 +56,19 @@ impl Role {
 /// How to start one child.
 #[derive(Debug, Clone)]
 pub struct ChildSpec {
+    /// What the child is; names its log and its row of `cpu.csv`.
     pub role: Role,
+    /// The executable, normally a binary beside the launcher's own.
     pub program: PathBuf,
+    /// Its arguments at the first start, and at restarts unless `restart_args` applies
+    /// ([`Supervisor::set_args`] replaces them for later restarts).
     pub args: Vec<String>,
     /// Arguments used instead of `args` on a restart when the directory holds a complete
     /// checkpoint ([`holds_a_checkpoint`]: the learner resumes from it).
+    /// The tuple is that checkpoint directory and those arguments.
     pub restart_args: Option<(PathBuf, Vec<String>)>,
+    /// The file its stdout and stderr are appended to (`<run dir>/logs/<name>.log`), kept
+    /// across restarts.
     pub log: PathBuf,
     /// Whether a death is worth a restart (a feeder would replay its files again: no).
     pub restartable: bool,
@@ -70,12 +81,19 @@ pub enum ChildEvent {
     Finished(Role),
     /// Died; it will be restarted after `after`.
     Died {
+        /// The child that died.
         role: Role,
+        /// How it ended, for the user: its exit code or the signal that killed it.
         status: String,
+        /// The backoff before its restart: `restart_backoff_s` doubled per consecutive
+        /// failure, at most `restart_backoff_max_s`.
         after: Duration,
     },
+    /// Started again after its backoff.
     Restarted {
+        /// The child restarted.
         role: Role,
+        /// The new process's id.
         pid: u32,
     },
     /// Died more often than allowed: the run cannot go on.
@@ -104,6 +122,9 @@ pub struct Supervisor {
 }
 
 impl Supervisor {
+    /// A supervisor with no children yet and the run's restart policy: the first backoff
+    /// (`restart_backoff_s`), its cap (`restart_backoff_max_s`) and how many restarts one
+    /// child gets in all before the run gives up on it (`max_restarts`).
     pub fn new(backoff: Duration, backoff_max: Duration, max_restarts: u32) -> Self {
         Self {
             children: Vec::new(),

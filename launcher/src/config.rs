@@ -38,6 +38,7 @@ pub struct LauncherConfig {
     pub device: Device,
     /// First restart delay of a crashed child, seconds (doubles up to `restart_backoff_max_s`).
     pub restart_backoff_s: f64,
+    /// Longest restart delay, seconds: the doubling backoff stops growing here (default 10).
     pub restart_backoff_max_s: f64,
     /// Restarts of one child after which the run is abandoned.
     pub max_restarts: u32,
@@ -87,7 +88,10 @@ impl Default for LauncherConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
+    /// The `[launcher]` table: the run's layout, budget and supervision, validated here.
     pub launcher: LauncherConfig,
+    /// The `[actor]` table, written to the run's `actor.toml` for every actor; the launcher
+    /// validates it (world, algorithm, MPC-rate schedule, expert waits).
     pub actor: ActorConfig,
     /// Passed to `learner --config` as is.
     pub learner: toml::Table,
@@ -200,11 +204,15 @@ shm_types::overrides! {
     #[derive(Debug, Clone, Default, clap::Args)]
     pub struct RunOverrides for RunConfig {
         #[arg(long, help = format!("Actor processes (default {})", LauncherConfig::default().actors))]
+        /// Sets `launcher.actors` (`--actors`); its `--help` line is the
+        /// `help` attribute, with the default.
         actors: Option<u32> => set (launcher.actors),
         #[arg(long, help = format!(
             "MPC expert processes (default {}; attach more by hand while the run goes on)",
             LauncherConfig::default().experts
         ))]
+        /// Sets `launcher.experts` (`--experts`); its `--help` line is the
+        /// `help` attribute, with the default.
         experts: Option<u32> => set (launcher.experts),
         /// World: static, dynamic, train1..train5, unseen, or a scenario TOML path; several,
         /// comma-separated, taken in shuffled rounds of one episode each (multi-world training).
@@ -217,6 +225,8 @@ shm_types::overrides! {
             "Evaluate the current policy every this many env steps (default {}; 0: only at the end)",
             LauncherConfig::default().eval_every_env_steps
         ))]
+        /// Sets `launcher.eval_every_env_steps` (`--eval-every`); its `--help` line is the
+        /// `help` attribute, with the default.
         eval_every: Option<u64> => set (launcher.eval_every_env_steps),
         /// sac, td3 or gps (gps: the MPC drives every episode, so eps0 = 1).
         #[arg(long)]
@@ -228,6 +238,8 @@ shm_types::overrides! {
             "Environment steps of the whole run (default {})",
             LauncherConfig::default().env_steps
         ))]
+        /// Sets `launcher.env_steps` (`--steps`); its `--help` line is the
+        /// `help` attribute, with the default.
         steps: Option<u64> => set (launcher.env_steps),
         /// Base seed of the run (networks, actors' streams, training goals).
         #[arg(long)]
@@ -239,6 +251,8 @@ shm_types::overrides! {
             "Directory under which the run directory is created (default ./{})",
             LauncherConfig::default().runs_root.display()
         ))]
+        /// Sets `launcher.runs_root` (`--runs-root`); its `--help` line is the
+        /// `help` attribute, with the default.
         runs_root: Option<PathBuf> => set (launcher.runs_root),
         /// Skip the final evaluation.
         #[arg(long)]

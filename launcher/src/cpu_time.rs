@@ -19,7 +19,10 @@ pub const CPU_FILE: &str = "cpu.csv";
 /// User and system CPU time, seconds.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct CpuTime {
+    /// Time spent running the process's own code, s (`ru_utime`; `user_s` of `cpu.csv`).
     pub user_s: f64,
+    /// Time the kernel spent on the process's behalf (system calls, page faults), s
+    /// (`ru_stime`; `system_s` of `cpu.csv`).
     pub system_s: f64,
 }
 
@@ -32,6 +35,7 @@ impl CpuTime {
         }
     }
 
+    /// User plus system time, s: the `cpu_s` of `cpu.csv`.
     pub fn total_s(&self) -> f64 {
         self.user_s + self.system_s
     }
@@ -100,12 +104,16 @@ pub struct CpuRow {
     pub role: &'static str,
     /// Processes started for the role (restarts count again).
     pub processes: u32,
+    /// The CPU time of those processes, as the kernel reported it when each was reaped (at the
+    /// end of a run every child has been).
     pub cpu: CpuTime,
 }
 
 /// CPU time per role over one launch of a run, against its wall time and env steps.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CpuReport {
+    /// One row per role present, in the order learner, actors, experts, feeder, gateway, and
+    /// the launcher's own row last.
     pub rows: Vec<CpuRow>,
     /// Wall time of this launch, s (a resumed run counts from its resumption).
     pub wall_s: f64,
@@ -167,6 +175,7 @@ impl CpuReport {
         cpu.total_s() / self.wall_s.max(1e-9)
     }
 
+    /// The CPU time of every row together, the launcher's included: the line's `all`.
     pub fn total(&self) -> CpuTime {
         let mut sum = CpuTime::default();
         for row in &self.rows {

@@ -13,14 +13,22 @@ pub enum Error {
     /// A file or directory that could not be read, written, created or listed.
     #[error("cannot {action} {}: {error}", path.display())]
     File {
+        /// What was tried, as a verb in the message: `"read"`, `"write"`, `"create"`, ...
         action: &'static str,
+        /// The file or directory it was tried on.
         path: PathBuf,
+        /// The operating system's error.
         error: std::io::Error,
     },
     /// A file the launcher read but cannot use (a run file, a CSV, a plan, a policy, a
     /// recording): fix or replace that file.
     #[error("{}: {reason}", path.display())]
-    Content { path: PathBuf, reason: String },
+    Content {
+        /// The file that holds it.
+        path: PathBuf,
+        /// What is wrong with it: the parser's message or the check that failed.
+        reason: String,
+    },
     /// A recording that cannot be read or replayed; the message names the file and why.
     #[error("{0}")]
     Recording(String),
@@ -32,9 +40,15 @@ pub enum Error {
     Child(String),
     /// The launcher could not serialise its own data: a bug of the launcher.
     #[error("cannot serialise {what}: {reason}")]
-    Serialise { what: &'static str, reason: String },
+    Serialise {
+        /// What was being serialised, e.g. `"run.toml"`.
+        what: &'static str,
+        /// The serialiser's message.
+        reason: String,
+    },
 }
 
+/// The launcher's `Result`, with [`Error`] as its default error.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {

@@ -100,9 +100,14 @@ impl JoinPlan {
 /// How the joined run ended.
 #[derive(Debug)]
 pub struct JoinOutcome {
+    /// This host's own run directory (`<runs_root>/<UTC time>-joined-<pid>/`): its logs, the
+    /// welcome and its `cpu.csv`; the learner host keeps the run's data.
     pub run_dir: PathBuf,
-    /// The learner host's run.
+    /// The learner host's run, as its welcome names it; `None` when a signal came before the
+    /// welcome did.
     pub run: Option<String>,
+    /// Whether a signal ended this host's part (exit code 130) rather than the learner host
+    /// ending the run (exit code 0).
     pub interrupted: bool,
     /// Where this host's CPU went (also in its `cpu.csv`), per env step of its actors'
     /// finished episodes.

@@ -11,6 +11,8 @@
 //! runs left behind go at the next start ([`clean`]). It never links libtorch: it reads
 //! policies from the learner's libtorch-free `policy.bin`.
 
+#![warn(missing_docs)]
+
 pub mod actor_args;
 pub mod actor_steps;
 pub mod children;

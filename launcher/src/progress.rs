@@ -17,14 +17,22 @@ const RECENT_EPISODES: usize = 100;
 #[derive(Debug, Default)]
 pub struct RunStats {
     steps: ActorSteps,
+    /// Episodes the run's actors finished (a resumed run's earlier ones included).
     pub episodes: u64,
     /// Episodes finished per actor id, across its restarts.
     episodes_per_actor: BTreeMap<u32, u64>,
+    /// Of those, the episodes drawn for the MPC (this launch's only: a resumed run counts
+    /// them afresh; the progress line's `mpc`).
     pub mpc_episodes: u64,
+    /// Steps of MPC episodes that the policy took because an expert's answer failed or came
+    /// too late, summed over this launch's episodes (`expert_fallbacks` of `episodes.csv`;
+    /// the line's `fallback steps`).
     pub expert_fallbacks: u64,
     /// MPC episodes the policy finished because their expert died (or none was there).
     pub experts_lost: u64,
     recent: VecDeque<EpisodeSummary>,
+    /// The learner's latest status, set by the caller as it arrives; `None` before the first.
+    /// Its transition counts feed [`RunStats::env_steps`], its updates the line.
     pub learner: Option<LearnerStatus>,
     /// The latest evaluation during training, as the progress line shows it.
     pub eval: Option<String>,
@@ -41,6 +49,8 @@ impl RunStats {
         }
     }
 
+    /// Counts a finished episode: its actor's step count, its source, its fallbacks and lost
+    /// expert, and keeps it among the last 100 that the recent figures average over.
     pub fn on_episode(&mut self, e: &EpisodeSummary) {
         self.steps.record(e.actor_id, e.actor_env_steps);
         self.episodes += 1;
@@ -170,6 +180,9 @@ pub struct ProgressView {
 }
 
 impl ProgressView {
+    /// A bar over `total_env_steps` (the run's budget) when stderr is a terminal; otherwise
+    /// nothing is drawn and [`ProgressView::update`] logs a line at most every `interval`
+    /// (`progress_interval_s`).
     pub fn new(total_env_steps: u64, interval: Duration) -> Self {
         let bar = std::io::stderr().is_terminal().then(|| {
             let bar = ProgressBar::new(total_env_steps);
@@ -190,6 +203,8 @@ impl ProgressView {
         }
     }
 
+    /// Shows `stats`: moves the bar and replaces its line, or logs `env steps N (R/s) | ...`
+    /// when the interval has passed (R over this launch's wall time).
     pub fn update(&mut self, stats: &RunStats) {
         let steps = stats.env_steps();
         match &self.bar {
@@ -206,6 +221,7 @@ impl ProgressView {
         }
     }
 
+    /// Leaves the bar drawn at its last position (the run is over); no-op without a bar.
     pub fn finish(&self) {
         if let Some(bar) = &self.bar {
             bar.finish();

@@ -57,6 +57,7 @@ impl RunDirLock {
 /// What the stopped run had done, read back from its CSVs.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PriorRun {
+    /// The run directory given to `--resume`; the resumed launch writes into it again.
     pub run_dir: PathBuf,
     /// Environment steps done (the learner's accepted + rejected, or the episodes' steps if
     /// more).

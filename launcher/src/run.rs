@@ -28,11 +28,19 @@ use supervise::{Ended, LiveRun, RunClock, Stopped};
 /// How a run ended.
 #[derive(Debug)]
 pub struct RunOutcome {
+    /// The run's directory (`<runs_root>/<UTC time>-<world>-<algo>-<pid>/`, or the one
+    /// `--resume` named).
     pub run_dir: PathBuf,
+    /// The run's iceoryx2 prefix (`mpcnav_run_<pid>_<stamp>_`), named in the closing line;
+    /// the launcher has removed its shared-memory files by the time this is returned.
     pub prefix: String,
     /// True when a signal cut the run short.
     pub interrupted: bool,
+    /// The progress figures at the stop ([`crate::progress::RunStats::line`]), printed in the
+    /// closing line.
     pub stats_line: String,
+    /// The run's env steps at the stop, earlier launches of a resumed run included (what
+    /// `finished.json` records).
     pub env_steps: u64,
     /// The final evaluation, one report per evaluation world.
     pub evaluation: Vec<EvalReport>,
@@ -61,6 +69,8 @@ impl Signals {
         Ok(counter)
     }
 
+    /// How many SIGINT/SIGTERM have arrived since [`Signals::install`]: 1 asks for a clean
+    /// stop, a second one to kill everything at once.
     pub fn count(&self) -> usize {
         self.0.load(Ordering::SeqCst)
     }
@@ -84,6 +94,7 @@ pub const REPLAY_SUMMARY_FILE: &str = "replay.txt";
 /// them exactly as an actor does.
 #[derive(Debug, Clone)]
 pub struct FeedPlan {
+    /// The MCAP recordings, replayed in this order (`launcher replay --mcap` or `--prefill`).
     pub files: Vec<PathBuf>,
     /// Publish as fast as the learner drains (prefill) instead of at its update rate.
     pub prefill: bool,

@@ -22,10 +22,18 @@ const EVAL_THREAD_NICE: i32 = 10;
 /// One evaluation of one policy on one world.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalRow {
+    /// The run's env steps (all actors, earlier launches of a resumed run included) when the
+    /// evaluation was started: the first poll at or past its mark, so it can be a little past
+    /// the multiple of `eval_every_env_steps`.
     pub env_steps: u64,
+    /// The run's wall time at that moment, s, over all its launches.
     pub wall_s: f64,
+    /// The broadcast version of the weights evaluated (0: the zero weights before the first
+    /// broadcast); for the final policy, the version in its `policy.bin`.
     pub policy_version: u64,
+    /// The evaluation world's name (the `world` column).
     pub world: String,
+    /// The 70-goal protocol's result: the rates and every goal's outcome.
     pub report: EvalReport,
 }
 

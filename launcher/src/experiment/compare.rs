@@ -21,11 +21,15 @@ use super::stats::{MeanSe, mean_se};
 pub struct Difference {
     /// `cell - reference`, in the measure's units.
     pub mean: f64,
+    /// Standard error of `mean`: of the per-seed differences' mean when paired, else
+    /// `sqrt(se_ref² + se_cell²)` (Welch). 0 when every seed gave the same value.
     pub se: f64,
     /// Degrees of freedom of the t statistic (Welch-Satterthwaite when unpaired).
     pub df: f64,
     /// Seeds that entered: `(reference, cell)`; paired tests count the common seeds in both.
     pub n: (usize, usize),
+    /// Whether the test was paired over common seeds (at least two of them), rather than
+    /// Welch's over each cell's seeds.
     pub paired: bool,
 }
 
@@ -119,7 +123,10 @@ pub enum Verdict {
     /// The 95 % interval lies below 0.
     Lower,
     /// The 90 % interval lies inside the margin (both one-sided tests reject at 5 %).
-    Equivalent { margin: f64 },
+    Equivalent {
+        /// The margin `m` of `(-m, +m)`, in the difference's units.
+        margin: f64,
+    },
     /// Neither a difference nor, where a margin was given, equivalence.
     Undecided,
 }

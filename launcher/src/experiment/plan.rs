@@ -50,8 +50,11 @@ use crate::error::{Error, Result};
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PaperRow {
+    /// The paper's success rate for the cell, percent (0-100).
     pub success: f64,
+    /// The paper's collision rate, percent.
     pub collision: f64,
+    /// The paper's timeout rate, percent.
     pub timeout: f64,
 }
 
@@ -173,7 +176,11 @@ struct PlanFile {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Comparison {
+    /// The name of the cell the others are held against; the differences are `cell -
+    /// reference`.
     pub reference: String,
+    /// The cells compared with the reference, each evaluated on at least one world the
+    /// reference is evaluated on (checked when the plan loads); not empty, not the reference.
     pub cells: Vec<String>,
     /// An equivalence margin in percentage points of success: with it the report asks whether
     /// the cells are the same as the reference within it, without it whether they differ.
@@ -184,17 +191,34 @@ pub struct Comparison {
 /// One cell of a plan, ready to run.
 #[derive(Debug, Clone)]
 pub struct Cell {
+    /// Unique within the plan; letters, digits, `-`, `_` and `.` only, since it names the
+    /// cell's results directory (`<out>/<name>/seed-<s>/`).
     pub name: String,
     /// The groups the cell belongs to (its own name when the plan gives none).
     pub groups: Vec<String>,
+    /// The policy's name as the paper's tables write it (`MPC_SAC`, `SAC`, `GPS`, ...): the
+    /// report's `policy` column and the pictures' legends.
     pub label: String,
+    /// The cell's `algo`, as every process of its runs uses it.
     pub algo: Algorithm,
+    /// The cell's initial MPC rate; 0 is pure RL, `gps` cells must give 1.
     pub eps0: f64,
+    /// The training world(s); several are taken in shuffled rounds.
     pub world: Worlds,
+    /// The worlds its runs are evaluated on: the cell's `eval_world`, else its training
+    /// worlds. The report has a row per world.
     pub eval_world: Worlds,
+    /// Each run's env-step budget: the cell's `env_steps`, else `[cell.launcher]`'s, else
+    /// `[defaults]`'s.
     pub env_steps: u64,
+    /// The evaluation interval of its runs in env steps, and so the spacing of the learning
+    /// curve's marks: the cell's `eval_every_env_steps`, else `[cell.launcher]`'s, else
+    /// `[defaults]`'s (then `[defaults.launcher]`'s), else the run-file default (10000).
     pub eval_every_env_steps: u64,
+    /// The paper's Table II row for the cell, shown beside the results; `None`: the paper
+    /// has no such cell.
     pub paper: Option<PaperRow>,
+    /// The seeds to run, in order (the cell's own list, else `[defaults]`'s); never empty.
     pub seeds: Vec<u64>,
     /// The cell's run file before the seed is set.
     base: RunConfig,
@@ -212,10 +236,17 @@ impl Cell {
 /// A parsed, validated plan.
 #[derive(Debug, Clone)]
 pub struct Plan {
+    /// The plan file as given on the command line; the report and `result.json` quote it in
+    /// the command that reproduces the runs.
     pub path: PathBuf,
+    /// `[plan] name`, else the file's stem: the report's title and the default results
+    /// directory's name.
     pub name: String,
+    /// `[plan] description` (empty when absent), the report's first paragraph.
     pub description: String,
+    /// The `[[cell]]`s in file order, each validated as a run file.
     pub cells: Vec<Cell>,
+    /// The `[[comparison]]`s, checked against the cells; the report's "Comparisons" table.
     pub comparisons: Vec<Comparison>,
 }
 
@@ -237,6 +268,8 @@ impl Plan {
             .join(&self.name)
     }
 
+    /// Parses and validates a plan's text as [`Plan::load`] does; `path` names the plan in
+    /// errors, becomes [`Plan::path`] and gives the name when `[plan] name` is absent.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self> {
         let file: PlanFile = toml::from_str(text)
             .map_err(|e: toml::de::Error| Error::content(path)(e.message().trim()))?;

@@ -32,16 +32,22 @@ const PALETTE: [RGBColor; 8] = [
 
 /// One line of a chart.
 pub struct Series {
+    /// The legend's text for the line, e.g. a cell's name.
     pub label: String,
+    /// The line's points in env-step order; each point's standard error draws the band.
     pub points: Vec<CurvePoint>,
 }
 
 /// What a chart shows.
 pub struct Chart<'a> {
+    /// Drawn at the top left, e.g. `static: evaluation success`.
     pub title: &'a str,
+    /// Written under the x axis (the x axis is always env steps).
     pub x_label: &'a str,
+    /// Written above the y axis, with its unit, e.g. `success %`.
     pub y_label: &'a str,
-    /// Fixed y range (e.g. 0..100 for percentages), else the data's range.
+    /// Fixed y range in displayed units, after `y_scale` (e.g. 0..100 for percentages), else
+    /// the data's range.
     pub y_range: Option<(f64, f64)>,
     /// Multiplies every y value (100 for rates shown in percent).
     pub y_scale: f64,

@@ -7,7 +7,7 @@
 //! |---|---|
 //! | `<cell>/seed-<s>/config.toml` | the effective run file (written when the run finished) |
 //! | `<cell>/seed-<s>/result.json` | provenance and final rates: the "finished" marker |
-//! | `<cell>/seed-<s>/{evals,episodes,learner}.csv`, `eval.json`, `launcher.log` | the run's own files |
+//! | `<cell>/seed-<s>/{evals,episodes,learner,cpu}.csv`, `eval.json`, `launcher.log`, `tb/` | the run's own files |
 //! | `runs/` | scratch run directories with checkpoints and logs (ignored by git, never needed by the report) |
 //! | `report.md`, `*.png` | the report |
 //!
@@ -34,34 +34,57 @@ use crate::run::Signals;
 /// Final rates of one world, as fractions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FinalRates {
+    /// The evaluation world's scenario name, as `eval.json` has it.
     pub world: String,
+    /// Goals of the protocol that were driven (70).
     pub goals: usize,
+    /// Share of the goals reached within the step limit, in [0, 1].
     pub success: f64,
+    /// Share of the goals that ended in a collision, in [0, 1].
     pub collision: f64,
+    /// Share of the goals not reached in time, in [0, 1].
     pub timeout: f64,
 }
 
 /// `result.json`: what finished, where, from which code, and how long it took.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunResult {
+    /// The cell's name in the plan.
     pub cell: String,
+    /// The run's seed (`actor.seed` of its run file).
     pub seed: u64,
+    /// The cell's policy name (`MPC_SAC`, `SAC`, ...), as the report shows it.
     pub label: String,
+    /// The commit the runner's launcher was built from (`-dirty`: with changes to tracked files).
     pub commit: String,
+    /// The machine it ran on: CPU model and instruction sets, cores, memory.
     pub machine: String,
+    /// `launcher experiment PLAN --out DIR`: the command that reproduces (or continues) it.
     pub command: String,
+    /// When the runner recorded it, RFC 3339 in UTC to the second.
     pub finished_utc: String,
+    /// The run's wall time, s: over all its launches (`finished.json`) when it was resumed,
+    /// else the time its launcher process took.
     pub wall_s: f64,
+    /// The run's env steps as its `episodes.csv` tells them, up to its last complete
+    /// episode.
     pub env_steps: u64,
+    /// The final policy's rates, one entry per evaluation world (from `eval.json`).
     pub final_eval: Vec<FinalRates>,
 }
 
 /// One cell x seed of a plan.
 #[derive(Debug, Clone)]
 pub struct Job<'a> {
+    /// The plan's cell it belongs to.
     pub cell: &'a Cell,
+    /// Its seed, one of the cell's.
     pub seed: u64,
+    /// Its results folder, `<out>/<cell>/seed-<s>/`, where the kept files, `config.toml` and
+    /// `result.json` go.
     pub dir: PathBuf,
+    /// The effective run file as TOML text: what the run starts with, and what a stored
+    /// `config.toml` must match for the job to count as done.
     pub config_text: String,
 }
 
@@ -134,9 +157,14 @@ pub fn jobs<'a>(plan: &'a Plan, out: &Path) -> Result<Vec<Job<'a>>> {
 /// How a plan's execution ended.
 #[derive(Debug, Default)]
 pub struct PlanOutcome {
+    /// Runs of the whole plan, selected by `--cells` or not, already done with the same
+    /// settings when the call began.
     pub skipped: usize,
+    /// Runs this call ran to the end (their `result.json` written).
     pub finished: usize,
+    /// One line per run that failed, `<cell> seed <s>: <error>`; the other runs went on.
     pub failed: Vec<String>,
+    /// Whether a signal stopped the plan; the same command continues it.
     pub interrupted: bool,
 }
 
@@ -156,6 +184,7 @@ pub enum Order {
 pub struct Selection {
     /// Only these cells (all when empty); the report still covers the whole plan.
     pub cells: Vec<String>,
+    /// Which run goes next (`--order`; default [`Order::Cell`]).
     pub order: Order,
     /// Runs at the same time.
     pub parallel: usize,

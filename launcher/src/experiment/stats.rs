@@ -13,11 +13,15 @@ use shm_types::EpisodeEnd;
 /// error is None for fewer than two values.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MeanSe {
+    /// Arithmetic mean of the values, in their units (rates as fractions).
     pub mean: f64,
+    /// Standard error of the mean; `None` when `n < 2`.
     pub se: Option<f64>,
+    /// How many values (seeds) entered; at least 1.
     pub n: usize,
 }
 
+/// The mean and standard error of `values`; `None` for no values at all.
 pub fn mean_se(values: &[f64]) -> Option<MeanSe> {
     let n = values.len();
     if n == 0 {
@@ -34,15 +38,24 @@ pub fn mean_se(values: &[f64]) -> Option<MeanSe> {
 /// One row of `evals.csv`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalPoint {
+    /// The run's env steps when the evaluation started (`env_steps` column): at or just past
+    /// a mark, or the run's total for the final policy's rows.
     pub env_steps: u64,
     /// The run's wall time at this evaluation, seconds (`None` where the file has no column).
     pub wall_s: Option<f64>,
+    /// The evaluation world's name, as the `world` column writes it.
     pub world: String,
+    /// Share of the 70 goals reached, a fraction in [0, 1].
     pub success: f64,
+    /// Share of the goals that ended in a collision, a fraction in [0, 1].
     pub collision: f64,
+    /// Share of the goals not reached within the step limit, a fraction in [0, 1].
     pub timeout: f64,
 }
 
+/// Reads a run's `evals.csv`: rows in file order (the final evaluation's rows last). Rows
+/// cut short or with an unparsable number are skipped; a missing column other than `wall_s`
+/// is an error naming the file.
 pub fn read_evals(path: &Path) -> Result<Vec<EvalPoint>> {
     let csv = Csv::read(path)?;
     let [steps, world, success, collision, timeout] =
@@ -69,7 +82,10 @@ pub fn read_evals(path: &Path) -> Result<Vec<EvalPoint>> {
 /// A point of a curve aggregated over seeds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CurvePoint {
+    /// Where on the env-step axis: an evaluation mark (a multiple of the plan's
+    /// `eval_every_env_steps`) or the end of a return bin.
     pub env_steps: u64,
+    /// The seeds' values there: mean, standard error and how many seeds had one.
     pub value: MeanSe,
 }
 
@@ -132,7 +148,9 @@ pub fn nearest_mark(env_steps: u64, every: u64) -> u64 {
 /// One finished episode of `episodes.csv`, placed on the run's env-step axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodePoint {
+    /// The run's env steps (all actors together) when the episode ended.
     pub run_env_steps: u64,
+    /// The episode's `return` column: its summed reward.
     pub episode_return: f64,
 }
 

@@ -160,6 +160,9 @@ impl MetricsWriter {
         self.board.evals(rows)
     }
 
+    /// Pushes the three CSVs' buffered rows to disk (each writer also flushes after every row
+    /// it writes, so this only matters after an error); the TensorBoard writer flushes each
+    /// event itself.
     pub fn flush(&mut self) -> std::io::Result<()> {
         self.episodes.flush()?;
         self.learner.flush()?;
