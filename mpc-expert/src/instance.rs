@@ -17,27 +17,49 @@ use crate::sqp::{Expert, Problem, Solution, SolveStatus};
 /// A parsed, validated instance.
 #[derive(Clone, Debug)]
 pub struct Instance {
+    /// `"x0"`: the robot's pose x_0 = (x m, y m, theta rad), the OCP's initial state.
     pub x0: [f64; 3],
+    /// `"goal"`: the goal position (x, y) in metres; inside the world's arena.
     pub goal: [f64; 2],
+    /// `"obstacles"` (empty when absent): rounded rectangles at t = 0 with their
+    /// constant-velocity predictions; keys other than `x`, `y`, `r` default to 0, sizes are
+    /// non-negative.
     pub obstacles: Vec<Obstacle>,
+    /// `"policy_action"`: the policy's action (v m/s, w rad/s) that the GPS deviation term
+    /// `gps_weight * |u_0 - u_policy|^2` pulls u_0 towards; `None` leaves the term out.
     pub policy_action: Option<[f64; 2]>,
+    /// `"world"`: arena, robot radius, velocity limits and control period; the keys given
+    /// override the built-in `static` world's, and the result is checked against `params`.
     pub world: ExpertWorld,
+    /// `"params"`: every effective parameter, the keys given applied over the base (the
+    /// defaults, or what `--params` and `--preset`/`--plain` made of them) and validated.
     pub params: MpcParams,
 }
 
 /// What `solve` prints.
 #[derive(Clone, Debug, Serialize)]
 pub struct SolveOutput {
+    /// How the solve ended (`"solved"`, `"iteration_limit"` or `"failed"`).
     pub status: SolveStatus,
     /// OCP objective (docs/architecture.md, The NMPC expert) at the returned states and
     /// controls (plus the GPS term).
     pub cost: f64,
+    /// The N controls u_0..u_{N-1} (v m/s, w rad/s), each held over one interval dt = T/N;
+    /// u_0 is the action the expert would apply. When the first QP failed, the unimproved
+    /// cold start (all zero).
     pub controls: Vec<[f64; 2]>,
+    /// The N+1 predicted states x_0..x_N (x m, y m, theta rad; the heading is not wrapped,
+    /// so it stays continuous along the horizon).
     pub states: Vec<[f64; 3]>,
     /// The tracked reference (look-ahead point or goal, and heading).
     pub reference: [f64; 3],
+    /// SQP iterations that solved their QP (converged mode from a cold start, at most
+    /// `max_iterations`).
     pub iterations: usize,
+    /// clarabel interior-point iterations summed over those QPs.
     pub qp_iterations: u32,
+    /// Wall time of the solve in microseconds: the planner's path field and, as this is the
+    /// expert's first solve, building the clarabel solver included; parsing not.
     pub solve_us: u64,
     /// Every effective parameter value.
     pub params: MpcParams,

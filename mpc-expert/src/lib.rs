@@ -19,6 +19,7 @@
 //! constraint ([`ocp`]). Every tuning number is a field of [`config::MpcParams`]; every property
 //! of the world comes with the request ([`expert_world`]).
 
+#![warn(missing_docs)]
 // The 3x3 / 3x2 matrix and per-stage block code indexes several arrays with one index; the
 // iterator forms clippy suggests would hide which row meets which column.
 #![allow(clippy::needless_range_loop)]

@@ -14,7 +14,11 @@ use crate::obstacle::{Obstacle, Proximity};
 /// A state/control trajectory of the multiple-shooting problem: N+1 states, N controls.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Trajectory {
+    /// x_0..x_N, (x m, y m, theta rad) at the shooting nodes t = k dt. The heading is not
+    /// wrapped, so it stays continuous along the horizon.
     pub states: Vec<State>,
+    /// u_0..u_{N-1}, (v m/s, w rad/s), each held constant over its interval
+    /// [k dt, (k+1) dt].
     pub controls: Vec<Control>,
 }
 
@@ -40,6 +44,7 @@ impl Trajectory {
 /// One OCP instance: the data that changes from solve to solve.
 #[derive(Clone, Debug)]
 pub struct Ocp<'a> {
+    /// Horizon, weights, soft-obstacle and clearance settings of the problem.
     pub params: &'a MpcParams,
     /// The requesting actor's arena, robot radius and limits.
     pub world: &'a ExpertWorld,
@@ -47,6 +52,7 @@ pub struct Ocp<'a> {
     pub x0: State,
     /// Tracked reference (x_ref, y_ref, th_ref).
     pub reference: State,
+    /// The obstacles at t = 0; stage k sees each at its prediction for t = k dt.
     pub obstacles: &'a [Obstacle],
     /// The policy's action for the GPS deviation term, physical units.
     pub policy_action: Option<Control>,

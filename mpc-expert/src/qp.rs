@@ -29,11 +29,14 @@ const INACTIVE_RHS_M: f64 = 1.0;
 /// Index arithmetic of the decision vector and the constraint rows.
 #[derive(Clone, Copy, Debug)]
 pub struct Layout {
+    /// Shooting intervals N (`horizon_steps`).
     pub n: usize,
+    /// Half-space rows per stage M (`clearance_max_obstacles`).
     pub m_clear: usize,
 }
 
 impl Layout {
+    /// The layout of `p`'s horizon and per-stage half-space count.
     pub fn new(p: &MpcParams) -> Self {
         Self {
             n: p.horizon_steps,
@@ -52,12 +55,18 @@ impl Layout {
     pub fn s(&self, k: usize) -> usize {
         5 * self.n + 3 + (k - 1)
     }
+    /// Number of QP variables, 6N+3: 3(N+1) state increments, 2N control increments and N
+    /// slacks.
     pub fn n_vars(&self) -> usize {
         6 * self.n + 3
     }
+    /// Number of equality (zero-cone) rows, 3 + 3N: the initial state and the linearised
+    /// dynamics of each interval. They come first.
     pub fn n_eq(&self) -> usize {
         3 + 3 * self.n
     }
+    /// Number of inequality (non-negative cone) rows, (4 + M + 1) N: four control bounds per
+    /// interval, then M half-spaces per stage, then `s_k >= 0` per stage.
     pub fn n_ineq(&self) -> usize {
         (4 + self.m_clear + 1) * self.n
     }
@@ -68,14 +77,21 @@ impl Layout {
 pub struct Linearisation {
     /// dF/dx and dF/du per interval.
     pub a: Vec<Mat3>,
+    /// dF/du per interval: how the RK4 step's end state moves with the control.
     pub b: Vec<Mat32>,
     /// Right-hand sides of the equality rows: x0 - x̄_0, then x̄_{k+1} - F(x̄_k, ū_k) negated
     /// into the form `A dx + B du - dx_{k+1} = F - x̄_{k+1}`.
     pub eq_rhs: Vec<f64>,
     /// Upper triangle of each stage's state Hessian block: (00, 01, 11, 02, 12, 22).
     pub hx: Vec<[f64; 6]>,
+    /// Gradient of each stage's cost (stages 0..=N) with respect to x_k at the trajectory:
+    /// tracking `2 Q (x_k - x_ref)` (Qe at k = N) plus the soft obstacle terms.
     pub gx: Vec<[f64; 3]>,
+    /// Diagonal of each interval's control Hessian block: `2 R`, plus `2 gps_weight` at
+    /// k = 0 when a policy action is given.
     pub hu: Vec<[f64; 2]>,
+    /// Gradient of each interval's cost with respect to u_k: `2 R u_k`, plus
+    /// `2 gps_weight (u_0 - u_policy)` at k = 0 when a policy action is given.
     pub gu: Vec<[f64; 2]>,
     /// Per stage 1..=N (index k-1) and row: (n_x, n_y, rhs).
     pub clear_rows: Vec<[f64; 3]>,
@@ -331,10 +347,16 @@ pub struct QpStep {
 /// Why a QP gave no usable step.
 #[derive(Debug, thiserror::Error)]
 pub enum QpError {
+    /// clarabel ended with a status other than solved or almost solved (given): e.g.
+    /// infeasible, or `qp_max_iterations` reached. The slacks keep the QP feasible in exact
+    /// arithmetic, so this usually points at numerical trouble.
     #[error("QP solver returned {0:?}")]
     Status(SolverStatus),
+    /// Building the clarabel solver, or updating its data in place, was refused (the message
+    /// says why); the fixed sparsity pattern makes this unexpected in normal operation.
     #[error("QP setup failed: {0}")]
     Setup(String),
+    /// clarabel reported success but the step holds NaN or an infinity.
     #[error("QP solution is not finite")]
     NonFinite,
 }
@@ -353,6 +375,8 @@ pub struct QpSolver {
 }
 
 impl QpSolver {
+    /// An empty workspace for `params`' horizon, half-space count and `qp_max_iterations`;
+    /// the clarabel solver itself is built by the first [`solve`](Self::solve).
     pub fn new(params: &MpcParams) -> Self {
         Self {
             layout: Layout::new(params),
@@ -367,6 +391,7 @@ impl QpSolver {
         }
     }
 
+    /// The index arithmetic of this workspace's variables and rows.
     pub fn layout(&self) -> &Layout {
         &self.layout
     }

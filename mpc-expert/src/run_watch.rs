@@ -26,6 +26,8 @@ pub struct RunWatch {
 }
 
 impl RunWatch {
+    /// Watches `ns`'s run, subscribing with `node` to the control service for the launcher's
+    /// `Stop`. The launcher's node counts as gone only after it was once seen alive.
     pub fn new(ns: &RunNamespace, node: &Node<ipc::Service>) -> Result<Self, PortError> {
         let control = ControlReceiver::open(ns, node)?;
         Ok(Self {

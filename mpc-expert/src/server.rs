@@ -30,6 +30,8 @@ pub struct ExpertCore {
 }
 
 impl ExpertCore {
+    /// An expert answering as `id` (the id written into every response) with `params`;
+    /// fails with the offending field when a parameter is invalid.
     pub fn new(id: u32, params: MpcParams) -> Result<Self, String> {
         Ok(Self {
             id,
@@ -39,6 +41,7 @@ impl ExpertCore {
         })
     }
 
+    /// The parameters every request is solved with.
     pub fn params(&self) -> &MpcParams {
         self.expert.params()
     }
@@ -173,14 +176,27 @@ pub enum ServeError {
     /// The MPC parameters do not validate (the message names the parameter).
     #[error("{0}")]
     Params(String),
+    /// The expert's iceoryx2 node could not be created in the run's namespace.
     #[error(transparent)]
     Namespace(#[from] NamespaceError),
+    /// No expert id could be claimed: the id asked for (`--id`) is served already or was
+    /// claimed by another expert at the same moment, every id of the run is taken, or an
+    /// id's service, server or wake-up event could not be opened.
     #[error(transparent)]
     Claim(#[from] ClaimError),
+    /// The control-service subscriber that watches for the run's end could not be created,
+    /// or receiving a request failed (a failed response send is only logged).
     #[error(transparent)]
     Port(#[from] PortError),
+    /// The iceoryx2 WaitSet the expert sleeps on could not be created, attached to its
+    /// wake-up event or poll interval, or failed while waiting.
     #[error("expert WaitSet: {what}: {reason}")]
-    WaitSet { what: &'static str, reason: String },
+    WaitSet {
+        /// The step that failed (`"creating it"`, `"waiting for requests"`, ...).
+        what: &'static str,
+        /// iceoryx2's error, as text.
+        reason: String,
+    },
 }
 
 fn waitset_err<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> ServeError {

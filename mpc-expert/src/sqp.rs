@@ -50,6 +50,7 @@ pub struct Problem<'a> {
 /// One solve's output.
 #[derive(Clone, Debug)]
 pub struct Solution {
+    /// How the solve ended; [`SolveStatus::Failed`] means `action` is a fallback.
     pub status: SolveStatus,
     /// First control to apply: finite and within bounds, always.
     pub action: Control,
@@ -187,6 +188,7 @@ impl Expert {
         })
     }
 
+    /// The validated parameters this expert solves with.
     pub fn params(&self) -> &MpcParams {
         &self.params
     }

@@ -21,22 +21,42 @@ const MAX_TRAILING: usize = 7;
 /// Why bytes are not a valid encoded transition.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum CdrError {
+    /// The message (its length in bytes given) is shorter than the 4-byte encapsulation
+    /// header, so not even its byte order can be read: an empty or cut message record.
     #[error("message of {0} bytes is too short for a CDR encapsulation header")]
     NoHeader(usize),
+    /// The first two header bytes (given) name neither little-endian (`00 01`) nor big-endian
+    /// (`00 00`) plain CDR: the message is in another representation (XCDR2, PL_CDR, ...) or
+    /// not CDR at all.
     #[error(
         "unsupported CDR encapsulation {0:02x} {1:02x} (expected plain CDR: 00 01 little-endian or 00 00 big-endian)"
     )]
     Encapsulation(u8, u8),
+    /// The message ends before the named field is complete (alignment padding counted): it
+    /// is shorter than the 244 bytes of schema version 1, e.g. written for another schema.
     #[error("message ends inside field {field} (needs {needed} bytes, has {len})")]
     Truncated {
+        /// Schema name of the field that does not fit (`"observation"`, ...).
         field: &'static str,
+        /// Message length, header included, that the field's end requires.
         needed: usize,
+        /// Actual message length in bytes, header included.
         len: usize,
     },
+    /// A `bool` field holds a byte other than 0 or 1, which CDR does not allow.
     #[error("field {field} holds {value}, which is not a valid bool (0 or 1)")]
-    BadBool { field: &'static str, value: u8 },
+    BadBool {
+        /// Schema name of the field (`"terminal"` or `"truncated"`).
+        field: &'static str,
+        /// The byte found.
+        value: u8,
+    },
+    /// The `source` byte (given) is none of the codes `SOURCE_MPC=0`, `SOURCE_POLICY=1`,
+    /// `SOURCE_REPLAY=2` of the schema, so no [`ActionSource`] matches it.
     #[error("field source holds unknown action-source code {0}")]
     BadSource(u8),
+    /// More bytes (count given) follow `policy_version` than the at most 7 of trailing
+    /// padding a CDR writer may add: the message is longer than this schema version's.
     #[error("{0} unexpected bytes after the last field")]
     Trailing(usize),
 }

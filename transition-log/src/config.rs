@@ -12,6 +12,8 @@ pub enum ChunkCompression {
     /// speed far above what a run produces.
     #[default]
     Zstd,
+    /// lz4 frame: faster to write and read than zstd (about twice the recording rate in the
+    /// README's benchmark), files about 15 % larger.
     Lz4,
     /// No compression (for debugging with a hex viewer).
     None,
@@ -21,6 +23,8 @@ pub enum ChunkCompression {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RecordOptions {
+    /// Compression of every chunk (`"zstd"`, `"lz4"` or `"none"`; default zstd). Readers need
+    /// no setting: each chunk record names its compression.
     pub compression: ChunkCompression,
     /// Compression level (zstd 1-19, 0 = the library default, 3; lz4 0-12).
     pub compression_level: u32,

@@ -43,6 +43,7 @@ pub enum ReplayStop {
 /// What happened to one file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FileReplay {
+    /// The recording, as it was passed to [`replay_into_run`].
     pub path: PathBuf,
     /// Transitions of this file published.
     pub published: u64,
@@ -60,12 +61,17 @@ pub struct FileReplay {
 /// The outcome of [`replay_into_run`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayReport {
+    /// Why the replay ended.
     pub stop: ReplayStop,
     /// Transitions published over all files.
     pub published: u64,
     /// Sends that reached no subscriber (no learner connected at that moment).
     pub undelivered: u64,
+    /// One entry per file the replay reached, in the order given; the file it stopped in
+    /// is the last (files after it are missing).
     pub files: Vec<FileReplay>,
+    /// Wall time from the start of publishing (after every file was opened and the
+    /// iceoryx2 ports were created) to the end; waiting for refusal counts included.
     pub elapsed: Duration,
     /// Time spent waiting for the learner's allowance.
     pub waited: Duration,
@@ -81,12 +87,24 @@ impl ReplayReport {
 /// Why a replay could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
+    /// A file could not be opened or validated (missing, not MCAP, not a recording of this
+    /// schema version, ...); nothing was published. Errors later in a file do not stop the
+    /// replay: they end that file ([`FileReplay::error`]).
     #[error("replay: {0}")]
     Read(#[from] ReadError),
+    /// The list of recordings was empty.
     #[error("replay: no recordings given")]
     NoFiles,
+    /// The feeder's iceoryx2 node or one of its ports (transition publisher and wake-up
+    /// notifier, learner-status subscriber and listener) could not be created, or publishing
+    /// a transition failed.
     #[error("replay into run {run}: {detail}")]
-    Ipc { run: String, detail: String },
+    Ipc {
+        /// The run's namespace prefix.
+        run: String,
+        /// The iceoryx2 or port error, as text.
+        detail: String,
+    },
 }
 
 impl ReplayError {

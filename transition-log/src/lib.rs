@@ -21,6 +21,8 @@
 //! Bad input (not MCAP, another schema, damage) is a one-line [`ReadError`] naming the file and
 //! the problem; nothing in here panics on file contents.
 
+#![warn(missing_docs)]
+
 pub mod cdr;
 mod config;
 mod error;

@@ -50,7 +50,10 @@ pub struct ReadReport {
 pub struct StampedTransition {
     /// MCAP log time (ns; our writer: wall clock at creation + monotonic elapsed).
     pub log_time_ns: u64,
+    /// MCAP publish time (ns); our writer stores the log time here too, as a transition
+    /// carries no timestamp of its own. Other writers may differ.
     pub publish_time_ns: u64,
+    /// The decoded transition.
     pub transition: Transition,
 }
 
@@ -165,6 +168,7 @@ impl TranscriptReader {
         Ok((transitions, reader.report))
     }
 
+    /// The file being read, as given to [`open`](Self::open).
     pub fn path(&self) -> &Path {
         &self.path
     }

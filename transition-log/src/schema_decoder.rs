@@ -12,18 +12,31 @@ use std::fmt;
 /// A primitive ros2msg type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Primitive {
+    /// `bool`: one byte, 0 or 1 (anything else is a decoding error).
     Bool,
+    /// `byte`: one opaque byte, decoded as an unsigned integer.
     Byte,
+    /// `char`: one byte (an unsigned 8-bit integer in ROS 2), decoded as an unsigned integer.
     Char,
+    /// `int8`: one byte, two's complement.
     Int8,
+    /// `uint8`: one byte.
     UInt8,
+    /// `int16`: 2 bytes, 2-aligned.
     Int16,
+    /// `uint16`: 2 bytes, 2-aligned.
     UInt16,
+    /// `int32`: 4 bytes, 4-aligned.
     Int32,
+    /// `uint32`: 4 bytes, 4-aligned.
     UInt32,
+    /// `int64`: 8 bytes, 8-aligned (XCDR1 aligns 8-byte primitives to 8, unlike XCDR2).
     Int64,
+    /// `uint64`: 8 bytes, 8-aligned.
     UInt64,
+    /// `float32`: IEEE 754 single precision, 4 bytes, 4-aligned.
     Float32,
+    /// `float64`: IEEE 754 double precision, 8 bytes, 8-aligned.
     Float64,
     /// CDR string: u32 length including the NUL terminator, then the bytes.
     String,
@@ -66,6 +79,7 @@ impl Primitive {
 /// How many values a field holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Arity {
+    /// `T`: one value.
     Single,
     /// `T[N]`: exactly N values, no length on the wire.
     Fixed(usize),
@@ -76,19 +90,28 @@ pub enum Arity {
 /// One field of a message definition.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Field {
+    /// The field's name as the schema text spells it (the key of its decoded value).
     pub name: String,
+    /// The element type (of each value, for arrays and sequences).
     pub ty: Primitive,
+    /// One value, a fixed-length array or a length-prefixed sequence.
     pub arity: Arity,
 }
 
 /// A decoded value.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Value {
+    /// A `bool`.
     Bool(bool),
+    /// A signed integer (`int8` to `int64`), sign-extended.
     Int(i64),
+    /// An unsigned integer (`uint8` to `uint64`, `byte`, `char`).
     UInt(u64),
+    /// A `float32` (widened to f64 without loss) or a `float64`; infinities and NaN kept.
     Float(f64),
+    /// A `string` without its NUL terminator; invalid UTF-8 replaced by U+FFFD.
     Str(String),
+    /// The values of a fixed-length array or a sequence, in wire order.
     Array(Vec<Value>),
 }
 
@@ -114,6 +137,7 @@ impl fmt::Display for Value {
 /// A flat ros2msg message definition (primitive fields, arrays and sequences of them).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MessageDefinition {
+    /// The fields in schema order, which is the wire order; constants are not fields.
     pub fields: Vec<Field>,
 }
 

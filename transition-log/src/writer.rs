@@ -43,7 +43,9 @@ impl LogClock {
 /// What a finished recording holds.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WriteSummary {
+    /// The recording, as its path was given when the writer was created.
     pub path: PathBuf,
+    /// Transitions written (one MCAP message each).
     pub messages: u64,
     /// File size in bytes.
     pub bytes: u64,
