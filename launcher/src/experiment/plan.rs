@@ -336,7 +336,11 @@ impl Plan {
             base.actor.set_algorithm(c.algo);
             base.actor.eps0 = c.eps0;
             base.actor.world = c.world.clone();
-            base.launcher.eval_world = c.eval_world.clone();
+            // The cell's key wins; without it a `[launcher] eval_world` of the defaults' or the
+            // cell's tables stands (replacing it by None dropped it silently).
+            if c.eval_world.is_some() {
+                base.launcher.eval_world = c.eval_world.clone();
+            }
             base.validate()
                 .map_err(|e| Error::Config(format!("{}: {e}", where_(&c.name))))?;
             cells.push(Cell {
@@ -497,6 +501,35 @@ mod tests {
         assert_eq!(budget(0), (5000, 1000));
         assert_eq!(budget(2), (9000, 3000));
         assert_eq!(budget(3), (8000, 2000));
+    }
+
+    #[test]
+    fn eval_world_comes_from_the_cell_key_or_else_from_the_launcher_tables() {
+        let plan = format!(
+            "{PLAN}
+        [[cell]]
+        name = \"table\"
+        algo = \"sac\"
+        eps0 = 0.25
+        world = \"static\"
+        [cell.launcher]
+        eval_world = \"dynamic\"
+        "
+        );
+        let plan = Plan::from_toml_str(&plan, Path::new("t.toml")).unwrap();
+        let evals = |i: usize| plan.cells[i].eval_world.names().to_vec();
+        assert_eq!(evals(0), ["static"]); // nothing set: the training world
+        assert_eq!(evals(1), ["unseen"]); // the cell's key
+        assert_eq!(evals(2), ["dynamic"]); // the cell's [launcher] table
+        let defaults = PLAN.replace(
+            "[defaults.learner]",
+            "[defaults.launcher]\neval_world = \"train3\"\n[defaults.learner]",
+        );
+        let plan = Plan::from_toml_str(&defaults, Path::new("t.toml")).unwrap();
+        assert_eq!(plan.cells[0].eval_world.names(), ["train3"]);
+        assert_eq!(plan.cells[1].eval_world.names(), ["unseen"]);
+        let run = plan.cells[0].config(1);
+        assert_eq!(run.eval_worlds().names(), ["train3"]);
     }
 
     #[test]
