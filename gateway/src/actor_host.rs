@@ -16,12 +16,16 @@ use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use iceoryx2::prelude::{Node, ipc};
 use shm_types::endpoints::{
     EpisodeReceiver, StatusPublisher, TransitionReceiver, WeightsPublisher,
 };
 use shm_types::{LearnerStatus, RunNamespace};
 use zenoh::Wait;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
 
 use crate::handshake::{Answer, Hello, Welcome};
 use crate::link::{JOIN_KEY, Keys, LinkConfig};
@@ -52,13 +56,16 @@ const FROZEN_EVERY: Duration = Duration::from_millis(100);
 pub struct JoinOptions {
     /// The local run's prefix.
     pub run: String,
+    /// How to reach the learner host: its endpoint and the shared secret.
     pub link: LinkConfig,
     /// Where the welcome is written for the launcher (`joined.toml`, `actor.toml`,
     /// `expert.json`).
     pub run_dir: PathBuf,
+    /// How many actors this host runs: the number of actor ids it asks the learner host for.
     pub actors: u32,
     /// Stable across this host's gateway restarts.
     pub host_token: u64,
+    /// This host's name, for the learner host's log.
     pub host_name: String,
     /// The learner host's run this host joined before (a restarted gateway), if any.
     pub expect_run: Option<String>,
@@ -70,9 +77,15 @@ pub const JOINED_FILE: &str = "joined.toml";
 /// How the gateway ended.
 #[derive(Debug)]
 pub struct JoinReport {
+    /// What the learner host answered: this host's place in the run.
     pub welcome: Welcome,
+    /// Sealed batches sent for the first time (one whose put failed counts too: it goes again
+    /// with the resends, which are not counted here).
     pub batches_sent: u64,
+    /// Transitions in those batches, each counted once.
     pub transitions_sent: u64,
+    /// Batches sent again, counted per batch, after [`RESEND_AFTER`] without an
+    /// acknowledgement that released any.
     pub resends: u64,
     /// Times the link went silent and the actors were paused.
     pub link_losses: u64,
@@ -90,144 +103,281 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
         actors = %format!("{}..{}", welcome.first_actor_id, welcome.first_actor_id + options.actors),
         "joined"
     );
-    let keys = Keys::new(&welcome.run);
-    let ns = RunNamespace::new(&options.run)?;
-    let node = ns.node("gateway")?;
-    let transitions_rx = TransitionReceiver::open(&ns, &node)?;
-    let episodes_rx = EpisodeReceiver::open(&ns, &node)?;
-    let status_tx = StatusPublisher::open(&ns, &node)?;
-    let weights_tx = WeightsPublisher::open(&ns, &node)?;
-
-    let batches_tx = session
-        .declare_publisher(keys.batches(welcome.host_id))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(zenoh_err("declare the batch publisher"))?;
-    let acks = session
-        .declare_subscriber(keys.acks(welcome.host_id))
-        .wait()
-        .map_err(zenoh_err("subscribe to acknowledgements"))?;
-    let statuses = session
-        .declare_subscriber(keys.status())
-        .wait()
-        .map_err(zenoh_err("subscribe to the learner status"))?;
-    let weights = session
-        .declare_subscriber(keys.weights())
-        .wait()
-        .map_err(zenoh_err("subscribe to the weights"))?;
-    let heartbeats = session
-        .declare_subscriber(keys.heartbeat())
-        .wait()
-        .map_err(zenoh_err("subscribe to the learner host's heartbeat"))?;
-    let stop = session
-        .declare_subscriber(keys.stop())
-        .wait()
-        .map_err(zenoh_err("subscribe to the end of the run"))?;
-
-    let epoch = fresh_token();
-    let mut outbox = Outbox::new(epoch);
-    let mut report = JoinReport {
-        welcome: welcome.clone(),
-        batches_sent: 0,
-        transitions_sent: 0,
-        resends: 0,
-        link_losses: 0,
-        run_over: false,
-    };
-    let mut latest: Option<LearnerStatus> = None;
-    let mut heard_at = Instant::now();
-    // Until the learner's first status arrives the actors get a spent allowance, not silence
-    // (silence would let them run unthrottled after their learner timeout).
-    let mut link_up = false;
-    let mut frozen_at = Instant::now() - FROZEN_EVERY;
-    let mut weights_version = None;
+    let mut bridge = Bridge::open(session, &options, welcome)?;
     loop {
-        if node.wait(Duration::ZERO).is_err() {
-            tracing::info!("signal: stopping");
+        if bridge.signalled() {
             break;
         }
-        // Local producers first: the transitions' buffer is the one that must not overflow.
-        transitions_rx.clear_wake();
+        let busy = bridge.take_from_actors();
+        bridge.send_sealed();
+        bridge.take_acks();
+        bridge.resend_unacknowledged();
+        bridge.take_heartbeats();
+        bridge.relay_status();
+        bridge.check_link();
+        bridge.hold_actors_while_down();
+        bridge.relay_weights();
+        bridge.idle(busy);
+        if bridge.run_over() {
+            break;
+        }
+    }
+    Ok(bridge.finish())
+}
+
+/// A Zenoh subscriber as `join` declares them: samples queue in a FIFO channel until the loop
+/// takes them.
+type Inbox = Subscriber<FifoChannelHandler<Sample>>;
+
+/// The joined gateway between its local actors and the learner host: its ports on both sides
+/// and the state of the loop in [`join`], one method per phase of a pass.
+///
+/// Field order is drop order: the Zenoh declarations go before the shared-memory ports, the
+/// ports before their node, and the session after them all (it is closed in
+/// [`Bridge::finish`]).
+struct Bridge {
+    stop: Inbox,
+    heartbeats: Inbox,
+    weights: Inbox,
+    statuses: Inbox,
+    acks: Inbox,
+    batches_tx: Publisher<'static>,
+    weights_tx: WeightsPublisher,
+    status_tx: StatusPublisher,
+    episodes_rx: EpisodeReceiver,
+    transitions_rx: TransitionReceiver,
+    node: Node<ipc::Service>,
+    _ns: RunNamespace,
+    session: zenoh::Session,
+    outbox: Outbox,
+    report: JoinReport,
+    /// The learner's newest status, the base of every status the actors get.
+    latest: Option<LearnerStatus>,
+    /// When the learner host was last heard (a heartbeat or a status).
+    heard_at: Instant,
+    /// Until the learner's first status arrives the actors get a spent allowance, not silence
+    /// (silence would let them run unthrottled after their learner timeout).
+    link_up: bool,
+    /// When the actors last got a frozen status.
+    frozen_at: Instant,
+    /// The newest weights version published to the actors.
+    weights_version: Option<u64>,
+}
+
+impl Bridge {
+    /// Opens the local run's ports, where the gateway stands in for the learner, and declares
+    /// the link's keys of this host; the loop's state starts with the link not up yet.
+    fn open(
+        session: zenoh::Session,
+        options: &JoinOptions,
+        welcome: Welcome,
+    ) -> Result<Self, Error> {
+        let keys = Keys::new(&welcome.run);
+        let ns = RunNamespace::new(&options.run)?;
+        let node = ns.node("gateway")?;
+        let transitions_rx = TransitionReceiver::open(&ns, &node)?;
+        let episodes_rx = EpisodeReceiver::open(&ns, &node)?;
+        let status_tx = StatusPublisher::open(&ns, &node)?;
+        let weights_tx = WeightsPublisher::open(&ns, &node)?;
+
+        let batches_tx = session
+            .declare_publisher(keys.batches(welcome.host_id))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_err("declare the batch publisher"))?;
+        let acks = session
+            .declare_subscriber(keys.acks(welcome.host_id))
+            .wait()
+            .map_err(zenoh_err("subscribe to acknowledgements"))?;
+        let statuses = session
+            .declare_subscriber(keys.status())
+            .wait()
+            .map_err(zenoh_err("subscribe to the learner status"))?;
+        let weights = session
+            .declare_subscriber(keys.weights())
+            .wait()
+            .map_err(zenoh_err("subscribe to the weights"))?;
+        let heartbeats = session
+            .declare_subscriber(keys.heartbeat())
+            .wait()
+            .map_err(zenoh_err("subscribe to the learner host's heartbeat"))?;
+        let stop = session
+            .declare_subscriber(keys.stop())
+            .wait()
+            .map_err(zenoh_err("subscribe to the end of the run"))?;
+
+        let epoch = fresh_token();
+        Ok(Self {
+            stop,
+            heartbeats,
+            weights,
+            statuses,
+            acks,
+            batches_tx,
+            weights_tx,
+            status_tx,
+            episodes_rx,
+            transitions_rx,
+            node,
+            _ns: ns,
+            session,
+            outbox: Outbox::new(epoch),
+            report: JoinReport {
+                welcome,
+                batches_sent: 0,
+                transitions_sent: 0,
+                resends: 0,
+                link_losses: 0,
+                run_over: false,
+            },
+            latest: None,
+            heard_at: Instant::now(),
+            link_up: false,
+            frozen_at: Instant::now() - FROZEN_EVERY,
+            weights_version: None,
+        })
+    }
+
+    /// Whether a signal (SIGINT or SIGTERM) asked this process to stop: then the loop ends
+    /// without a last status for the actors.
+    fn signalled(&self) -> bool {
+        if self.node.wait(Duration::ZERO).is_err() {
+            tracing::info!("signal: stopping");
+            return true;
+        }
+        false
+    }
+
+    /// Drains the actors' transitions and episodes into the batch being filled, sealing it
+    /// at [`BATCH_TRANSITIONS`] or once it is [`BATCH_WINDOW`] old. Local producers come first
+    /// in a pass: the transitions' buffer is the one that must not overflow. Returns whether
+    /// any transition arrived.
+    fn take_from_actors(&mut self) -> bool {
+        self.transitions_rx.clear_wake();
         let mut busy = false;
-        while let Ok(Some(t)) = transitions_rx.receive() {
+        while let Ok(Some(t)) = self.transitions_rx.receive() {
             busy = true;
-            outbox.pending.push_transition(&t);
-            if outbox.pending.transitions() >= BATCH_TRANSITIONS {
-                outbox.seal();
+            self.outbox.pending.push_transition(&t);
+            if self.outbox.pending.transitions() >= BATCH_TRANSITIONS {
+                self.outbox.seal();
             }
         }
-        while let Ok(Some(e)) = episodes_rx.receive() {
-            outbox.pending.push_episode(e);
+        while let Ok(Some(e)) = self.episodes_rx.receive() {
+            self.outbox.pending.push_episode(e);
         }
-        if !outbox.pending.is_empty() && outbox.opened.elapsed() >= BATCH_WINDOW {
-            outbox.seal();
+        if !self.outbox.pending.is_empty() && self.outbox.opened.elapsed() >= BATCH_WINDOW {
+            self.outbox.seal();
         }
-        for (bytes, transitions) in outbox.unsent() {
-            if let Err(e) = batches_tx.put(bytes).wait() {
+        busy
+    }
+
+    /// Puts every sealed batch not sent yet on the link, once; one that fails now stays in the
+    /// outbox and goes again with the resends.
+    fn send_sealed(&mut self) {
+        for (bytes, transitions) in self.outbox.unsent() {
+            if let Err(e) = self.batches_tx.put(bytes).wait() {
                 tracing::debug!("batch not sent now (it will be sent again): {e}");
             }
-            report.batches_sent += 1;
-            report.transitions_sent += transitions as u64;
+            self.report.batches_sent += 1;
+            self.report.transitions_sent += transitions as u64;
         }
-        while let Ok(Some(sample)) = acks.try_recv() {
+    }
+
+    /// Forgets the batches the learner host has taken; an unreadable acknowledgement is
+    /// ignored (the next one covers it).
+    fn take_acks(&mut self) {
+        while let Ok(Some(sample)) = self.acks.try_recv() {
             if let Ok(ack) = Ack::decode(&sample.payload().to_bytes()) {
-                outbox.acknowledge(ack);
+                self.outbox.acknowledge(ack);
             }
         }
-        if outbox.due_for_resend() {
-            let again = outbox.resend();
-            report.resends += again.len() as u64;
+    }
+
+    /// After [`RESEND_AFTER`] without an acknowledgement that released a batch, sends every
+    /// unacknowledged batch again, oldest first: a dropped link loses nothing, and the
+    /// learner host takes each batch once.
+    fn resend_unacknowledged(&mut self) {
+        if self.outbox.due_for_resend() {
+            let again = self.outbox.resend();
+            self.report.resends += again.len() as u64;
             tracing::debug!(
                 batches = again.len(),
                 "sending unacknowledged batches again"
             );
             for bytes in again {
-                let _ = batches_tx.put(bytes).wait();
+                let _ = self.batches_tx.put(bytes).wait();
             }
         }
-        while let Ok(Some(_)) = heartbeats.try_recv() {
-            heard_at = Instant::now();
+    }
+
+    /// Notes that the learner host's gateway is alive: it beats whatever its learner does, so
+    /// a learner busy with a checkpoint does not look like a dropped link.
+    fn take_heartbeats(&mut self) {
+        while let Ok(Some(_)) = self.heartbeats.try_recv() {
+            self.heard_at = Instant::now();
         }
-        while let Ok(Some(sample)) = statuses.try_recv() {
+    }
+
+    /// Republishes each learner status to the actors, stamped with this host's clock; the link
+    /// is up from the first one. With more than [`MAX_UNACKED_TRANSITIONS`] waiting for an
+    /// acknowledgement, the allowance they see is spent, so they pause even with a live link.
+    fn relay_status(&mut self) {
+        while let Ok(Some(sample)) = self.statuses.try_recv() {
             match decode_status(&sample.payload().to_bytes()) {
                 Ok(status) => {
-                    latest = Some(status);
-                    heard_at = Instant::now();
-                    if !link_up {
-                        if report.link_losses > 0 {
+                    self.latest = Some(status);
+                    self.heard_at = Instant::now();
+                    if !self.link_up {
+                        if self.report.link_losses > 0 {
                             tracing::info!("the learner host is back: actors resume");
                         }
-                        link_up = true;
+                        self.link_up = true;
                     }
                     let mut local = restamped(status);
-                    if outbox.unacked_transitions() > MAX_UNACKED_TRANSITIONS {
+                    if self.outbox.unacked_transitions() > MAX_UNACKED_TRANSITIONS {
                         local.transitions_allowed = local.transitions_accepted;
                     }
-                    let _ = status_tx.publish(&local);
+                    let _ = self.status_tx.publish(&local);
                 }
                 Err(e) => tracing::warn!("unreadable status dropped: {e}"),
             }
         }
-        if link_up && heard_at.elapsed() > LINK_TIMEOUT {
+    }
+
+    /// Declares the link down after [`LINK_TIMEOUT`] without a word from the learner host, and
+    /// counts the loss.
+    fn check_link(&mut self) {
+        if self.link_up && self.heard_at.elapsed() > LINK_TIMEOUT {
             tracing::warn!(
-                unacked = outbox.unacked_transitions(),
+                unacked = self.outbox.unacked_transitions(),
                 "no word from the learner host for {LINK_TIMEOUT:?}: actors paused until it is back"
             );
-            link_up = false;
-            report.link_losses += 1;
+            self.link_up = false;
+            self.report.link_losses += 1;
         }
-        if !link_up && frozen_at.elapsed() >= FROZEN_EVERY {
-            frozen_at = Instant::now();
-            let mut frozen = restamped(latest.unwrap_or_default());
+    }
+
+    /// While the link is down, gives the actors every [`FROZEN_EVERY`] a fresh status whose
+    /// allowance is spent (`allowed = accepted`, not finished), so they pause instead of
+    /// running unthrottled.
+    fn hold_actors_while_down(&mut self) {
+        if !self.link_up && self.frozen_at.elapsed() >= FROZEN_EVERY {
+            self.frozen_at = Instant::now();
+            let mut frozen = restamped(self.latest.unwrap_or_default());
             frozen.transitions_allowed = frozen.transitions_accepted;
             frozen.finished = 0;
-            let _ = status_tx.publish(&frozen);
+            let _ = self.status_tx.publish(&frozen);
         }
-        while let Ok(Some(sample)) = weights.try_recv() {
+    }
+
+    /// Publishes each weights version newer than the last one published to the actors; older
+    /// or repeated versions (a resend for a newcomer) are skipped.
+    fn relay_weights(&mut self) {
+        while let Ok(Some(sample)) = self.weights.try_recv() {
             match decode_weights(&sample.payload().to_bytes()) {
-                Ok(w) if weights_version.is_none_or(|v| w.version > v) => {
-                    match weights_tx.publish(w.version, w.updates, &w.params) {
-                        Ok(()) => weights_version = Some(w.version),
+                Ok(w) if self.weights_version.is_none_or(|v| w.version > v) => {
+                    match self.weights_tx.publish(w.version, w.updates, &w.params) {
+                        Ok(()) => self.weights_version = Some(w.version),
                         Err(e) => tracing::warn!("weights refused: {e}"),
                     }
                 }
@@ -235,7 +385,11 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
                 Err(e) => tracing::warn!("unreadable weights dropped: {e}"),
             }
         }
-        if !busy && outbox.pending.is_empty() {
+    }
+
+    /// Sleeps [`IDLE_TICK`] when the pass found no transition and nothing waits to be sealed.
+    fn idle(&self, busy: bool) {
+        if !busy && self.outbox.pending.is_empty() {
             // Idle: a short sleep, so the gateway takes no core from the actors and Zenoh's
             // own threads. Not a timed wait on the transitions' wake event: iceoryx2 0.10's
             // listener waits on a Unix datagram socket with SO_RCVTIMEO, which the kernel
@@ -244,18 +398,28 @@ pub fn join(options: JoinOptions) -> Result<JoinReport, Error> {
             // 1.5 ms with a sleep). A wake-up by a notification is not delayed.
             std::thread::sleep(IDLE_TICK);
         }
-        let finished = latest.is_some_and(|s| s.finished != 0);
-        if finished || stop.try_recv().ok().flatten().is_some() {
-            tracing::info!("the learner host ended the run");
-            let mut last = restamped(latest.unwrap_or_default());
-            last.set_finished(true);
-            let _ = status_tx.publish(&last);
-            report.run_over = true;
-            break;
-        }
     }
-    let _ = session.close().wait();
-    Ok(report)
+
+    /// Whether the learner host ended the run (a finished status, or its stop message): then
+    /// the actors get a last status marked finished, so they stop too.
+    fn run_over(&mut self) -> bool {
+        let finished = self.latest.is_some_and(|s| s.finished != 0);
+        if finished || self.stop.try_recv().ok().flatten().is_some() {
+            tracing::info!("the learner host ended the run");
+            let mut last = restamped(self.latest.unwrap_or_default());
+            last.set_finished(true);
+            let _ = self.status_tx.publish(&last);
+            self.report.run_over = true;
+            return true;
+        }
+        false
+    }
+
+    /// Closes the Zenoh session and hands back the counts.
+    fn finish(self) -> JoinReport {
+        let _ = self.session.close().wait();
+        self.report
+    }
 }
 
 /// Batches on their way: the one being filled, and the sealed ones not yet acknowledged.
@@ -394,6 +558,7 @@ fn write_welcome(dir: &std::path::Path, w: &Welcome) -> Result<(), Error> {
 pub struct Joined {
     /// The learner host's run.
     pub run: String,
+    /// The host's number in the learner host's key expressions ([`Welcome::host_id`]).
     pub host_id: u32,
     /// This host's actors are ids `first_actor_id..first_actor_id + actors`.
     pub first_actor_id: u32,

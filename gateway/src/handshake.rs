@@ -12,6 +12,8 @@ use crate::wire::{Reader, SCHEMA, WireError, Writer};
 /// An actor host's request.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Hello {
+    /// The wire schema the actor host speaks ([`SCHEMA`] when made by [`Hello::new`]); encoded
+    /// first, so a learner host of any version can read it and refuse a mismatch in one line.
     pub schema: u32,
     /// The run this host belonged to before (a restarted gateway); empty on a first join.
     pub expect_run: String,
@@ -19,12 +21,17 @@ pub struct Hello {
     pub host_token: u64,
     /// For the learner host's log.
     pub host_name: String,
+    /// How many actors the host runs: the number of consecutive actor ids it asks for (at
+    /// least 1; a host that joined before must ask for the same number).
     pub actors: u32,
 }
 
 /// The learner host's yes.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Welcome {
+    /// The learner host's run prefix: the run in every key expression of the link
+    /// ([`Keys`](crate::link::Keys)), and what a restarted gateway names in
+    /// [`Hello::expect_run`].
     pub run: String,
     /// The host's number in key expressions.
     pub host_id: u32,
@@ -41,11 +48,15 @@ pub struct Welcome {
 /// The learner host's answer.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Answer {
+    /// Joined: the host's identity in the run and the run's configs.
     Welcome(Welcome),
+    /// Not joined, with one line for the user saying why and what to do (another run, another
+    /// schema, no room for the actors, a changed actor count, an unreadable request).
     Refused(String),
 }
 
 impl Hello {
+    /// A request in this build's [`SCHEMA`]; `expect_run` is empty on a first join.
     pub fn new(expect_run: &str, host_token: u64, host_name: &str, actors: u32) -> Self {
         Self {
             schema: SCHEMA,
@@ -56,6 +67,9 @@ impl Hello {
         }
     }
 
+    /// The request's bytes (the payload of the query on [`JOIN_KEY`](crate::link::JOIN_KEY)):
+    /// schema `u32`, `expect_run` text, `host_token` `u64`, `host_name` text, `actors` `u32`,
+    /// little-endian, text as a `u32` byte length and UTF-8.
     pub fn encode(&self) -> Vec<u8> {
         let mut w = Writer::default();
         // The schema first: a peer of any other version still reads this far.
@@ -88,6 +102,9 @@ impl Hello {
 }
 
 impl Answer {
+    /// The answer's bytes (the reply to the join query): a tag `u8`, then for `0` (refused)
+    /// the reason text, for `1` (welcome) `run` text, `host_id`, `first_actor_id` and
+    /// `run_actors` as `u32`, `actor_config` and `expert_config` texts.
     pub fn encode(&self) -> Vec<u8> {
         let mut w = Writer::default();
         match self {
@@ -108,6 +125,8 @@ impl Answer {
         w.into_bytes()
     }
 
+    /// Reads what [`Answer::encode`] wrote; an unknown tag, a short message or trailing bytes
+    /// is an error (the actor host turns it into a refusal: "unreadable answer").
     pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
         let mut r = Reader::new(bytes, "join answer");
         let answer = match r.u8()? {
@@ -135,10 +154,16 @@ impl Answer {
 /// One joined host, as the learner host keeps it.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct JoinedHost {
+    /// The host's [`Hello::host_token`]: a request with the same token is this host again and
+    /// gets the same ids.
     pub token: u64,
+    /// The host's [`Hello::host_name`], for the log.
     pub name: String,
+    /// The host's number in key expressions, in order of joining from 0.
     pub host_id: u32,
+    /// The host's actors are ids `first_actor_id..first_actor_id + actors`.
     pub first_actor_id: u32,
+    /// How many actors the host runs (fixed at its first join).
     pub actors: u32,
 }
 
@@ -216,10 +241,13 @@ impl Roster {
         std::fs::rename(&tmp, path)
     }
 
+    /// Every admitted host, in order of joining (restored ones included).
     pub fn hosts(&self) -> &[JoinedHost] {
         &self.hosts
     }
 
+    /// The admitted host with number `host_id`; `None` for an id nobody was given (a batch
+    /// under it is a stranger's and is dropped).
     pub fn host(&self, host_id: u32) -> Option<&JoinedHost> {
         self.hosts.iter().find(|h| h.host_id == host_id)
     }

@@ -18,7 +18,11 @@ use shm_types::endpoints::{
     ControlReceiver, EpisodePublisher, StatusReceiver, TransitionSender, WeightsReceiver,
 };
 use zenoh::Wait;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
+use zenoh::query::{Query, Queryable};
+use zenoh::sample::Sample;
 
 use iceoryx2::prelude::{Node, ipc};
 
@@ -32,6 +36,7 @@ use crate::{Error, zenoh_err};
 pub struct ListenOptions {
     /// The local run's prefix.
     pub run: String,
+    /// Where to listen, and the shared secret actor hosts must prove they hold.
     pub link: LinkConfig,
     /// The run's directory (the gateway keeps Zenoh's password dictionary there).
     pub run_dir: PathBuf,
@@ -41,6 +46,9 @@ pub struct ListenOptions {
     pub max_actors: u32,
     /// The run's actor and expert configs, sent to every joining host verbatim.
     pub actor_config: String,
+    /// The run's expert parameters: the `expert.json` the launcher wrote from the run's
+    /// `[expert]` table, which an actor host writes into its run directory as `expert.json`;
+    /// empty: the experts' defaults.
     pub expert_config: String,
 }
 
@@ -67,8 +75,12 @@ struct Stream {
 /// Counts for the log line at the end.
 #[derive(Debug, Default)]
 pub struct ListenReport {
+    /// Batches taken and published into the run (each once, whatever the resends).
     pub batches: u64,
+    /// Remote transitions of the senders' own actors passed to their mirror ports (see
+    /// `foreign` for the others).
     pub transitions: u64,
+    /// Episode summaries of the senders' own actors published into the run.
     pub episodes: u64,
     /// Batches sent again by a host and taken once (after a dropped link).
     pub repeats: u64,
@@ -82,66 +94,155 @@ pub struct ListenReport {
 pub fn serve(options: ListenOptions) -> Result<ListenReport, Error> {
     let ns = RunNamespace::new(&options.run)?;
     let node = ns.node("gateway")?;
-    let status_rx = StatusReceiver::open(&ns, &node)?;
-    let weights_rx = WeightsReceiver::open(&ns, &node)?;
-    let control_rx = ControlReceiver::open(&ns, &node)?;
-    let mut intake = Intake::new(&ns, &node)?;
-
-    let session = options.link.listen(&options.run_dir)?;
-    let keys = Keys::new(&options.run);
-    let joins = session
-        .declare_queryable(JOIN_KEY)
-        .wait()
-        .map_err(zenoh_err("declare the join queryable"))?;
-    let batches = session
-        .declare_subscriber(keys.all_batches())
-        .wait()
-        .map_err(zenoh_err("subscribe to the actor hosts' batches"))?;
-    let status_tx = session
-        .declare_publisher(keys.status())
-        .wait()
-        .map_err(zenoh_err("declare the status publisher"))?;
-    // Weights block rather than drop: an actor host must get every version it is sent.
-    let weights_tx = session
-        .declare_publisher(keys.weights())
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(zenoh_err("declare the weights publisher"))?;
-    tracing::info!(endpoint = %options.link.endpoint, run = %options.run, "listening for actor hosts");
-
-    let mut roster = Roster::new(
-        &options.run,
-        options.local_actors,
-        options.max_actors,
-        options.actor_config.clone(),
-        options.expert_config.clone(),
-    );
-    let roster_file = options.run_dir.join(ROSTER_FILE);
-    match roster.restore(&roster_file) {
-        Ok(0) => {}
-        Ok(n) => tracing::info!("{n} actor host(s) joined before this gateway started: taken over"),
-        Err(e) => tracing::warn!("{e}; starting with no actor hosts"),
-    }
-    let heartbeat = session
-        .declare_publisher(keys.heartbeat())
-        .wait()
-        .map_err(zenoh_err("declare the heartbeat publisher"))?;
-    let mut beat_at = Instant::now() - HEARTBEAT_EVERY;
-    let mut latest_weights: Option<Vec<u8>> = None;
-    let mut last_log = Instant::now();
+    let mut hub = Hub::open(&options, &ns, &node)?;
     loop {
-        if node.wait(Duration::ZERO).is_err() {
-            tracing::info!("signal: stopping");
+        if hub.signalled() {
             break;
         }
-        if beat_at.elapsed() >= HEARTBEAT_EVERY {
-            beat_at = Instant::now();
-            let _ = heartbeat.put(Vec::<u8>::new()).wait();
-            intake.close_silent(&roster, beat_at);
+        hub.heartbeat();
+        hub.answer_joins();
+        hub.take_batches();
+        hub.forward_status();
+        hub.forward_weights();
+        if hub.run_over() {
+            break;
         }
-        while let Ok(Some(query)) = joins.try_recv() {
+        hub.log_progress();
+    }
+    Ok(hub.finish())
+}
+
+/// The learner host's gateway between the actor hosts and its local run: its ports on both
+/// sides, the roster, and the state of the loop in [`serve`], one method per phase of a pass.
+///
+/// Field order is drop order: the Zenoh declarations go before the session, the session
+/// before the shared-memory ports.
+struct Hub<'a> {
+    heartbeat_tx: Publisher<'static>,
+    roster_file: PathBuf,
+    roster: Roster,
+    weights_tx: Publisher<'static>,
+    status_tx: Publisher<'static>,
+    batches: Subscriber<FifoChannelHandler<Sample>>,
+    joins: Queryable<FifoChannelHandler<Query>>,
+    keys: Keys,
+    session: zenoh::Session,
+    intake: Intake<'a>,
+    control_rx: ControlReceiver,
+    weights_rx: WeightsReceiver,
+    status_rx: StatusReceiver,
+    node: &'a Node<ipc::Service>,
+    /// When the last heartbeat went out.
+    beat_at: Instant,
+    /// The newest weights version, encoded, for a host that joins between versions.
+    latest_weights: Option<Vec<u8>>,
+    /// When the last progress line was logged.
+    last_log: Instant,
+}
+
+impl<'a> Hub<'a> {
+    /// Opens the local run's ports, where the gateway stands in for the remote actors, listens
+    /// on the endpoint, declares the run's keys, and takes over the hosts a previous gateway
+    /// of this run admitted.
+    fn open(
+        options: &ListenOptions,
+        ns: &'a RunNamespace,
+        node: &'a Node<ipc::Service>,
+    ) -> Result<Self, Error> {
+        let status_rx = StatusReceiver::open(ns, node)?;
+        let weights_rx = WeightsReceiver::open(ns, node)?;
+        let control_rx = ControlReceiver::open(ns, node)?;
+        let intake = Intake::new(ns, node)?;
+
+        let session = options.link.listen(&options.run_dir)?;
+        let keys = Keys::new(&options.run);
+        let joins = session
+            .declare_queryable(JOIN_KEY)
+            .wait()
+            .map_err(zenoh_err("declare the join queryable"))?;
+        let batches = session
+            .declare_subscriber(keys.all_batches())
+            .wait()
+            .map_err(zenoh_err("subscribe to the actor hosts' batches"))?;
+        let status_tx = session
+            .declare_publisher(keys.status())
+            .wait()
+            .map_err(zenoh_err("declare the status publisher"))?;
+        // Weights block rather than drop: an actor host must get every version it is sent.
+        let weights_tx = session
+            .declare_publisher(keys.weights())
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_err("declare the weights publisher"))?;
+        tracing::info!(endpoint = %options.link.endpoint, run = %options.run, "listening for actor hosts");
+
+        let mut roster = Roster::new(
+            &options.run,
+            options.local_actors,
+            options.max_actors,
+            options.actor_config.clone(),
+            options.expert_config.clone(),
+        );
+        let roster_file = options.run_dir.join(ROSTER_FILE);
+        match roster.restore(&roster_file) {
+            Ok(0) => {}
+            Ok(n) => {
+                tracing::info!("{n} actor host(s) joined before this gateway started: taken over")
+            }
+            Err(e) => tracing::warn!("{e}; starting with no actor hosts"),
+        }
+        let heartbeat_tx = session
+            .declare_publisher(keys.heartbeat())
+            .wait()
+            .map_err(zenoh_err("declare the heartbeat publisher"))?;
+        Ok(Self {
+            heartbeat_tx,
+            roster_file,
+            roster,
+            weights_tx,
+            status_tx,
+            batches,
+            joins,
+            keys,
+            session,
+            intake,
+            control_rx,
+            weights_rx,
+            status_rx,
+            node,
+            beat_at: Instant::now() - HEARTBEAT_EVERY,
+            latest_weights: None,
+            last_log: Instant::now(),
+        })
+    }
+
+    /// Whether a signal (SIGINT or SIGTERM) asked this process to stop: then the loop ends
+    /// without telling the actor hosts, whose gateways notice the silence and pause their
+    /// actors.
+    fn signalled(&self) -> bool {
+        if self.node.wait(Duration::ZERO).is_err() {
+            tracing::info!("signal: stopping");
+            return true;
+        }
+        false
+    }
+
+    /// Every [`HEARTBEAT_EVERY`], tells the actor hosts this gateway is alive (whatever the
+    /// learner does) and closes the ports of hosts silent for [`SILENT_HOST`].
+    fn heartbeat(&mut self) {
+        if self.beat_at.elapsed() >= HEARTBEAT_EVERY {
+            self.beat_at = Instant::now();
+            let _ = self.heartbeat_tx.put(Vec::<u8>::new()).wait();
+            self.intake.close_silent(&self.roster, self.beat_at);
+        }
+    }
+
+    /// Answers every pending join request from the roster, saves the roster after a welcome
+    /// (a restarted gateway must know the host), and sends a newcomer the current weights.
+    fn answer_joins(&mut self) {
+        while let Ok(Some(query)) = self.joins.try_recv() {
             let request = query.payload().map(|p| p.to_bytes().into_owned());
-            let answer = roster.answer(request.as_deref().unwrap_or(&[]));
+            let answer = self.roster.answer(request.as_deref().unwrap_or(&[]));
             match &answer {
                 Answer::Welcome(w) => {
                     tracing::info!(
@@ -150,8 +251,8 @@ pub fn serve(options: ListenOptions) -> Result<ListenReport, Error> {
                         run_actors = w.run_actors,
                         "an actor host joined"
                     );
-                    if let Err(e) = roster.save(&roster_file) {
-                        tracing::warn!("cannot write {}: {e}", roster_file.display());
+                    if let Err(e) = self.roster.save(&self.roster_file) {
+                        tracing::warn!("cannot write {}: {e}", self.roster_file.display());
                     }
                 }
                 Answer::Refused(why) => tracing::warn!("refused an actor host: {why}"),
@@ -160,59 +261,88 @@ pub fn serve(options: ListenOptions) -> Result<ListenReport, Error> {
                 tracing::warn!("cannot answer a join request: {e}");
             }
             // The newcomer needs the current policy now, not at the next broadcast.
-            if let (Answer::Welcome(_), Some(bytes)) = (&answer, &latest_weights)
-                && let Err(e) = weights_tx.put(bytes.clone()).wait()
+            if let (Answer::Welcome(_), Some(bytes)) = (&answer, &self.latest_weights)
+                && let Err(e) = self.weights_tx.put(bytes.clone()).wait()
             {
                 tracing::warn!("cannot resend the weights: {e}");
             }
         }
-        let mut next = batches.recv_timeout(TICK);
+    }
+
+    /// Waits up to [`TICK`] for a batch, then takes every batch that came into the run and
+    /// acknowledges where the sender's stream stands. This wait is the loop's pace when the
+    /// link is quiet.
+    fn take_batches(&mut self) {
+        let mut next = self.batches.recv_timeout(TICK);
         while let Ok(Some(sample)) = next {
             let key = sample.key_expr().as_str();
-            if let Some((host, ack)) = intake.take(key, &sample.payload().to_bytes(), &roster)
-                && let Err(e) = session.put(keys.acks(host), ack.encode()).wait()
+            let payload = sample.payload().to_bytes();
+            if let Some((host, ack)) = self.intake.take(key, &payload, &self.roster)
+                && let Err(e) = self.session.put(self.keys.acks(host), ack.encode()).wait()
             {
                 tracing::debug!("cannot acknowledge: {e}");
             }
-            next = batches.try_recv();
+            next = self.batches.try_recv();
         }
-        while let Ok(Some(status)) = status_rx.receive() {
-            if let Err(e) = status_tx.put(encode_status(&status)).wait() {
+    }
+
+    /// Sends every status the learner published to the actor hosts, whose actors it throttles.
+    fn forward_status(&self) {
+        while let Ok(Some(status)) = self.status_rx.receive() {
+            if let Err(e) = self.status_tx.put(encode_status(&status)).wait() {
                 tracing::debug!("cannot forward the status: {e}");
             }
         }
+    }
+
+    /// Sends the newest weights version the learner published to the actor hosts, and keeps
+    /// it for hosts that join later.
+    fn forward_weights(&mut self) {
         // Only the newest version matters; the sample is dropped before the next receive.
         let mut newest = None;
-        while let Ok(Some(sample)) = weights_rx.receive() {
+        while let Ok(Some(sample)) = self.weights_rx.receive() {
             let h = *sample.user_header();
             newest = Some(encode_weights(h.version, h.updates, sample.payload()));
         }
         if let Some(bytes) = newest {
-            if let Err(e) = weights_tx.put(bytes.clone()).wait() {
+            if let Err(e) = self.weights_tx.put(bytes.clone()).wait() {
                 tracing::warn!("cannot forward the weights: {e}");
             }
-            latest_weights = Some(bytes);
+            self.latest_weights = Some(bytes);
         }
-        if control_rx.stop_requested() {
+    }
+
+    /// Whether the launcher stopped the run: then every actor host is told, so they stop too.
+    fn run_over(&self) -> bool {
+        if self.control_rx.stop_requested() {
             tracing::info!("the run is over: telling the actor hosts");
-            if let Err(e) = session.put(keys.stop(), Vec::<u8>::new()).wait() {
+            if let Err(e) = self.session.put(self.keys.stop(), Vec::<u8>::new()).wait() {
                 tracing::warn!("cannot tell the actor hosts to stop: {e}");
             }
-            break;
+            return true;
         }
-        if last_log.elapsed() > Duration::from_secs(10) && !roster.hosts().is_empty() {
-            last_log = Instant::now();
+        false
+    }
+
+    /// Every 10 s while any host has joined, logs the hosts and the remote traffic so far.
+    fn log_progress(&mut self) {
+        if self.last_log.elapsed() > Duration::from_secs(10) && !self.roster.hosts().is_empty() {
+            self.last_log = Instant::now();
             tracing::info!(
-                hosts = roster.hosts().len(),
-                transitions = intake.report.transitions,
-                repeats = intake.report.repeats,
+                hosts = self.roster.hosts().len(),
+                transitions = self.intake.report.transitions,
+                repeats = self.intake.report.repeats,
                 "remote actors"
             );
         }
     }
-    // Let the stop message leave before the session closes.
-    let _ = session.close().wait();
-    Ok(intake.report)
+
+    /// Closes the Zenoh session and hands back the counts.
+    fn finish(self) -> ListenReport {
+        // Let the stop message leave before the session closes.
+        let _ = self.session.close().wait();
+        self.intake.report
+    }
 }
 
 /// Where the actor hosts' batches enter the local run.

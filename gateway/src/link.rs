@@ -19,16 +19,37 @@ const USER: &str = "mpcnav";
 /// Why the link could not be set up.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
+    /// The endpoint is not `tcp/HOST:PORT` (another protocol, an empty host, or a port missing
+    /// or not a number up to 65535): fix the address given to `--listen` / `--join`.
     #[error("endpoint {0:?} is not of the form tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447)")]
     Endpoint(String),
+    /// A listen endpoint that is not loopback was given without a secret: anyone who reaches
+    /// the address could feed the learner. Holds the endpoint.
     #[error(
         "refusing to listen on {0} without a shared secret: anyone who reaches that address could feed the learner; pass --secret-file FILE (the same file on every host), or listen on 127.0.0.1"
     )]
     OpenWithoutSecret(String),
+    /// The secret file could not be read, or its first line is not a usable secret (under 8
+    /// characters, or holding `:`, `"` or `\`). On the learner host also when Zenoh's password
+    /// dictionary, `zenoh-users.txt` in the run directory, could not be written (then `path` is
+    /// that file).
     #[error("cannot read the secret file {path}: {reason}")]
-    Secret { path: PathBuf, reason: String },
+    Secret {
+        /// The file that failed.
+        path: PathBuf,
+        /// Why, for the user.
+        reason: String,
+    },
+    /// Zenoh refused an option or could not open the session. For an actor host this is also
+    /// what a wrong secret looks like, since Zenoh cannot tell a refused secret from an absent
+    /// listener.
     #[error("cannot {action}: {reason}")]
-    Zenoh { action: String, reason: String },
+    Zenoh {
+        /// What was being done ("listen on tcp/0.0.0.0:7447", "reach a learner host at ...").
+        action: String,
+        /// Zenoh's message, without the source location it appends.
+        reason: String,
+    },
 }
 
 /// How this host reaches the other.
@@ -139,6 +160,8 @@ pub const HEARTBEAT_EVERY: std::time::Duration = std::time::Duration::from_milli
 pub const JOIN_KEY: &str = "mpcnav/join";
 
 impl Keys {
+    /// The keys of run `run`, the learner host's run prefix (an actor host takes it from the
+    /// welcome), so that no key of one run matches another run's.
     pub fn new(run: &str) -> Self {
         Self {
             run: run.to_string(),
@@ -148,6 +171,8 @@ impl Keys {
     pub fn batches(&self, host: u32) -> String {
         format!("mpcnav/{}/batch/{host}", self.run)
     }
+    /// Every actor host's batches (a wildcard over [`Self::batches`]): what the learner
+    /// host's gateway subscribes to; the host id is the last chunk of each sample's key.
     pub fn all_batches(&self) -> String {
         format!("mpcnav/{}/batch/*", self.run)
     }
@@ -160,9 +185,14 @@ impl Keys {
     pub fn heartbeat(&self) -> String {
         format!("mpcnav/{}/heartbeat", self.run)
     }
+    /// The learner's status, forwarded by the learner host's gateway each time the learner
+    /// publishes one ([`crate::wire::encode_status`]); every actor host hears it.
     pub fn status(&self) -> String {
         format!("mpcnav/{}/status", self.run)
     }
+    /// Each new weights version of the policy, from the learner host to every actor host
+    /// ([`crate::wire::encode_weights`]); the newest one is put again whenever a host joins, so
+    /// the newcomer has a policy at once (the others ignore a version they already have).
     pub fn weights(&self) -> String {
         format!("mpcnav/{}/weights", self.run)
     }

@@ -20,9 +20,13 @@ mod codec;
 
 pub use codec::{Reader, WireError, Writer};
 
-/// Encoded size of one transition.
+/// Encoded size of one transition, in bytes: observation, next observation, action and reward
+/// as `f32`, then `actor_id` (`u32`), `episode` (`u64`), `step` (`u32`), the three codes
+/// `terminal`, `truncated`, `source` (`u8` each) and `policy_version` (`u64`).
 pub const TRANSITION_BYTES: usize = (2 * OBS_DIM + ACT_DIM + 1) * 4 + 4 + 8 + 4 + 3 + 8;
 
+/// Appends one transition, [`TRANSITION_BYTES`] long, in the order [`TRANSITION_BYTES`]
+/// lists; the codes go as they are in shared memory, valid or not.
 pub fn put_transition(w: &mut Writer, t: &Transition) {
     w.f32s(&t.observation);
     w.f32s(&t.next_observation);
@@ -37,6 +41,8 @@ pub fn put_transition(w: &mut Writer, t: &Transition) {
     w.u64(t.policy_version);
 }
 
+/// Reads one transition as [`put_transition`] wrote it. The codes are kept raw, not checked:
+/// the learner validates them as it does a local actor's, so a bad one is counted there.
 pub fn get_transition(r: &mut Reader) -> Result<Transition, WireError> {
     let observation = r.f32_array()?;
     let next_observation = r.f32_array()?;
@@ -65,6 +71,10 @@ pub fn get_transition(r: &mut Reader) -> Result<Transition, WireError> {
     Ok(t)
 }
 
+/// Appends one finished episode's summary, 56 bytes: `episode`, `actor_env_steps`,
+/// `policy_version` (`u64`); `actor_id`, `steps`, `goals_reached`, `expert_fallbacks`
+/// (`u32`); `episode_return`, `expert_latency_p50_us`, `mpc_rate` (`f32`); `source`, `end`,
+/// `world`, `expert_lost` (`u8`). The summary's reserved bytes stay behind.
 pub fn put_episode(w: &mut Writer, e: &EpisodeSummary) {
     w.u64(e.episode);
     w.u64(e.actor_env_steps);
@@ -82,6 +92,8 @@ pub fn put_episode(w: &mut Writer, e: &EpisodeSummary) {
     w.u8(e.expert_lost);
 }
 
+/// Reads one episode summary as [`put_episode`] wrote it, into a default summary (its reserved
+/// bytes are private to `shm-types`); the codes come as they were sent.
 pub fn get_episode(r: &mut Reader) -> Result<EpisodeSummary, WireError> {
     // Field by field into a default: the reserved bytes are private to shm-types.
     let mut e = EpisodeSummary::default();
@@ -102,7 +114,11 @@ pub fn get_episode(r: &mut Reader) -> Result<EpisodeSummary, WireError> {
     Ok(e)
 }
 
-/// The learner's status, as the learner host saw it.
+/// The learner's status, as the learner host saw it: eight `u64` (`published_unix_ns`,
+/// `updates`, `transitions_accepted`, `transitions_rejected`, `transitions_allowed`,
+/// `buffer_len`, `mpc_in_buffer`, `policy_version`), five `f32` (`updates_per_s`, `alpha`,
+/// `critic_loss`, `actor_loss`, `mean_q`), `finished` (`u8`), then one `u64` per rejection
+/// reason. `published_unix_ns` is the learner host's clock; the actor host restamps it.
 pub fn encode_status(s: &LearnerStatus) -> Vec<u8> {
     let mut w = Writer::with_capacity(128);
     for v in [
@@ -133,6 +149,8 @@ pub fn encode_status(s: &LearnerStatus) -> Vec<u8> {
     w.into_bytes()
 }
 
+/// Reads a status as [`encode_status`] wrote it, every byte accounted for (a short or long
+/// message is an error, and the actor host drops it).
 pub fn decode_status(bytes: &[u8]) -> Result<LearnerStatus, WireError> {
     let mut r = Reader::new(bytes, "learner status");
     let mut s = LearnerStatus::default();
@@ -159,7 +177,8 @@ pub fn decode_status(bytes: &[u8]) -> Result<LearnerStatus, WireError> {
     Ok(s)
 }
 
-/// One version of the policy weights: version, update count, then the flat parameters.
+/// One version of the policy weights: version (`u64`), update count (`u64`), the number of
+/// parameters (`u32`), then the flat parameters (`f32` each), 20 + 4 x count bytes.
 pub fn encode_weights(version: u64, updates: u64, params: &[f32]) -> Vec<u8> {
     let mut w = Writer::with_capacity(20 + 4 * params.len());
     w.u64(version);
@@ -171,11 +190,18 @@ pub fn encode_weights(version: u64, updates: u64, params: &[f32]) -> Vec<u8> {
 
 /// Decoded weights: version, updates, parameters.
 pub struct Weights {
+    /// The policy version: monotonic, and what the actors stamp on the transitions it
+    /// produces (an actor host publishes only versions newer than the last it published).
     pub version: u64,
+    /// The learner's update count when the weights were taken.
     pub updates: u64,
+    /// The flat parameters, in the actor layout the learner published (the local weights
+    /// port refuses a count its layout does not have).
     pub params: Vec<f32>,
 }
 
+/// Reads weights as [`encode_weights`] wrote them; the parameter count must match the bytes
+/// that follow exactly.
 pub fn decode_weights(bytes: &[u8]) -> Result<Weights, WireError> {
     let mut r = Reader::new(bytes, "weights");
     let version = r.u64()?;
@@ -209,13 +235,22 @@ pub fn decode_weights(bytes: &[u8]) -> Result<Weights, WireError> {
 /// (host, epoch), so a batch sent twice is published once and a gap is never skipped.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Batch {
+    /// The sending gateway's epoch, drawn at its start: a new epoch is a restarted gateway,
+    /// whose numbering starts at 0 again.
     pub epoch: u64,
+    /// The batch's number within its epoch, from 0 without gaps.
     pub seq: u64,
+    /// The host's actors' transitions, in the order the gateway received them.
     pub transitions: Vec<Transition>,
+    /// Summaries of the episodes the host's actors finished, published into the learner
+    /// host's run as a local actor's are.
     pub episodes: Vec<EpisodeSummary>,
 }
 
 impl Batch {
+    /// The batch's bytes: `epoch`, `seq` (`u64`), the transition count (`u32`) and the
+    /// transitions ([`put_transition`]), the episode count (`u32`) and the episodes
+    /// ([`put_episode`]). What [`BatchWriter::seal`] produces for the same content.
     pub fn encode(&self) -> Vec<u8> {
         let mut w = Writer::with_capacity(24 + self.transitions.len() * TRANSITION_BYTES + 64 * 4);
         w.u64(self.epoch);
@@ -231,6 +266,9 @@ impl Batch {
         w.into_bytes()
     }
 
+    /// Reads a batch as [`Batch::encode`] wrote it; a truncated message, a count beyond the
+    /// bytes that follow, or trailing bytes is an error, and the learner host drops the batch
+    /// unacknowledged.
     pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
         let mut r = Reader::new(bytes, "transition batch");
         let epoch = r.u64()?;
@@ -255,6 +293,7 @@ impl Batch {
         })
     }
 
+    /// Whether the batch carries neither transitions nor episodes.
     pub fn is_empty(&self) -> bool {
         self.transitions.is_empty() && self.episodes.is_empty()
     }
@@ -275,6 +314,8 @@ impl BatchWriter {
     /// Offset of the transition count in the header (after epoch and seq).
     const COUNT_AT: usize = 16;
 
+    /// An empty batch `seq` of gateway epoch `epoch`, with room for `capacity` transitions
+    /// before it reallocates.
     pub fn new(epoch: u64, seq: u64, capacity: usize) -> Self {
         let mut bytes = Writer::with_capacity(24 + capacity * TRANSITION_BYTES);
         bytes.u64(epoch);
@@ -287,19 +328,24 @@ impl BatchWriter {
         }
     }
 
+    /// Encodes `t` into the batch at once (nothing of it is kept as a struct).
     pub fn push_transition(&mut self, t: &Transition) {
         put_transition(&mut self.bytes, t);
         self.transitions += 1;
     }
 
+    /// Adds a finished episode; episodes follow all the transitions in the encoding, so they
+    /// are kept until the seal.
     pub fn push_episode(&mut self, e: EpisodeSummary) {
         self.episodes.push(e);
     }
 
+    /// Transitions pushed so far (what the actor host's gateway seals a batch at).
     pub fn transitions(&self) -> usize {
         self.transitions as usize
     }
 
+    /// Whether nothing has been pushed yet (the actor host's gateway seals no empty batch).
     pub fn is_empty(&self) -> bool {
         self.transitions == 0 && self.episodes.is_empty()
     }
@@ -320,17 +366,24 @@ impl BatchWriter {
 /// The learner host's acknowledgement: every batch of `epoch` below `next_seq` is taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Ack {
+    /// The epoch of the stream the learner host follows for that host; an actor host ignores
+    /// an acknowledgement of another epoch (one meant for its predecessor).
     pub epoch: u64,
+    /// The next batch the learner host wants: everything below it is taken, and the actor
+    /// host may forget it.
     pub next_seq: u64,
 }
 
 impl Ack {
+    /// 16 bytes: `epoch`, then `next_seq`, both `u64` little-endian.
     pub fn encode(&self) -> Vec<u8> {
         let mut w = Writer::with_capacity(16);
         w.u64(self.epoch);
         w.u64(self.next_seq);
         w.into_bytes()
     }
+    /// Reads what [`Ack::encode`] wrote (exactly 16 bytes); the actor host ignores one it
+    /// cannot read, and the batches it would have released stay until the next.
     pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
         let mut r = Reader::new(bytes, "acknowledgement");
         let ack = Self {
