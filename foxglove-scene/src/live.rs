@@ -28,6 +28,7 @@ pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
 /// An actor's figures after an episode, on [`topics::PROGRESS`].
 #[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct Progress {
+    /// The actor's id (0-based, its `--id`).
     pub actor_id: u32,
     /// Episodes this actor finished.
     pub episodes: u64,
@@ -35,9 +36,13 @@ pub struct Progress {
     pub env_steps: u64,
     /// Who drove the episode: `mpc` or `policy`.
     pub source: String,
-    /// How it ended: `collision`, `stuck`, `timeout`, ...
+    /// How it ended, a `shm_types::EpisodeEnd` name: `collision`, `stuck`, `truncated` or
+    /// `interrupted`.
     pub end: String,
+    /// Goals reached in the episode.
     pub goals: u32,
+    /// The episode's return: the sum of its rewards (+100 per goal, -100 for a collision or
+    /// being stuck by default; JSON key `return`, a Rust keyword).
     #[serde(rename = "return")]
     pub episode_return: f32,
     /// The MPC rate eps the episode's coin was drawn with.

@@ -20,16 +20,24 @@ use crate::scene::{outcome_log, time_ns};
 /// Why a scene could not be recorded.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
+    /// A file operation failed: clearing an old partial file, or moving the finished
+    /// recording to its name.
     #[error(
         "cannot write the scene {path}: {source}: check that its directory exists and is writable"
     )]
     Io {
+        /// The recording's path as the user gave it (not the `.partial` file beside it).
         path: PathBuf,
+        /// The operating system's error.
         source: std::io::Error,
     },
+    /// The Foxglove SDK's MCAP writer failed: creating the file, or closing it (writing its
+    /// summary and index).
     #[error("cannot write the scene {path}: {source}")]
     Mcap {
+        /// The recording's path as the user gave it.
         path: PathBuf,
+        /// The SDK's error.
         source: foxglove::FoxgloveError,
     },
 }

@@ -32,8 +32,16 @@ pub struct TraceStep {
     pub action: [f32; 2],
     /// Goal in force during the step.
     pub goal: (f64, f64),
+    /// The robot centre ended the step within `task.goal_tolerance_m` of `goal` (never
+    /// together with `collided`).
     pub goal_reached: bool,
+    /// The robot disk touched or overlapped a wall or an obstacle at the end of the step. In
+    /// an evaluation the robot is then put back at the start pose, so the next step's `from`
+    /// is the start.
     pub collided: bool,
+    /// The stuck rule fired at this step (the robot centre stayed within
+    /// `task.stuck_radius_m` of where its window began for `task.stuck_steps` steps).
+    /// Training only: always false in an evaluation.
     pub stuck: bool,
 }
 
@@ -139,15 +147,23 @@ impl<F: FnMut(&Observation) -> [f32; 2]> Controller for FnController<F> {
 /// How one goal ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Outcome {
+    /// The goal was reached within `eval.max_steps_per_goal` steps; the robot drives on to
+    /// the next goal from there.
     Success,
+    /// The robot collided before reaching the goal; it is put back at the start pose for the
+    /// next goal (the world clock runs on).
     Collision,
+    /// Neither within `eval.max_steps_per_goal` steps; the robot stays where it is for the
+    /// next goal.
     Timeout,
 }
 
 /// One goal of the sequence.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GoalOutcome {
+    /// The goal's position (x, y) in the world frame, metres.
     pub goal: (f64, f64),
+    /// How the goal ended.
     pub outcome: Outcome,
     /// Steps driven for this goal.
     pub steps: u32,
@@ -156,11 +172,19 @@ pub struct GoalOutcome {
 /// Rates over the sequence, and every goal's outcome.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
+    /// Name of the evaluated scenario ([`Scenario::name`](crate::Scenario::name)).
     pub scenario_name: String,
+    /// The seed of the goal sequence ([`eval_goals`]) and of the env's own streams (sensor
+    /// noise); [`EVAL_SEED`] unless the caller gave another.
     pub seed: u64,
+    /// Fraction of the goals ending as [`Outcome::Success`], in [0, 1] (not per cent). The
+    /// three rates sum to 1 (all three are 0 for an empty sequence).
     pub success_rate: f64,
+    /// Fraction of the goals ending as [`Outcome::Collision`], in [0, 1].
     pub collision_rate: f64,
+    /// Fraction of the goals ending as [`Outcome::Timeout`], in [0, 1].
     pub timeout_rate: f64,
+    /// Every goal's outcome, in the order of the sequence (`eval.goals` entries).
     pub goals: Vec<GoalOutcome>,
 }
 

@@ -11,9 +11,17 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
     /// A disc (cylinder) of the given radius.
-    Circle { radius_m: f64 },
+    Circle {
+        /// Radius, metres (> 0 in a validated scenario).
+        radius_m: f64,
+    },
     /// A rectangle with these half extents along its local x and y axes.
-    Rect { half_x_m: f64, half_y_m: f64 },
+    Rect {
+        /// Half the side along the rectangle's own x axis, metres (> 0).
+        half_x_m: f64,
+        /// Half the side along the rectangle's own y axis, metres (> 0).
+        half_y_m: f64,
+    },
 }
 
 impl Shape {
@@ -29,11 +37,20 @@ impl Shape {
 /// An obstacle's pose and velocity at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObstacleState {
+    /// The obstacle's shape (the same at every instant).
     pub shape: Shape,
+    /// x of the centre in the world frame, metres.
     pub x_m: f64,
+    /// y of the centre in the world frame, metres.
     pub y_m: f64,
+    /// Orientation of the shape's own x axis, radians counter-clockwise from the world x
+    /// axis (not wrapped: a rotating obstacle's grows with time). Only a rectangle's matters.
     pub angle_rad: f64,
+    /// x velocity of the centre in the world frame, m/s: tangential about the pivot for a
+    /// rotating obstacle, along the lane (sign flipping at each end) for a shuttling one, 0
+    /// for a static one.
     pub vx_mps: f64,
+    /// y velocity of the centre in the world frame, m/s (see `vx_mps`).
     pub vy_mps: f64,
     /// Angular velocity of the body (non-zero for rotating obstacles, whose orientation
     /// turns with them like a rigid arm about the pivot).
@@ -106,29 +123,46 @@ impl ObstacleState {
 /// An obstacle as the scenario describes it: shape, initial pose and motion law.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Obstacle {
+    /// The obstacle's shape, in its own frame.
     pub shape: Shape,
+    /// x of the centre at world time t = 0, world frame, metres (a shuttle's one end, a
+    /// rotation's starting point).
     pub x0_m: f64,
+    /// y of the centre at t = 0, world frame, metres.
     pub y0_m: f64,
+    /// Orientation at t = 0, radians counter-clockwise from the world x axis (0 for a disc).
     pub angle0_rad: f64,
+    /// How it moves from there ([`Obstacle::state_at`] gives its pose at any time).
     pub motion: Motion,
 }
 
 /// Motion law of an obstacle (see the scenario format in the crate README).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Motion {
+    /// Never moves: the pose at t = 0 holds at all times.
     Static,
     /// Rigid rotation about a pivot at a constant angular speed (positive counter-clockwise).
     Rotate {
+        /// x of the pivot, world frame, metres.
         pivot_x_m: f64,
+        /// y of the pivot, world frame, metres.
         pivot_y_m: f64,
+        /// Angular speed, rad/s, positive counter-clockwise; the orientation turns with the
+        /// arm. 0 makes the obstacle static ([`Obstacle::is_moving`]).
         omega_radps: f64,
     },
     /// Back and forth between the initial centre and (to_x, to_y) at a constant speed,
     /// `phase_s` seconds into the cycle at t = 0.
     Shuttle {
+        /// x of the lane's far end, world frame, metres (the near end is the initial centre).
         to_x_m: f64,
+        /// y of the lane's far end, world frame, metres.
         to_y_m: f64,
+        /// Speed along the lane, m/s (>= 0), reversing at each end; the orientation stays
+        /// fixed. 0, or a far end equal to the initial centre, makes the obstacle static.
         speed_mps: f64,
+        /// Seconds into the cycle at t = 0: the obstacle is at time t where one of phase 0
+        /// is at t + `phase_s` (the cycle lasts 2 x lane length / `speed_mps`).
         phase_s: f64,
     },
 }
@@ -323,13 +357,25 @@ pub fn clearance_m(half_size_m: f64, obstacles: &[ObstacleState], x: f64, y: f64
 /// included (the expert has the arena as a constraint).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RoundedBox {
+    /// x of the centre, world frame, metres.
     pub x_m: f64,
+    /// y of the centre, world frame, metres.
     pub y_m: f64,
+    /// Orientation of the rectangle, radians counter-clockwise from the world x axis (0 for
+    /// a disc, whose orientation is invisible).
     pub angle_rad: f64,
+    /// Half extent of the rectangle along its own x axis, metres (0 for a disc).
     pub half_x_m: f64,
+    /// Half extent of the rectangle along its own y axis, metres (0 for a disc).
     pub half_y_m: f64,
+    /// Rounding: the obstacle is every point within this distance of the rectangle, metres
+    /// (a disc's radius; 0 for a box).
     pub radius_m: f64,
+    /// x velocity of the centre, world frame, m/s.
     pub vx_mps: f64,
+    /// y velocity of the centre, world frame, m/s.
     pub vy_mps: f64,
+    /// Turn rate, rad/s counter-clockwise: a rotating box's; 0 for a disc (its rotation is
+    /// invisible) and for static and shuttling obstacles.
     pub omega_radps: f64,
 }

@@ -12,6 +12,8 @@
 //! privileged state for an expert ([`Env::expert_obstacles`]), evaluation reports
 //! ([`evaluate`], [`evaluate_with`]) and pictures ([`render_episode`]).
 
+#![warn(missing_docs)]
+
 mod colliders;
 mod eval;
 mod font;

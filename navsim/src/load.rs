@@ -27,7 +27,8 @@ impl Scenario {
         BUILTIN.iter().map(|(n, _)| *n)
     }
 
-    /// A built-in world by name (`static`, `dynamic`, `train1`..`train5`, `unseen`).
+    /// A built-in world by name (`static`, `dynamic`, `train1`..`train5`, `unseen`,
+    /// `office`).
     pub fn builtin(name: &str) -> Result<Scenario, ScenarioError> {
         let (n, text) = BUILTIN.iter().find(|(n, _)| *n == name).ok_or_else(|| {
             ScenarioError::UnknownWorld {

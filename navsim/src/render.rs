@@ -18,7 +18,10 @@ use crate::trace::EpisodeTrace;
 #[derive(Debug, thiserror::Error)]
 #[error("cannot render `{path}`: {reason}")]
 pub struct RenderError {
+    /// The file the picture was to be written to, or `(in memory)` for [`render_rgb`].
     pub path: String,
+    /// What went wrong, as the drawing backend reports it (e.g. a directory that does not
+    /// exist).
     pub reason: String,
 }
 
@@ -39,6 +42,14 @@ struct View {
 }
 
 impl View {
+    /// The mapping that fits the arena and its walls into the picture, inside the margin.
+    fn of_arena(s: &Scenario) -> View {
+        let h_m = s.arena.half_size_m + s.arena.wall_thickness_m;
+        View {
+            h_m,
+            px_per_m: (SIZE_PX as f64 - 2.0 * MARGIN_PX) / (2.0 * h_m),
+        }
+    }
     fn p(&self, x: f64, y: f64) -> (i32, i32) {
         (
             (MARGIN_PX + (x + self.h_m) * self.px_per_m).round() as i32,
@@ -90,14 +101,31 @@ type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 type DrawResult<'a> =
     Result<(), DrawingAreaErrorKind<<BitMapBackend<'a> as DrawingBackend>::ErrorType>>;
 
+/// Draws the whole picture of `trace` in `s`, back to front: each phase paints over the
+/// ones before it.
 fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'a> {
+    let v = View::of_arena(s);
+    // The goals reached, one entry per reaching step: filled circles and the title's count.
+    let reached: Vec<(f64, f64)> = trace
+        .steps
+        .iter()
+        .filter(|st| st.goal_reached)
+        .map(|st| st.goal)
+        .collect();
+    draw_arena(root, &v, s)?;
+    draw_obstacles(root, &v, trace, s)?;
+    draw_goals(root, &v, trace, s, &reached)?;
+    draw_path(root, &v, trace)?;
+    draw_step_marks(root, &v, trace, s)?;
+    draw_start_and_end(root, &v, trace, s)?;
+    draw_title_and_legend(root, trace, reached.len())
+}
+
+/// The background: white paper, the walls as a dark frame, the free area and a 1 m grid for
+/// scale.
+fn draw_arena<'a>(root: &Area<'a>, v: &View, s: &Scenario) -> DrawResult<'a> {
     let half = s.arena.half_size_m;
-    let wall = s.arena.wall_thickness_m;
-    let h_m = half + wall;
-    let v = View {
-        h_m,
-        px_per_m: (SIZE_PX as f64 - 2.0 * MARGIN_PX) / (2.0 * h_m),
-    };
+    let h_m = v.h_m;
     root.fill(&WHITE)?;
     root.draw(&Rectangle::new(
         [v.p(-h_m, h_m), v.p(h_m, -h_m)],
@@ -115,8 +143,18 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
         root.draw(&PathElement::new(vec![v.p(-half, g), v.p(half, g)], grid))?;
         g += 1.0;
     }
+    Ok(())
+}
 
-    // Obstacles: moving ones at a few instants over the episode, faint to strong.
+/// The obstacles: static ones where they stand (grey), moving ones at
+/// `MOVING_SNAPSHOTS` instants spread evenly over the trace's time span (purple, from faint
+/// at the start to strong at the end).
+fn draw_obstacles<'a>(
+    root: &Area<'a>,
+    v: &View,
+    trace: &EpisodeTrace,
+    s: &Scenario,
+) -> DrawResult<'a> {
     let (t0, t1) = (trace.start_time_s, trace.end_time_s());
     for m in s.obstacle_models() {
         if m.is_moving() {
@@ -125,23 +163,27 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
                 let alpha = 0.15 + 0.55 * f;
                 draw_obstacle(
                     root,
-                    &v,
+                    v,
                     &m.state_at(t0 + f * (t1 - t0)),
                     MOVING_OBS.mix(alpha).filled(),
                 )?;
             }
         } else {
-            draw_obstacle(root, &v, &m.state_at(t0), STATIC_OBS.filled())?;
+            draw_obstacle(root, v, &m.state_at(t0), STATIC_OBS.filled())?;
         }
     }
+    Ok(())
+}
 
-    // Goals: tolerance circles, filled once reached, numbered in order.
-    let reached: Vec<(f64, f64)> = trace
-        .steps
-        .iter()
-        .filter(|st| st.goal_reached)
-        .map(|st| st.goal)
-        .collect();
+/// The goals in the order they were in force: each a circle of the goal tolerance (filled
+/// once reached, i.e. when it is in `reached`), a centre dot and its number `G1`, `G2`, ...
+fn draw_goals<'a>(
+    root: &Area<'a>,
+    v: &View,
+    trace: &EpisodeTrace,
+    s: &Scenario,
+    reached: &[(f64, f64)],
+) -> DrawResult<'a> {
     let tol = v.len(s.task.goal_tolerance_m);
     for (i, g) in trace.goals.iter().enumerate() {
         let c = v.p(g.0, g.1);
@@ -158,8 +200,13 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
             &GOAL,
         )?;
     }
+    Ok(())
+}
 
-    // Path segments coloured by the sign of the commanded linear speed.
+/// The path: one segment per step, from the pose before it to the pose after it, coloured
+/// by the sign of the commanded linear speed (blue forward, orange backward). A respawn
+/// draws no segment across the arena: each step starts at its own `from`.
+fn draw_path<'a>(root: &Area<'a>, v: &View, trace: &EpisodeTrace) -> DrawResult<'a> {
     for st in &trace.steps {
         let col = if st.action[0] >= 0.0 {
             FORWARD
@@ -171,6 +218,18 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
             col.stroke_width(2),
         ))?;
     }
+    Ok(())
+}
+
+/// Marks along the path, step by step: a heading arrow about every thirtieth of the trace,
+/// a dot and the step number at round intervals (`pick_label_step`), and a red circled
+/// cross at every collision.
+fn draw_step_marks<'a>(
+    root: &Area<'a>,
+    v: &View,
+    trace: &EpisodeTrace,
+    s: &Scenario,
+) -> DrawResult<'a> {
     let n = trace.steps.len().max(1);
     let arrow_every = (n / 30).max(1);
     let label_every = pick_label_step(n);
@@ -179,7 +238,7 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
         if step % arrow_every == 0 {
             draw_arrow(
                 root,
-                &v,
+                v,
                 st.pose.x_m,
                 st.pose.y_m,
                 st.pose.theta_rad,
@@ -205,6 +264,18 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
             ))?;
         }
     }
+    Ok(())
+}
+
+/// The robot at the start of the trace (a black outline of its disk and a heading arrow)
+/// and, if the trace has a step, where it is when the trace stops (a blue outline and a
+/// heading arrow: the live frame of a Gymnasium env).
+fn draw_start_and_end<'a>(
+    root: &Area<'a>,
+    v: &View,
+    trace: &EpisodeTrace,
+    s: &Scenario,
+) -> DrawResult<'a> {
     // Start pose: the robot disk and its heading.
     let sp = trace.start;
     root.draw(&Circle::new(
@@ -214,7 +285,7 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
     ))?;
     draw_arrow(
         root,
-        &v,
+        v,
         sp.x_m,
         sp.y_m,
         sp.theta_rad,
@@ -230,16 +301,23 @@ fn draw<'a>(root: &Area<'a>, trace: &EpisodeTrace, s: &Scenario) -> DrawResult<'
         ))?;
         draw_arrow(
             root,
-            &v,
+            v,
             end.x_m,
             end.y_m,
             end.theta_rad,
             s.robot.radius_m * 1.6,
         )?;
     }
+    Ok(())
+}
 
-    // Title and legend along the top margin.
-    let goals_hit = reached.len();
+/// The top margin: the title (world, steps, goals reached of goals set; `goals_hit` counts
+/// the reaching steps) and the legend of the path colours.
+fn draw_title_and_legend<'a>(
+    root: &Area<'a>,
+    trace: &EpisodeTrace,
+    goals_hit: usize,
+) -> DrawResult<'a> {
     let title = format!(
         "{}  STEPS {}  GOALS {}/{}",
         trace.scenario_name.to_uppercase(),
@@ -270,6 +348,7 @@ fn pick_label_step(n: usize) -> usize {
         .unwrap_or(10_000)
 }
 
+/// One obstacle at one instant, filled with `style`: a disc or the rectangle's corners.
 fn draw_obstacle<'a>(
     root: &Area<'a>,
     v: &View,
@@ -288,6 +367,8 @@ fn draw_obstacle<'a>(
     }
 }
 
+/// A heading arrow of length `len_m` from (x, y) (world frame, metres) at heading `th`
+/// (radians counter-clockwise from the world x axis), with a two-stroke head.
 fn draw_arrow<'a>(
     root: &Area<'a>,
     v: &View,

@@ -19,16 +19,23 @@ pub struct Scenario {
     /// Free text.
     #[serde(default)]
     pub description: String,
+    /// The walled arena (TOML `[arena]`; default 6 m x 6 m).
     #[serde(default)]
     pub arena: ArenaConfig,
+    /// The robot's size, start and limits (TOML `[robot]`; defaults: a Kobuki-sized disk,
+    /// the paper's velocity limits and control period).
     #[serde(default)]
     pub robot: RobotConfig,
+    /// The lidar (TOML `[lidar]`; default the TurtleBot's 3.5 m range).
     #[serde(default)]
     pub lidar: LidarConfig,
+    /// Reward, goals and episode limits (TOML `[task]`; default the paper's).
     #[serde(default)]
     pub task: TaskConfig,
+    /// Sensor noise (TOML `[noise]`; default off).
     #[serde(default)]
     pub noise: NoiseConfig,
+    /// The evaluation protocol (TOML `[eval]`; default 70 goals, 500 steps each).
     #[serde(default)]
     pub eval: EvalConfig,
     /// Obstacles inside the arena (the arena walls are implicit).
@@ -156,10 +163,14 @@ impl Default for TaskConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NoiseConfig {
+    /// Whether any noise is added (default false); while false the sigmas are ignored.
     pub enabled: bool,
-    /// Standard deviation added to each lidar range (default 0.15 m).
+    /// Standard deviation of the zero-mean Gaussian added to each lidar range, metres
+    /// (default 0.15 m; the noisy range is clamped to [0, max range]).
     pub lidar_sigma_m: f64,
-    /// Standard deviation added to the goal distance (default 0.05 m).
+    /// Standard deviation of the zero-mean Gaussian added to the goal distance in the
+    /// observation, metres (default 0.05 m, as the authors' code; clamped to >= 0). Whether
+    /// the goal is reached is decided on the exact distance.
     pub goal_distance_sigma_m: f64,
 }
 
@@ -196,10 +207,14 @@ impl Default for EvalConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ObstacleSpec {
+    /// A cylinder (TOML `circle = { .. }`); exactly one of this and `rect` is present in a
+    /// valid scenario.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub circle: Option<CircleSpec>,
+    /// A rectangle (TOML key `box`, a Rust keyword); exactly one of this and `circle`.
     #[serde(default, rename = "box", skip_serializing_if = "Option::is_none")]
     pub rect: Option<BoxSpec>,
+    /// How the obstacle moves (TOML `motion`; default static).
     #[serde(default)]
     pub motion: MotionSpec,
 }
@@ -264,6 +279,7 @@ impl ObstacleSpec {
 pub struct CircleSpec {
     /// Centre at t = 0, [x, y].
     pub center_m: [f64; 2],
+    /// Radius, metres (finite, > 0).
     pub radius_m: f64,
 }
 
@@ -284,17 +300,26 @@ pub struct BoxSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "snake_case")]
 pub enum MotionSpec {
+    /// Does not move (the default; TOML `motion = "static"`).
     #[default]
     Static,
     /// Rigid rotation about `pivot_m` (positive speed = counter-clockwise).
     Rotate {
+        /// The pivot [x, y], world frame, metres.
         pivot_m: [f64; 2],
+        /// Angular speed, rad/s, positive counter-clockwise (finite; 0 is static). A box's
+        /// orientation turns with it.
         angular_speed_radps: f64,
     },
     /// Back and forth between the initial centre and `to_m`; `phase_s` shifts the cycle.
     Shuttle {
+        /// The lane's far end [x, y], world frame, metres; the near end is the initial
+        /// centre. The orientation stays fixed.
         to_m: [f64; 2],
+        /// Speed along the lane, m/s (finite, >= 0; 0 is static).
         speed_mps: f64,
+        /// Seconds into the cycle at t = 0 (default 0: at the initial centre, setting off
+        /// towards `to_m`).
         #[serde(default)]
         phase_s: f64,
     },

@@ -273,6 +273,7 @@ impl Env {
             )
     }
 
+    /// The robot's pose now: world frame, heading wrapped to (-π, π].
     pub fn pose(&self) -> Pose {
         self.pose
     }
@@ -284,6 +285,8 @@ impl Env {
     pub fn time_s(&self) -> f64 {
         self.colliders.time_s()
     }
+    /// Steps taken since the last [`Env::reset`] (the count that truncates an episode at
+    /// `task.max_episode_steps`; [`Env::set_pose`] does not clear it).
     pub fn episode_steps(&self) -> u32 {
         self.episode_steps
     }
@@ -291,9 +294,12 @@ impl Env {
     pub fn goals_reached(&self) -> u32 {
         self.goals_reached
     }
+    /// The observation of the current state: what the last [`Env::reset`], [`Env::step`],
+    /// [`Env::set_pose`] or [`Env::set_goal`] returned.
     pub fn observation(&self) -> Observation {
         self.obs
     }
+    /// The scenario the env was built from (its own copy, as passed to [`Env::new`]).
     pub fn scenario(&self) -> &Scenario {
         &self.scenario
     }
@@ -426,27 +432,37 @@ pub(crate) fn sample_free_point(
 pub struct EnvView<'a>(pub(crate) &'a Env);
 
 impl<'a> EnvView<'a> {
+    /// A view of `env` as it is now.
     pub fn new(env: &'a Env) -> Self {
         EnvView(env)
     }
+    /// The robot's pose now, world frame ([`Env::pose`]).
     pub fn pose(&self) -> Pose {
         self.0.pose()
     }
+    /// The goal in force (x, y), world frame, metres ([`Env::goal`]).
     pub fn goal(&self) -> (f64, f64) {
         self.0.goal()
     }
+    /// World time, seconds ([`Env::time_s`]): where the moving obstacles are.
     pub fn time_s(&self) -> f64 {
         self.0.time_s()
     }
+    /// Every obstacle now with its velocity, in the expert's form
+    /// ([`Env::expert_obstacles`]).
     pub fn expert_obstacles(&self) -> Vec<RoundedBox> {
         self.0.expert_obstacles()
     }
+    /// The nearest lidar return in world coordinates, metres, or None when every beam is at
+    /// max range ([`Env::nearest_return_world`]).
     pub fn nearest_return_world(&self) -> Option<(f64, f64)> {
         self.0.nearest_return_world()
     }
+    /// The env's scenario ([`Env::scenario`]), borrowed for the view's whole lifetime.
     pub fn scenario(&self) -> &'a Scenario {
         &self.0.scenario
     }
+    /// The whole env, read-only, for what the view does not forward.
     pub fn env(&self) -> &'a Env {
         self.0
     }

@@ -11,10 +11,18 @@ use crate::sim::{Env, EnvView};
 /// A driven run: start, every step, and the goals in the order they were in force.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct EpisodeTrace {
+    /// Name of the scenario the run was driven in (the picture's title).
     pub scenario_name: String,
+    /// World time when the trace began, seconds (0 for an evaluation); moving obstacles are
+    /// drawn at instants between this and [`EpisodeTrace::end_time_s`].
     pub start_time_s: f64,
+    /// The robot's pose when the trace began (world frame): the start pose of the picture.
     pub start: Pose,
+    /// Every step, in the order driven.
     pub steps: Vec<TraceStep>,
+    /// The goals (x, y in the world frame, metres) in the order they were in force, a goal
+    /// held over consecutive steps listed once. A trace of a training episode also ends with
+    /// the goal in force when it stopped, reached or not.
     pub goals: Vec<(f64, f64)>,
 }
 

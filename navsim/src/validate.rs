@@ -7,22 +7,50 @@ use crate::scenario::Scenario;
 /// Why a scenario could not be loaded.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ScenarioError {
+    /// The scenario file could not be read.
     #[error("{file}: cannot read the scenario file: {reason}")]
-    Io { file: String, reason: String },
+    Io {
+        /// The path as given.
+        file: String,
+        /// The operating system's message (e.g. no such file, permission denied).
+        reason: String,
+    },
+    /// The text is not TOML of the scenario format: a syntax error, an unknown key, a value
+    /// of the wrong type, a missing `name`.
     #[error("{file}{}: {message}", line.map(|l| format!(":{l}")).unwrap_or_default())]
     Parse {
+        /// The source as messages name it: the path, or `worlds/NAME.toml (built in)`.
         file: String,
+        /// Line of the error, from 1, where the TOML parser gives a position.
         line: Option<usize>,
+        /// The parser's message, on one line.
         message: String,
     },
+    /// The text parses but breaks a rule of the validator: a number out of range, an
+    /// obstacle with no shape or two, or outside the arena somewhere along its motion, a
+    /// start pose that is not clear, no free space for goals or random starts, more
+    /// obstacles than an expert request carries.
     #[error("{file}: field `{field}`: {problem}")]
     Invalid {
+        /// The source: the path, `worlds/NAME.toml (built in)`, or `` scenario `NAME` `` for
+        /// a scenario built in code ([`Scenario::validate`](crate::Scenario::validate)).
         file: String,
+        /// The offending field's TOML path, e.g. `obstacles[2].circle.radius_m`,
+        /// `robot.start`, or `obstacles` for the list as a whole.
         field: String,
+        /// What is wrong, with the value found and, where it helps, how to fix it.
         problem: String,
     },
+    /// A name-or-path argument that is neither a built-in world nor an existing file
+    /// ([`Scenario::by_name_or_path`](crate::Scenario::by_name_or_path),
+    /// [`Scenario::builtin`](crate::Scenario::builtin)).
     #[error("unknown world `{name}`: not a built-in world ({builtins}) and no such file")]
-    UnknownWorld { name: String, builtins: String },
+    UnknownWorld {
+        /// The name or path as given.
+        name: String,
+        /// The built-in world names, comma-separated, for the message.
+        builtins: String,
+    },
 }
 
 impl ScenarioError {

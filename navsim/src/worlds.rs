@@ -20,7 +20,9 @@ pub struct Worlds(Vec<String>);
 pub const MAX_WORLDS: usize = 64;
 
 impl Worlds {
-    /// A list of worlds; errors on an empty list or an empty name.
+    /// A list of worlds; errors on an empty list, an empty name or more than
+    /// [`MAX_WORLDS`] names. Names are trimmed but not checked against the built-in worlds or
+    /// the file system ([`Worlds::load`] does that).
     pub fn new(names: Vec<String>) -> Result<Self, String> {
         if names.is_empty() {
             return Err("world: name at least one world".into());
@@ -36,6 +38,8 @@ impl Worlds {
         ))
     }
 
+    /// The worlds in the order given, names trimmed: built-in names or scenario file paths
+    /// (at least one, at most [`MAX_WORLDS`]).
     pub fn names(&self) -> &[String] {
         &self.0
     }
