@@ -41,7 +41,8 @@ pub struct Welcome {
     pub run_actors: u32,
     /// The run's `[actor]` table, TOML.
     pub actor_config: String,
-    /// The run's `[expert]` table, TOML (empty: the expert's defaults).
+    /// The run's `[expert]` table as the launcher writes it for its experts, JSON (empty: the
+    /// expert's defaults); the actor host saves it as `expert.json`.
     pub expert_config: String,
 }
 

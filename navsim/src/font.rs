@@ -83,7 +83,9 @@ pub fn draw_text<DB: DrawingBackend>(
                     let x = x0 + col * scale;
                     let y = at.1 + row as i32 * scale;
                     area.draw(&Rectangle::new(
-                        [(x, y), (x + scale - 1, y + scale - 1)],
+                        // plotters leaves a rectangle's far corner out: (x + scale,
+                        // y + scale) fills scale x scale pixels, so a glyph's pixels touch.
+                        [(x, y), (x + scale, y + scale)],
                         color.filled(),
                     ))?;
                 }

@@ -15,7 +15,7 @@ const CDR_LE: [u8; 2] = [0x00, 0x01];
 const CDR_BE: [u8; 2] = [0x00, 0x00];
 const HEADER_LEN: usize = 4;
 /// Most trailing bytes a CDR writer may leave after the last field: alignment padding, which
-/// ROS 2 writers add to round a message up to a multiple of 4 (we tolerate up to 8).
+/// ROS 2 writers add to round a message up to a multiple of 4 (we tolerate up to 7).
 const MAX_TRAILING: usize = 7;
 
 /// Why bytes are not a valid encoded transition.

@@ -158,8 +158,10 @@ impl MessageDefinition {
                     lineno + 1
                 ));
             };
-            if rest.contains('=') {
-                continue; // a constant
+            // A constant is `type NAME=value`, with or without spaces around the `=`
+            // (`check_schema_text` accepts both); a field is `type name [default]`.
+            if line[ty.len()..].contains('=') {
+                continue;
             }
             let (base, arity) = match ty.find('[') {
                 None => (ty, Arity::Single),
@@ -316,6 +318,10 @@ mod tests {
                 (Primitive::Bool, Arity::Sequence),
             ]
         );
+        // A constant spelled with spaces is still a constant, not a field named `A`.
+        let spaced = MessageDefinition::parse("uint8 A = 1\nint16 x\n").unwrap();
+        let names: Vec<_> = spaced.fields.iter().map(|f| f.name.as_str()).collect();
+        assert_eq!(names, ["x"]);
         assert!(
             MessageDefinition::parse("geometry_msgs/Point p")
                 .unwrap_err()

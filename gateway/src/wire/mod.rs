@@ -207,12 +207,21 @@ pub fn decode_weights(bytes: &[u8]) -> Result<Weights, WireError> {
     let version = r.u64()?;
     let updates = r.u64()?;
     let count = r.u32()? as usize;
-    if r.remaining() != 4 * count {
-        return Err(WireError::Short {
-            what: "weights",
-            got: bytes.len(),
-            need: 20 + 4 * count,
-        });
+    match r.remaining().cmp(&(4 * count)) {
+        std::cmp::Ordering::Less => {
+            return Err(WireError::Short {
+                what: "weights",
+                got: bytes.len(),
+                need: 20 + 4 * count,
+            });
+        }
+        std::cmp::Ordering::Greater => {
+            return Err(WireError::Trailing {
+                what: "weights",
+                extra: r.remaining() - 4 * count,
+            });
+        }
+        std::cmp::Ordering::Equal => {}
     }
     let params = bytes[20..]
         .chunks_exact(4)
@@ -538,7 +547,14 @@ mod tests {
         assert_eq!((w.version, w.updates), (3, 99));
         assert_eq!(w.params, params);
         let bytes = encode_weights(3, 99, &params);
-        assert!(decode_weights(&bytes[..bytes.len() - 1]).is_err());
+        let short = decode_weights(&bytes[..bytes.len() - 1]).err().unwrap();
+        assert!(matches!(short, WireError::Short { .. }), "{short}");
+        let long = [&bytes[..], &[0u8; 4]].concat();
+        let long = decode_weights(&long).err().unwrap();
+        assert!(
+            matches!(long, WireError::Trailing { extra: 4, .. }),
+            "{long}"
+        );
     }
 
     #[test]
