@@ -10,7 +10,8 @@ use shm_types::{ActionSource, EpisodeEnd, ExpertObstacle, ExpertRequest, OBS_DIM
 use crate::config::{ActorConfig, Algorithm};
 use crate::expert_client::ExpertError;
 use crate::policy::PolicyRunner;
-use crate::run::{ActorReport, Ports};
+use crate::ports::Ports;
+use crate::report::ActorReport;
 use crate::throttle::StopReason;
 use navsim::{Env, Scenario, StepOutcome, TraceStep};
 

@@ -6,7 +6,8 @@
 //!
 //! The rooms, in the order an episode meets them: [`config`] (the process's one config type,
 //! with its flags), [`run`] (the process: ports, worlds, episode after episode), `episode` (one
-//! episode step by step), [`expert_client`] (requests to the live experts and their answers),
+//! episode step by step), [`expert_client`] (requests to the live experts and their answers), `ports` (what
+//! the actor talks to, opened once), [`report`] and [`error`] (what it did, why it could not),
 //! [`policy`] (the policy network from the learner's latest weights), [`throttle`] (the
 //! learner's rate limit).
 
@@ -14,10 +15,15 @@
 
 pub mod config;
 mod episode;
+pub mod error;
 pub mod expert_client;
 pub mod policy;
+mod ports;
+pub mod report;
 pub mod run;
 pub mod throttle;
 
 pub use config::{ActorConfig, Algorithm};
-pub use run::{ActorError, ActorReport, run_actor};
+pub use error::ActorError;
+pub use report::ActorReport;
+pub use run::run_actor;

@@ -15,122 +15,17 @@
 use std::time::Duration;
 
 use foxglove_scene::{LiveScene, Progress};
-use iceoryx2::prelude::*;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shm_types::endpoints::{
-    ControlReceiver, EpisodePublisher, PortError, TransitionSender, WeightsReceiver,
-};
-use shm_types::{
-    ActionSource, AllowanceGate, EpisodeEnd, EpisodeSummary, Limit, NamespaceError, RunNamespace,
-};
+use shm_types::{ActionSource, EpisodeEnd, EpisodeSummary, RunNamespace};
 
 use crate::config::ActorConfig;
 use crate::episode::{self, EpisodeOutcome, EpisodePlan};
-use crate::expert_client::ExpertPool;
-use crate::policy::PolicyRunner;
-use crate::throttle::Throttle;
-use navsim::{Env, Scenario, ScenarioError};
-
-/// Why an actor could not run.
-#[derive(Debug, thiserror::Error)]
-pub enum ActorError {
-    /// A world is missing or invalid, as the scenario loader says. ([`run_actor`] itself
-    /// reports a world it cannot load as [`Config`](Self::Config).)
-    #[error("{0}")]
-    Scenario(#[from] ScenarioError),
-    /// The actor's iceoryx2 node (`actor-<id>`) could not be created in the run's namespace.
-    #[error("{0}")]
-    Namespace(#[from] NamespaceError),
-    /// The configuration failed [`ActorConfig::validate`] (the message names the field), or a
-    /// world of `world` could not be loaded (the message is the loader's).
-    #[error("invalid actor configuration: {0}")]
-    Config(String),
-    /// One of the actor's ports could not be opened: transitions, episodes, control, learner
-    /// status or weights. (An expert's client is opened later; failing there only skips that
-    /// expert until the next rescan.)
-    #[error("{0}")]
-    Port(#[from] PortError),
-}
-
-/// What an actor did, reported when it stops.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct ActorReport {
-    /// Environment steps taken, over all episodes.
-    pub env_steps: u64,
-    /// Episodes reported (one `EpisodeSummary` each): those that took at least one step, the
-    /// interrupted last one included.
-    pub episodes: u64,
-    /// Of `episodes`, those the MPC was drawn to drive with an expert known, including those
-    /// the policy finished.
-    pub mpc_episodes: u64,
-    /// Goals reached over all episodes.
-    pub goals_reached: u64,
-    /// Steps of episodes drawn for the MPC that the policy took (failed, late or lost
-    /// expert), summed over the episodes.
-    pub expert_fallbacks: u64,
-    /// MPC episodes the policy finished because the expert died (or none was there).
-    pub experts_lost: u64,
-    /// Transitions sent without a port error (a send while no learner is connected counts).
-    pub transitions_published: u64,
-    /// Version of the policy weights held when the actor stopped (0: none ever arrived).
-    pub final_policy_version: u64,
-    /// Why the actor stopped: "signal", "learner finished", "control stop", "step budget".
-    pub stop_reason: &'static str,
-}
-
-/// Everything the actor talks to: the run's services and the experts.
-pub(crate) struct Ports {
-    pub(crate) node: Node<ipc::Service>,
-    pub(crate) transitions: TransitionSender,
-    pub(crate) episodes: EpisodePublisher,
-    pub(crate) control: ControlReceiver,
-    pub(crate) throttle: Throttle,
-    pub(crate) policy: PolicyRunner,
-    pub(crate) experts: ExpertPool,
-    /// This actor's episodes served to the Foxglove app (`launcher --live`), if asked.
-    pub(crate) live: Option<LiveScene>,
-}
-
-impl Ports {
-    fn open(
-        namespace: &RunNamespace,
-        actor_id: u32,
-        config: &ActorConfig,
-        live: Option<LiveScene>,
-    ) -> Result<Self, ActorError> {
-        let node = namespace.node(&format!("actor-{actor_id}"))?;
-        let gate = AllowanceGate::open(
-            namespace,
-            &node,
-            Limit::Allowance,
-            Duration::from_secs_f64(config.learner_timeout_s),
-        )?;
-        Ok(Self {
-            transitions: TransitionSender::open(namespace, &node)?,
-            episodes: EpisodePublisher::open(namespace, &node)?,
-            control: ControlReceiver::open(namespace, &node)?,
-            throttle: Throttle::new(gate),
-            policy: PolicyRunner::new(
-                WeightsReceiver::open(namespace, &node)?,
-                config.algorithm,
-                config.exploration_noise,
-            ),
-            experts: {
-                let (timeout, cold_timeout) = config.expert_wait.limits();
-                ExpertPool::new(
-                    namespace.clone(),
-                    timeout,
-                    cold_timeout,
-                    Duration::from_millis(config.expert_rescan_ms),
-                )
-            },
-            node,
-            live,
-        })
-    }
-}
+use crate::error::ActorError;
+use crate::ports::Ports;
+use crate::report::ActorReport;
+use navsim::{Env, Scenario};
 
 /// The actor's worlds and random streams, seeded once.
 struct Environments {
