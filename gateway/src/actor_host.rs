@@ -12,7 +12,6 @@
 //!   waits here stays within the allowance they had. A learner that is alive but busy (a
 //!   checkpoint) is not a dropped link: its silence reaches the actors as it would locally.
 
-use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -29,19 +28,17 @@ use zenoh::sample::Sample;
 
 use crate::handshake::{Answer, Hello, Welcome};
 use crate::link::{JOIN_KEY, Keys, LinkConfig};
-use crate::wire::{Ack, BatchWriter, decode_status, decode_weights};
+pub use crate::outbox::RESEND_AFTER;
+use crate::outbox::{BATCH_TRANSITIONS, Outbox};
+use crate::wire::{Ack, decode_status, decode_weights};
 use crate::{Error, zenoh_err};
 
 /// No heartbeat from the learner host for this long: the link is down, the actors pause.
 pub const LINK_TIMEOUT: Duration = Duration::from_secs(1);
-/// No acknowledgement for this long: send every unacknowledged batch again.
-pub const RESEND_AFTER: Duration = Duration::from_millis(500);
 /// How long a gateway tries to reach the learner host before it gives up.
 pub const CONNECT_PATIENCE: Duration = Duration::from_secs(15);
 /// How long a join waits for an answer once connected.
 pub const JOIN_TIMEOUT: Duration = Duration::from_secs(20);
-/// A batch is sealed at this many transitions or after [`BATCH_WINDOW`], whichever is first.
-const BATCH_TRANSITIONS: usize = 512;
 const BATCH_WINDOW: Duration = Duration::from_millis(1);
 /// Unacknowledged transitions beyond which the actors pause even with a live link.
 const MAX_UNACKED_TRANSITIONS: usize = 4 * shm_types::TRANSITION_BUFFER;
@@ -422,82 +419,6 @@ impl Bridge {
     }
 }
 
-/// Batches on their way: the one being filled, and the sealed ones not yet acknowledged.
-struct Outbox {
-    epoch: u64,
-    next_seq: u64,
-    pending: BatchWriter,
-    opened: Instant,
-    /// (seq, encoded, transitions, sent yet)
-    unacked: VecDeque<(u64, Vec<u8>, usize, bool)>,
-    last_progress: Instant,
-}
-
-impl Outbox {
-    fn new(epoch: u64) -> Self {
-        Self {
-            epoch,
-            next_seq: 0,
-            pending: BatchWriter::new(epoch, 0, BATCH_TRANSITIONS),
-            opened: Instant::now(),
-            unacked: VecDeque::new(),
-            last_progress: Instant::now(),
-        }
-    }
-
-    fn seal(&mut self) {
-        let next = BatchWriter::new(self.epoch, self.next_seq + 1, BATCH_TRANSITIONS);
-        let batch = std::mem::replace(&mut self.pending, next);
-        if self.unacked.is_empty() {
-            self.last_progress = Instant::now();
-        }
-        let transitions = batch.transitions();
-        self.unacked
-            .push_back((self.next_seq, batch.seal(), transitions, false));
-        self.next_seq += 1;
-        self.opened = Instant::now();
-    }
-
-    /// Sealed batches not sent yet, marked sent.
-    fn unsent(&mut self) -> Vec<(Vec<u8>, usize)> {
-        self.unacked
-            .iter_mut()
-            .filter(|b| !b.3)
-            .map(|b| {
-                b.3 = true;
-                (b.1.clone(), b.2)
-            })
-            .collect()
-    }
-
-    fn acknowledge(&mut self, ack: Ack) {
-        if ack.epoch != self.epoch {
-            return;
-        }
-        let before = self.unacked.len();
-        while self.unacked.front().is_some_and(|b| b.0 < ack.next_seq) {
-            self.unacked.pop_front();
-        }
-        if self.unacked.len() < before {
-            self.last_progress = Instant::now();
-        }
-    }
-
-    fn due_for_resend(&self) -> bool {
-        !self.unacked.is_empty() && self.last_progress.elapsed() > RESEND_AFTER
-    }
-
-    /// Every unacknowledged batch, oldest first; the silence timer starts over.
-    fn resend(&mut self) -> Vec<Vec<u8>> {
-        self.last_progress = Instant::now();
-        self.unacked.iter().map(|b| b.1.clone()).collect()
-    }
-
-    fn unacked_transitions(&self) -> usize {
-        self.unacked.iter().map(|b| b.2).sum()
-    }
-}
-
 fn ask_to_join(session: &zenoh::Session, options: &JoinOptions) -> Result<Welcome, Error> {
     let hello = Hello::new(
         options.expect_run.as_deref().unwrap_or(""),
@@ -597,55 +518,4 @@ fn unix_now_ns() -> u64 {
 /// epoch, and the host token an actor host's launcher keeps for its lifetime.
 pub fn fresh_token() -> u64 {
     unix_now_ns() ^ (u64::from(std::process::id()) << 40) | 1
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn filled(outbox: &mut Outbox, n: usize) {
-        for _ in 0..n {
-            outbox.pending.push_episode(Default::default());
-            outbox.seal();
-        }
-    }
-
-    #[test]
-    fn batches_stay_until_acknowledged_and_are_sent_once_unless_resent() {
-        let mut o = Outbox::new(7);
-        filled(&mut o, 3);
-        assert_eq!(o.unsent().len(), 3);
-        assert!(o.unsent().is_empty(), "each batch goes out once by itself");
-        o.acknowledge(Ack {
-            epoch: 7,
-            next_seq: 2,
-        });
-        assert_eq!(o.unacked.iter().map(|b| b.0).collect::<Vec<_>>(), vec![2]);
-        // Another epoch's acknowledgement (an old gateway's) changes nothing.
-        o.acknowledge(Ack {
-            epoch: 8,
-            next_seq: 3,
-        });
-        assert_eq!(o.unacked.len(), 1);
-        assert_eq!(o.resend().len(), 1);
-        o.acknowledge(Ack {
-            epoch: 7,
-            next_seq: 3,
-        });
-        assert!(o.unacked.is_empty() && !o.due_for_resend());
-    }
-
-    #[test]
-    fn sealed_batches_are_numbered_in_order() {
-        let mut o = Outbox::new(1);
-        filled(&mut o, 4);
-        let seqs: Vec<u64> = o.unacked.iter().map(|b| b.0).collect();
-        assert_eq!(seqs, vec![0, 1, 2, 3]);
-        let decoded: Vec<u64> = o
-            .unsent()
-            .iter()
-            .map(|(bytes, _)| crate::wire::Batch::decode(bytes).unwrap().seq)
-            .collect();
-        assert_eq!(decoded, seqs);
-    }
 }

@@ -26,6 +26,7 @@ pub mod actor_host;
 pub mod handshake;
 pub mod learner_host;
 pub mod link;
+mod outbox;
 pub mod wire;
 
 pub use link::{LinkConfig, LinkError};
