@@ -1,21 +1,17 @@
 //! Why an actor could not run: the one error type of the process.
 
-use navsim::ScenarioError;
 use shm_types::NamespaceError;
 use shm_types::endpoints::PortError;
 
 /// Why an actor could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
-    /// A world is missing or invalid, as the scenario loader says. ([`run_actor`] itself
-    /// reports a world it cannot load as [`Config`](Self::Config).)
-    #[error("{0}")]
-    Scenario(#[from] ScenarioError),
     /// The actor's iceoryx2 node (`actor-<id>`) could not be created in the run's namespace.
     #[error("{0}")]
     Namespace(#[from] NamespaceError),
-    /// The configuration failed [`ActorConfig::validate`] (the message names the field), or a
-    /// world of `world` could not be loaded (the message is the loader's).
+    /// The configuration failed [`ActorConfig::validate`](crate::ActorConfig::validate) (the
+    /// message names the field), or a world of `world` could not be loaded (the message is the
+    /// scenario loader's).
     #[error("invalid actor configuration: {0}")]
     Config(String),
     /// One of the actor's ports could not be opened: transitions, episodes, control, learner
