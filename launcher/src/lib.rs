@@ -1,5 +1,6 @@
 //! The launcher: starts and supervises a whole training run, shows its progress, and
-//! evaluates what it learned.
+//! evaluates what it learned. The `launcher` command (`launcher-cli/`) drives it; plans of many
+//! runs are the `experiment` crate's, one layer up.
 //!
 //! Data in: a [`config::RunConfig`] (flags or a TOML run file). It creates a unique iceoryx2
 //! run prefix and a run directory, spawns the learner, the experts and the actors as child
@@ -22,7 +23,6 @@ pub mod cpu_time;
 pub mod csv;
 pub mod error;
 pub mod evaluation;
-pub mod experiment;
 pub mod join;
 pub mod metrics;
 pub mod progress;

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use launcher::experiment::plan::Plan;
+use experiment::plan::Plan;
 
 #[test]
 fn every_shipped_plan_validates() {

@@ -75,7 +75,7 @@ enum Command {
     },
     /// Run an experiment plan (cells x seeds, resumable) and write its report.
     Experiment {
-        /// The plan (format: `launcher/src/experiment/plan.rs`, examples in experiments/).
+        /// The plan (format: `experiment/src/plan/mod.rs`, examples in experiments/).
         #[arg(value_name = "PLAN.toml")]
         plan: PathBuf,
         /// Results folder (default: `results/<plan name>` beside the plan file).
@@ -94,7 +94,7 @@ enum Command {
         /// `cell`: each cell's seeds before the next cell; `seed`: every cell's first seed
         /// before any second one.
         #[arg(long, value_enum, default_value = "cell")]
-        order: launcher::experiment::runner::Order,
+        order: experiment::runner::Order,
     },
     /// Remove the shared-memory files of runs whose launcher died (every start does this too).
     Clean,
@@ -154,7 +154,7 @@ fn main() -> ExitCode {
         }) => experiment(
             &plan,
             out,
-            launcher::experiment::runner::Selection {
+            experiment::runner::Selection {
                 cells,
                 order,
                 parallel,
@@ -309,10 +309,10 @@ fn feed(
 fn experiment(
     plan_path: &std::path::Path,
     out: Option<PathBuf>,
-    selection: launcher::experiment::runner::Selection,
+    selection: experiment::runner::Selection,
     report_only: bool,
 ) -> anyhow::Result<ExitCode> {
-    use launcher::experiment::{Plan, run_plan, write_report};
+    use experiment::{Plan, run_plan, write_report};
     let plan = Plan::load(plan_path)?;
     let out = out.unwrap_or_else(|| plan.default_results_dir(plan_path));
     let mut code = ExitCode::SUCCESS;

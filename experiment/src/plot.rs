@@ -9,7 +9,7 @@ use navsim::draw_text;
 use plotters::prelude::*;
 
 use super::stats::CurvePoint;
-use crate::error::{Error, Result};
+use launcher::error::{Error, Result};
 
 const WIDTH_PX: u32 = 900;
 const HEIGHT_PX: u32 = 560;
@@ -217,7 +217,7 @@ fn draw<'a>(root: &Area<'a>, chart: &Chart<'_>, series: &[Series]) -> DrawResult
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiment::stats::MeanSe;
+    use crate::stats::MeanSe;
 
     #[test]
     fn ticks_are_one_two_or_five_times_a_power_of_ten() {

@@ -1,9 +1,9 @@
 //! The numbers of a report: means and standard errors over seeds, learning curves from each
 //! run's `evals.csv` and training-return curves from its `episodes.csv`.
 
-use crate::actor_steps::ActorSteps;
-use crate::csv::Csv;
-use crate::error::Result;
+use launcher::actor_steps::ActorSteps;
+use launcher::csv::Csv;
+use launcher::error::Result;
 use std::collections::BTreeMap;
 use std::path::Path;
 

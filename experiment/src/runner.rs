@@ -27,9 +27,9 @@ use serde::{Deserialize, Serialize};
 
 use super::plan::{Cell, Plan};
 use super::provenance::Provenance;
-use crate::config::RunConfig;
-use crate::error::{Error, Result};
-use crate::run::Signals;
+use launcher::config::RunConfig;
+use launcher::error::{Error, Result};
+use launcher::run::Signals;
 
 /// Final rates of one world, as fractions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -320,7 +320,7 @@ fn run_job(
         .stdout(log.try_clone().map_err(Error::file("open", &log_path))?)
         .stderr(log);
     // Killed with the runner (kill -9 included): an orphaned run would hold the cores.
-    crate::children::stop_with_parent(&mut command);
+    launcher::children::stop_with_parent(&mut command);
     let started = Instant::now();
     let mut child = command
         .spawn()
@@ -361,7 +361,7 @@ fn launcher_command(
     // A run of the same settings that an end of session (or a kill) cut short goes on where it
     // stopped (`launcher --resume`); anything else starts over in a clean scratch directory.
     let resumable = std::fs::read_to_string(&run_file).is_ok_and(|t| t == job.config_text)
-        && only_run_dir(scratch).is_ok_and(|d| !crate::resume::finished(&d));
+        && only_run_dir(scratch).is_ok_and(|d| !launcher::resume::finished(&d));
     let log = if resumable {
         let run_dir = only_run_dir(scratch)?;
         command.arg("--resume").arg(&run_dir);
@@ -439,7 +439,7 @@ fn wait(child: &mut Child, signals: &Signals) -> Result<std::process::ExitStatus
 
 /// The wall time the launcher recorded when the run finished, over all its parts.
 fn finished_wall_s(run_dir: &Path) -> Option<f64> {
-    let text = std::fs::read_to_string(run_dir.join(crate::resume::FINISHED_FILE)).ok()?;
+    let text = std::fs::read_to_string(run_dir.join(launcher::resume::FINISHED_FILE)).ok()?;
     serde_json::from_str::<serde_json::Value>(&text).ok()?["wall_s"].as_f64()
 }
 

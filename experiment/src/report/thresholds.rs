@@ -5,7 +5,7 @@
 use std::fmt::Write as _;
 
 use super::{CellRuns, scenario_name};
-use crate::experiment::stats::{self, MeanSe, mean_se};
+use crate::stats::{self, MeanSe, mean_se};
 
 /// The success levels the table times, as fractions.
 pub(super) const LEVELS: [f64; 2] = [0.8, 0.9];

@@ -43,8 +43,8 @@ use actor::Algorithm;
 use navsim::Worlds;
 use serde::Deserialize;
 
-use crate::config::RunConfig;
-use crate::error::{Error, Result};
+use launcher::config::RunConfig;
+use launcher::error::{Error, Result};
 
 /// The paper's figures for a cell (Table II), in percent.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]

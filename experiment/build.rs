@@ -1,4 +1,4 @@
-//! Records the commit the launcher is built from, so an experiment's results name the code
+//! Records the commit the `launcher` command is built from (this crate is compiled into it), so an experiment's results name the code
 //! that produced them (not whatever the working directory holds when it runs).
 
 use std::process::Command;
@@ -30,6 +30,8 @@ fn main() {
     }
     for path in [
         "src",
+        "../launcher/src",
+        "../launcher-cli/src",
         "../actor/src",
         "../learner/src",
         "../mpc-expert/src",

@@ -9,8 +9,8 @@ use std::path::Path;
 
 use shm_types::EpisodeEnd;
 
-use crate::csv::Csv;
-use crate::error::Result;
+use launcher::csv::Csv;
+use launcher::error::Result;
 
 /// The ends of one source's episodes, summed over a cell's seeds.
 #[derive(Debug, Default, Clone, Copy, PartialEq)]

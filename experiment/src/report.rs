@@ -16,7 +16,7 @@ use super::plan::{Cell, Plan};
 use super::plot::{Chart, Series, line_chart};
 use super::runner::{Job, RunResult, jobs, read_result};
 use super::stats::{self, MeanSe, mean_se};
-use crate::error::{Error, Result};
+use launcher::error::{Error, Result};
 
 /// Bins of the training-return curve per plan budget.
 const RETURN_BINS: u64 = 20;
@@ -376,7 +376,7 @@ fn join_or(set: &BTreeSet<&str>, none: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiment::runner::FinalRates;
+    use crate::runner::FinalRates;
 
     const PLAN: &str = r#"
         [defaults]

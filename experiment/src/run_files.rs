@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crate::error::{Error, Result};
+use launcher::error::{Error, Result};
 
 /// Copies what the report reads (CSVs, final evaluation, log), where the run's CPU went and
 /// its TensorBoard series (`tb/`: `tensorboard --logdir` on the results shows every cell and
@@ -15,16 +15,16 @@ pub(super) fn keep(kept: &Path, run_dir: &Path, log_path: &Path) -> Result<()> {
         "episodes.csv",
         "learner.csv",
         "eval.json",
-        crate::cpu_time::CPU_FILE,
+        launcher::cpu_time::CPU_FILE,
     ] {
         let from = run_dir.join(name);
         if from.is_file() {
             std::fs::copy(&from, kept.join(name)).map_err(Error::file("copy", &from))?;
         }
     }
-    let tb = run_dir.join(crate::metrics::board::TB_DIR);
+    let tb = run_dir.join(launcher::metrics::board::TB_DIR);
     if tb.is_dir() {
-        let to = kept.join(crate::metrics::board::TB_DIR);
+        let to = kept.join(launcher::metrics::board::TB_DIR);
         // A rerun of the cell replaces the series of the run it replaces.
         if to.exists() {
             std::fs::remove_dir_all(&to).map_err(Error::file("clear", &to))?;

@@ -5,6 +5,14 @@
 //! seed of the plan ([`plan`]) and writes the report ([`report`]) at the end;
 //! `launcher experiment PLAN.toml --report` only writes the report. What is kept per run and
 //! when a run counts as finished: [`runner`].
+//!
+//! A layer above the `launcher` library: each run of a plan is a `launcher` process of the same
+//! build (its run file written by [`plan`]), so a plan's runs are exactly what a user's
+//! `launcher --config` runs; this crate reads what they leave in their run directories. Its
+//! errors are the launcher's ([`launcher::error::Error`]): each reaches the user as one
+//! `launcher: error:` line.
+
+#![warn(missing_docs)]
 
 pub mod compare;
 pub mod plan;

@@ -1,12 +1,12 @@
 //! The report's comparisons: each `[[comparison]]` of the plan as rows of differences, one per
-//! cell, evaluation world and measure, with the verdict of [`crate::experiment::compare`].
+//! cell, evaluation world and measure, with the verdict of [`crate::compare`].
 
 use std::fmt::Write as _;
 
 use super::{CellRuns, scenario_name};
-use crate::experiment::compare::{self, Difference, Verdict};
-use crate::experiment::plan::Comparison;
-use crate::experiment::stats;
+use crate::compare::{self, Difference, Verdict};
+use crate::plan::Comparison;
+use crate::stats;
 
 /// Per-seed values of one measure: `(seed, success as a fraction)`.
 type PerSeed = Vec<(u64, f64)>;
