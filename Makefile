@@ -24,15 +24,20 @@ run: build
 
 # The end-to-end tests spawn the real binaries, so build them (and the Python package's native
 # core, a library) before the tests run; then the Python package's tests (python/run-tests.sh).
+# Tests build in the release profile, the one `make run` builds its binaries in, so whichever of
+# the two commands runs second reuses the other's dependency tree (Zenoh, libtorch's bindings,
+# rapier, clarabel, iceoryx2) instead of compiling it again in a second profile.
 test: setup-test
-	$(CARGO) build --workspace --bins --lib
-	$(CARGO) test --workspace
-	bash python/run-tests.sh debug
+	$(CARGO) build --release --workspace --bins --lib
+	$(CARGO) test --release --workspace
+	bash python/run-tests.sh release
 
 bench: setup
 	$(CARGO) bench --workspace
 
+# In the release profile too, so the build scripts (libtorch's C++ bindings among them) and the
+# proc-macros compile once for lints and tests alike.
 lint: setup
 	$(CARGO) fmt --all --check
-	$(CARGO) clippy --workspace --all-targets -- -D warnings
-	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --workspace --no-deps
+	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
+	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --release --workspace --no-deps

@@ -8,7 +8,7 @@
 set -euo pipefail
 
 repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-profile="${1:-debug}"
+profile="${1:-release}"
 shift || true
 target_dir="${CARGO_TARGET_DIR:-$repo_root/target}"
 bin_dir="$target_dir/$profile"
@@ -18,7 +18,7 @@ venv="${MPCNAV_PY_TEST:-$cache_root/py-test}"
 fail() { echo "python/run-tests.sh: $*" >&2; exit 1; }
 
 bash "$repo_root/python/setup-test-env.sh"
-[[ -f "$bin_dir/lib_core.so" ]] || fail "$bin_dir/lib_core.so missing: run 'cargo build --workspace --lib' (make test does)"
+[[ -f "$bin_dir/lib_core.so" ]] || fail "$bin_dir/lib_core.so missing: run 'cargo build --workspace --lib' (with --release for the release profile; make test does)"
 
 stage="$bin_dir/python"
 rm -rf "$stage"

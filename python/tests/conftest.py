@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
-BIN_DIR = pathlib.Path(os.environ.get("MPCNAV_BIN_DIR", REPO / "target" / "debug"))
+BIN_DIR = pathlib.Path(os.environ.get("MPCNAV_BIN_DIR", REPO / "target" / "release"))
 
 
 def binary(name: str) -> pathlib.Path:

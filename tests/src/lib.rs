@@ -24,7 +24,7 @@ pub fn bin_dir() -> PathBuf {
     for bin in ["launcher", "actor", "learner", "mpc-expert", "gateway"] {
         assert!(
             dir.join(bin).is_file(),
-            "{} is missing: build the binaries first (`make test` does: cargo build --workspace --bins)",
+            "{} is missing: build the binaries first in this test's profile (`make test` does: cargo build --release --workspace --bins)",
             dir.join(bin).display()
         );
     }
