@@ -328,11 +328,6 @@ mod tests {
         assert_eq!(parse(&toml::to_string(&c).unwrap()).unwrap(), c);
     }
 
-    fn overridden(args: &[&str]) -> ActorConfig {
-        shm_types::cli::apply_flags::<ActorOverrides>(ActorConfig::default(), args)
-            .unwrap_or_else(|e| panic!("{args:?}: {e}"))
-    }
-
     #[test]
     fn each_override_flag_sets_its_own_field_and_nothing_else() {
         let d = ActorConfig::default;
@@ -376,19 +371,6 @@ mod tests {
                 },
             ),
         ];
-        for (args, want) in &cases {
-            assert_ne!(
-                *want,
-                d(),
-                "{args:?} must set a value other than the default"
-            );
-            assert_eq!(overridden(args), *want, "{args:?}");
-        }
-        assert_eq!(overridden(&[]), d());
-        // A new override flag needs a case here.
-        assert_eq!(
-            shm_types::cli::flag_ids::<ActorOverrides>().len(),
-            cases.len()
-        );
+        shm_types::cli::assert_each_flag_sets::<ActorOverrides>(&d(), &cases);
     }
 }

@@ -321,7 +321,6 @@ pub(crate) const TRAINING_FLAG_SAMPLES: &[&[&str]] = &[
 #[cfg(test)]
 mod tests {
     use clap::Parser;
-    use shm_types::cli::Overrides;
 
     use super::*;
 
@@ -331,45 +330,23 @@ mod tests {
         overrides: RunOverrides,
     }
 
-    fn changes<O: Overrides<Config = RunConfig>>(args: &[&str]) -> bool {
-        let config = shm_types::cli::apply_flags::<O>(RunConfig::default(), args)
-            .unwrap_or_else(|e| panic!("{args:?}: {e}"));
-        config != RunConfig::default()
-    }
-
     #[test]
     fn every_training_flag_changes_the_config() {
-        let flags = TRAINING_FLAG_SAMPLES;
-        for args in flags {
-            assert!(
-                changes::<RunOverrides>(args),
-                "{args:?} leaves the config as it is"
-            );
-        }
-        assert!(!changes::<RunOverrides>(&[]));
-        // A new override flag needs a case here.
-        assert_eq!(
-            shm_types::cli::flag_ids::<RunOverrides>().len(),
-            flags.len()
+        shm_types::cli::assert_each_flag_changes::<RunOverrides>(
+            &RunConfig::default(),
+            TRAINING_FLAG_SAMPLES,
         );
     }
 
     #[test]
     fn every_replay_flag_changes_the_config() {
-        let flags: &[&[&str]] = &[
-            &["--algo", "td3"],
-            &["--runs-root", "/elsewhere"],
-            &["--no-eval"],
-        ];
-        for args in flags {
-            assert!(
-                changes::<ReplayOverrides>(args),
-                "{args:?} leaves the config as it is"
-            );
-        }
-        assert_eq!(
-            shm_types::cli::flag_ids::<ReplayOverrides>().len(),
-            flags.len()
+        shm_types::cli::assert_each_flag_changes::<ReplayOverrides>(
+            &RunConfig::default(),
+            &[
+                &["--algo", "td3"],
+                &["--runs-root", "/elsewhere"],
+                &["--no-eval"],
+            ],
         );
     }
 

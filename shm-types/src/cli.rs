@@ -4,6 +4,7 @@
 //! clap's own error for an unknown flag spans several lines (error, usage, hint); scripts and
 //! supervisors read the first line of stderr, so every binary prints exactly one.
 
+use std::collections::BTreeSet;
 use std::process::ExitCode;
 
 use clap::Args;
@@ -30,13 +31,85 @@ pub fn apply_flags<O: Overrides>(
     Ok(base)
 }
 
-/// The ids of `O`'s flags (without help/version), so a test can check that it covers all.
-pub fn flag_ids<O: Overrides>() -> Vec<String> {
+/// The long names of `O`'s flags (`--steps` is `"steps"`), without help and version.
+pub fn flag_names<O: Overrides>() -> BTreeSet<String> {
     O::augment_args(clap::Command::new("overrides"))
         .get_arguments()
-        .map(|a| a.get_id().to_string())
-        .filter(|id| id != "help" && id != "version")
+        .map(|a| {
+            a.get_long()
+                .map_or_else(|| a.get_id().to_string(), str::to_string)
+        })
+        .filter(|name| name != "help" && name != "version")
         .collect()
+}
+
+/// The flag-override test of a binary, for its crate's tests: each case's flags, applied onto
+/// `base`, give exactly the case's config, which must differ from `base` (a flag that parses
+/// and does nothing fails here, as does one that changes a second field); no flags give `base`;
+/// and the cases name every flag of `O`, so a new flag fails the test until it has a case.
+/// Panics with the failing case.
+pub fn assert_each_flag_sets<O: Overrides>(base: &O::Config, cases: &[(&[&str], O::Config)])
+where
+    O::Config: Clone + PartialEq + std::fmt::Debug,
+{
+    for (flags, want) in cases {
+        assert_ne!(
+            want, base,
+            "{flags:?}: a case must expect a change from the base"
+        );
+        assert_eq!(&applied::<O>(base, flags), want, "{flags:?}");
+    }
+    assert_eq!(
+        &applied::<O>(base, &[]),
+        base,
+        "no flags must leave the base as it is"
+    );
+    assert_cases_name_every_flag::<O>(cases.iter().map(|(flags, _)| *flags));
+}
+
+/// [`assert_each_flag_sets`] for a configuration too nested to spell out each expected value:
+/// each sample's flags, applied onto `base`, change it; no flags do not; the samples name every
+/// flag of `O`.
+pub fn assert_each_flag_changes<O: Overrides>(base: &O::Config, samples: &[&[&str]])
+where
+    O::Config: Clone + PartialEq + std::fmt::Debug,
+{
+    for flags in samples {
+        assert_ne!(
+            &applied::<O>(base, flags),
+            base,
+            "{flags:?} leaves the config as it is"
+        );
+    }
+    assert_eq!(
+        &applied::<O>(base, &[]),
+        base,
+        "no flags must leave the base as it is"
+    );
+    assert_cases_name_every_flag::<O>(samples.iter().copied());
+}
+
+fn applied<O: Overrides>(base: &O::Config, flags: &[&str]) -> O::Config
+where
+    O::Config: Clone,
+{
+    apply_flags::<O>(base.clone(), flags).unwrap_or_else(|e| panic!("{flags:?}: {e}"))
+}
+
+fn assert_cases_name_every_flag<'a, O: Overrides>(cases: impl Iterator<Item = &'a [&'a str]>) {
+    let named: BTreeSet<String> = cases
+        .flatten()
+        .filter_map(|token| token.strip_prefix("--"))
+        .map(str::to_string)
+        .collect();
+    let flags = flag_names::<O>();
+    let missing: Vec<_> = flags.difference(&named).collect();
+    assert!(missing.is_empty(), "flags without a case: {missing:?}");
+    let unknown: Vec<_> = named.difference(&flags).collect();
+    assert!(
+        unknown.is_empty(),
+        "cases name flags that do not exist: {unknown:?}"
+    );
 }
 
 /// `*field = value` when a value was given: the one line every `apply` is made of.
@@ -180,6 +253,90 @@ pub fn one_line_error(program: &str, rendered: &str) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[derive(Debug, Clone, Default, PartialEq)]
+    struct Config {
+        steps: u64,
+        seed: u64,
+    }
+
+    crate::overrides! {
+        /// Two flags that work and one that parses and does nothing.
+        #[derive(Debug, Default, clap::Args)]
+        struct Flags for Config {
+            /// Steps.
+            #[arg(long)]
+            steps: Option<u64> => set (steps),
+            /// Both the seed and the steps, which a case expecting only the seed catches.
+            #[arg(long)]
+            seed: Option<u64> => call (set_seed_and_steps),
+            /// Nothing.
+            #[arg(long)]
+            quiet: bool => flag (steps = 0),
+        }
+    }
+
+    impl Config {
+        fn set_seed_and_steps(&mut self, seed: u64) {
+            self.seed = seed;
+            self.steps = seed;
+        }
+    }
+
+    fn fails(check: impl FnOnce() + std::panic::UnwindSafe) -> String {
+        let e = std::panic::catch_unwind(check).expect_err("the check must fail");
+        e.downcast_ref::<String>().cloned().unwrap_or_default()
+    }
+
+    #[test]
+    fn the_flag_checks_catch_a_flag_that_does_nothing_or_too_much_or_has_no_case() {
+        use super::{assert_each_flag_changes, assert_each_flag_sets};
+        let base = Config::default();
+        // `--quiet` sets steps to 0, which the default already is: it does nothing.
+        let e = fails(|| {
+            assert_each_flag_changes::<Flags>(
+                &base,
+                &[&["--steps", "3"], &["--seed", "4"], &["--quiet"]],
+            )
+        });
+        assert!(e.contains("--quiet"), "{e}");
+        let e = fails(|| assert_each_flag_changes::<Flags>(&base, &[&["--steps", "3"]]));
+        assert!(
+            e.contains("without a case") && e.contains("seed") && e.contains("quiet"),
+            "{e}"
+        );
+        let e = fails(|| {
+            assert_each_flag_changes::<Flags>(
+                &base,
+                &[&["--steps", "3"], &["--seed", "4"], &["--quiet", "--bogus"]],
+            )
+        });
+        assert!(e.contains("bogus"), "{e}");
+        // `--seed` also changes the steps: a case that expects only the seed catches it.
+        let e = fails(|| {
+            assert_each_flag_sets::<Flags>(
+                &Config {
+                    steps: 9,
+                    ..base.clone()
+                },
+                &[
+                    (&["--steps", "3"], Config { steps: 3, seed: 0 }),
+                    (&["--seed", "4"], Config { steps: 9, seed: 4 }),
+                    (&["--quiet"], Config { steps: 0, seed: 0 }),
+                ],
+            )
+        });
+        assert!(e.contains("--seed"), "{e}");
+        // And a correct set of cases passes.
+        assert_each_flag_sets::<Flags>(
+            &Config { steps: 9, ..base },
+            &[
+                (&["--steps", "3"], Config { steps: 3, seed: 0 }),
+                (&["--seed", "4"], Config { steps: 4, seed: 4 }),
+                (&["--quiet"], Config { steps: 0, seed: 0 }),
+            ],
+        );
+    }
+
     #[test]
     fn colours_only_on_a_terminal_without_no_color() {
         use std::ffi::OsStr;

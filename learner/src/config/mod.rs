@@ -494,23 +494,10 @@ mod tests {
                 },
             ),
         ];
-        for (args, want) in &cases {
-            assert_ne!(
-                *want,
-                d(),
-                "{args:?} must set a value other than the default"
-            );
-            assert_eq!(overridden(args), *want, "{args:?}");
-        }
-        assert_eq!(overridden(&[]), d());
+        shm_types::cli::assert_each_flag_sets::<LearnerOverrides>(&d(), &cases);
         assert_eq!(
             overridden(&["--matmul-precision", "medium-emulated"]).matmul_precision,
             MatmulPrecision::MediumEmulated
-        );
-        // A new override flag needs a case here.
-        assert_eq!(
-            shm_types::cli::flag_ids::<LearnerOverrides>().len(),
-            cases.len()
         );
         // A resume takes only what does not change what is learned.
         let resumed = |args: &[&str]| shm_types::cli::apply_flags::<ResumeOverrides>(d(), args);
