@@ -368,7 +368,7 @@ fn describe(status: ExitStatus) -> String {
 
 /// Whether the learner's checkpoint directory holds a complete checkpoint, so that a restarted
 /// learner can resume from it. The learner writes each checkpoint under a hidden `.tmp-` name
-/// and renames it to `ckpt-...` when it is whole (`learner/src/checkpoint.rs`): a learner killed
+/// and renames it to `ckpt-...` when it is whole (`learner/src/checkpoint/mod.rs`): a learner killed
 /// during its first checkpoint leaves the directory with only the hidden one, and must then be
 /// restarted fresh (it takes its transitions back from the write-ahead log), not resumed from
 /// nothing, which fails at every try.

@@ -160,6 +160,13 @@ fn other_versions_layouts_and_corruption_are_refused_clearly() {
     );
     let e = err(original.replace("\"layout_id\": 1", "\"layout_id\": 7"));
     assert!(e.contains("actor layout 7"), "{e}");
+    // The top-level `algo` comes first in the file; `config.algo` stays "sac".
+    assert!(original.contains("\"algo\": \"sac\""), "{original}");
+    let e = err(original.replacen("\"algo\": \"sac\"", "\"algo\": \"td3\"", 1));
+    assert!(
+        e.contains("algo is \"td3\" but config.algo is \"sac\""),
+        "{e}"
+    );
     std::fs::write(&state_path, &original).unwrap();
 
     let replay = ckpt.join("replay.bin");

@@ -32,12 +32,14 @@ use shm_types::policy::ActorLayout;
 use tch::{Device, Tensor};
 
 use crate::Error;
-use crate::agent::StateError;
 pub use crate::config::ResumeOverrides;
 use crate::config::{Algorithm, LearnerConfig};
 use crate::ingest::IngestCounters;
 use crate::replay::{Replay, ReplayBuffer, ReplayError};
 use crate::trainer::{CurvePoint, Trainer};
+
+mod error;
+pub use error::{CheckpointError, WriteFileError};
 
 /// Bumped whenever the content or meaning of a checkpoint changes.
 pub const FORMAT_VERSION: u32 = 1;
@@ -81,203 +83,6 @@ impl RngState {
     }
 }
 
-/// Why a checkpoint could not be written or read back. Every variant names the path; a cause's
-/// text is part of the message (not also a `source()`), so a chain prints it once.
-#[derive(Debug, thiserror::Error)]
-pub enum CheckpointError {
-    /// `<run dir>/checkpoints` could not be created.
-    #[error("cannot create {}: {err}", .path.display())]
-    CreateDir {
-        /// The `checkpoints` directory.
-        path: PathBuf,
-        /// What the operating system reported.
-        err: std::io::Error,
-    },
-    /// One file of a checkpoint being written under its temporary name (`file`: which one).
-    #[error("writing checkpoint {}: {file}: {err}", .dir.display())]
-    Write {
-        /// The temporary `.tmp-ckpt-...` directory, removed again after the failure.
-        dir: PathBuf,
-        /// The file being written (`replay.bin`, `expert_replay.bin`, `agent.safetensors`,
-        /// `policy.bin`, `state.json`) or `the directory` itself.
-        file: &'static str,
-        /// What failed in it (e.g. a full disk).
-        err: WriteFileError,
-    },
-    /// The complete temporary directory could not be renamed to its `ckpt-` name; the previous
-    /// checkpoint stays the newest.
-    #[error("cannot rename {} to {}: {err}", .from.display(), .to.display())]
-    Rename {
-        /// The temporary directory.
-        from: PathBuf,
-        /// The `ckpt-<updates>-<unix ms>` name it was to get.
-        to: PathBuf,
-        /// What the operating system reported.
-        err: std::io::Error,
-    },
-    /// `checkpoints/` could not be fsynced after the rename: the new checkpoint is in place but
-    /// may not survive a power loss.
-    #[error("cannot sync {}: {err}", .path.display())]
-    Sync {
-        /// The `checkpoints` directory.
-        path: PathBuf,
-        /// What the operating system reported.
-        err: std::io::Error,
-    },
-    /// `checkpoints/` could not be listed to prune the old checkpoints (the new one is
-    /// complete; a removal that fails is ignored).
-    #[error("cannot prune old checkpoints in {}: {err}", .path.display())]
-    Prune {
-        /// The `checkpoints` directory.
-        path: PathBuf,
-        /// What the operating system reported.
-        err: std::io::Error,
-    },
-    /// `--resume` was given a directory with neither `state.json` nor a `ckpt-*` checkpoint, in it
-    /// or in its `checkpoints/`.
-    #[error(
-        "no checkpoint in {}: expected a checkpoint directory (with {STATE}) or a run directory with checkpoints/ckpt-*",
-        .dir.display()
-    )]
-    NotFound {
-        /// The directory given to `--resume`.
-        dir: PathBuf,
-    },
-    /// A checkpoint file could not be read: `state.json`, or `agent.safetensors` for its
-    /// checksum.
-    #[error("cannot read {}: {err}", .path.display())]
-    Read {
-        /// `state.json` or `agent.safetensors` of the checkpoint.
-        path: PathBuf,
-        /// What the operating system reported.
-        err: std::io::Error,
-    },
-    /// A replay file (`replay.bin`, `expert_replay.bin`) could not be opened, e.g. because it
-    /// is missing.
-    #[error("cannot open {}: {err}", .path.display())]
-    Open {
-        /// `replay.bin` or `expert_replay.bin` of the checkpoint.
-        path: PathBuf,
-        /// What the operating system reported.
-        err: std::io::Error,
-    },
-    /// `state.json` is not JSON at all (cut short, or another file in its place).
-    #[error("{} is not valid JSON: {err}", .path.display())]
-    NotJson {
-        /// `<checkpoint>/state.json`.
-        path: PathBuf,
-        /// serde_json's error, with line and column.
-        err: serde_json::Error,
-    },
-    /// `state.json` states another `format_version` than this build's [`FORMAT_VERSION`], or none:
-    /// resume it with the learner version that wrote it.
-    #[error(
-        "checkpoint {} has format version {}, this learner reads version {FORMAT_VERSION}: resume it with the learner version that wrote it",
-        .dir.display(),
-        or_none(*.found)
-    )]
-    FormatVersion {
-        /// The checkpoint directory.
-        dir: PathBuf,
-        /// The version found; `None` when the field is missing or not a number.
-        found: Option<u64>,
-    },
-    /// The checkpoint's actor layout is not this build's `ActorLayout::v1()`: its actor would not
-    /// fit the networks or the broadcast.
-    #[error(
-        "checkpoint {} holds actor layout {}, this build uses layout {ours}",
-        .dir.display(),
-        or_none(*.found)
-    )]
-    Layout {
-        /// The checkpoint directory.
-        dir: PathBuf,
-        /// The `layout_id` found; `None` when the field is missing or not a number.
-        found: Option<u64>,
-        /// This build's layout id (1).
-        ours: u32,
-    },
-    /// `state.json` of the right version whose fields do not parse.
-    #[error("{}: {err}", .path.display())]
-    State {
-        /// `<checkpoint>/state.json`.
-        path: PathBuf,
-        /// serde_json's error, naming the field and where it is.
-        err: serde_json::Error,
-    },
-    /// `agent.safetensors` does not match the CRC-32 that `state.json` holds for it: the
-    /// checkpoint is corrupt.
-    #[error("{} does not match its checksum in {STATE}: the checkpoint is corrupt", .path.display())]
-    AgentChecksum {
-        /// `<checkpoint>/agent.safetensors`.
-        path: PathBuf,
-    },
-    /// libtorch could not read `agent.safetensors`.
-    #[error("cannot read {}: {err}", .path.display())]
-    AgentFile {
-        /// `<checkpoint>/agent.safetensors`.
-        path: PathBuf,
-        /// libtorch's reason (not safetensors, cut short, ...).
-        err: tch::TchError,
-    },
-    /// `agent.safetensors` reads, but its tensors do not fit this algorithm's networks and
-    /// optimisers.
-    #[error("{}: {err}", .path.display())]
-    AgentState {
-        /// `<checkpoint>/agent.safetensors`.
-        path: PathBuf,
-        /// The first tensor that does not fit, and how.
-        err: StateError,
-    },
-    /// A replay file is not a valid buffer: magic, version, dimensions, header, checksum, or
-    /// cut short.
-    #[error("reading {}: {err}", .path.display())]
-    Replay {
-        /// The `replay.bin` or `expert_replay.bin`.
-        path: PathBuf,
-        /// What is wrong with it.
-        err: ReplayError,
-    },
-    /// A replay file's capacity differs from the configuration's: the buffer and `state.json` do
-    /// not belong together (files of different checkpoints, or an edited `state.json`).
-    #[error("{} holds {found} transitions of capacity, the configuration's `{key}` says {configured}", .path.display())]
-    ReplayCapacity {
-        /// `replay.bin` or `expert_replay.bin` of the checkpoint.
-        path: PathBuf,
-        /// The configuration key that sets its capacity: `replay_capacity` or
-        /// `demonstrations.capacity`.
-        key: &'static str,
-        /// The capacity stored in the file, transitions.
-        found: usize,
-        /// The capacity the configuration asks for, transitions.
-        configured: usize,
-    },
-    /// `rng.word_pos` in `state.json` is not a decimal number.
-    #[error("checkpoint RNG word position {word_pos:?} is not a number")]
-    RngWordPos {
-        /// The value `state.json` holds instead.
-        word_pos: String,
-    },
-}
-
-/// What failed in one file of a checkpoint being written.
-#[derive(Debug, thiserror::Error)]
-pub enum WriteFileError {
-    /// Creating, writing or fsyncing the file (or the directory) failed, e.g. on a full disk.
-    #[error(transparent)]
-    Io(#[from] std::io::Error),
-    /// libtorch could not write `agent.safetensors`.
-    #[error(transparent)]
-    Tch(#[from] tch::TchError),
-    /// `state.json` could not be serialised.
-    #[error(transparent)]
-    Json(#[from] serde_json::Error),
-}
-
-fn or_none(v: Option<u64>) -> String {
-    v.map_or("none".to_string(), |v| v.to_string())
-}
-
 /// The content of `state.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointState {
@@ -285,7 +90,8 @@ pub struct CheckpointState {
     pub format_version: u32,
     /// The actor's broadcast layout (`ActorLayout::v1()`: 1); checked on resume.
     pub layout_id: u32,
-    /// The algorithm trained; the same as `config.algo`, which is what a resume uses.
+    /// The algorithm trained, for a reader of the file; always `config.algo` (which is what a
+    /// resume uses: a file where they differ is refused).
     pub algo: Algorithm,
     /// The configuration the run trains with; a resume keeps it, changed only by the
     /// [`ResumeOverrides`].
@@ -497,7 +303,19 @@ pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
             ours,
         });
     }
-    serde_json::from_str(&text).map_err(|err| CheckpointError::State { path, err })
+    let state: CheckpointState =
+        serde_json::from_str(&text).map_err(|err| CheckpointError::State {
+            path: path.clone(),
+            err,
+        })?;
+    if state.algo != state.config.algo {
+        return Err(CheckpointError::Algorithm {
+            path,
+            state: state.algo,
+            config: state.config.algo,
+        });
+    }
+    Ok(state)
 }
 
 /// Rebuilds a trainer from the checkpoint in `dir` (see [`locate`]).
