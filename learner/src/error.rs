@@ -8,7 +8,6 @@
 use std::path::PathBuf;
 
 use crate::checkpoint::CheckpointError;
-use crate::config::ConfigError;
 use crate::trainer::TrainerError;
 use crate::wal::WalError;
 
@@ -24,16 +23,6 @@ pub enum Error {
     /// mpcnav version on the same prefix.
     #[error(transparent)]
     Port(#[from] shm_types::endpoints::PortError),
-    /// A libtorch error outside the checkpoint's files (those are [`CheckpointError`]s).
-    #[error(transparent)]
-    Tch(#[from] tch::TchError),
-    /// An I/O error without a more specific variant (the run directory, `curves.csv`, checkpoints
-    /// and the write-ahead log each have one that names the path).
-    #[error(transparent)]
-    Io(#[from] std::io::Error),
-    /// The configuration file could not be read or was refused.
-    #[error(transparent)]
-    Config(#[from] ConfigError),
     /// The trainer could not be built: configuration, device or matmul precision.
     #[error(transparent)]
     Trainer(#[from] TrainerError),
