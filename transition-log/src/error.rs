@@ -118,7 +118,7 @@ pub enum ReadError {
     /// without end magic instead ends reading at its last complete chunk; in any file, a
     /// message on a channel no channel record defined, or a record with an opcode the MCAP
     /// spec reserves.
-    #[error("{}: corrupt MCAP (the file is complete, so this is damage, not a cut-off): {detail}", .path.display())]
+    #[error("{}: corrupt MCAP: {detail}", .path.display())]
     Corrupt {
         /// The file being read.
         path: PathBuf,

@@ -269,7 +269,9 @@ impl TranscriptReader {
         if self.complete {
             return Err(ReadError::Corrupt {
                 path: self.path.clone(),
-                detail: e.to_string(),
+                detail: format!(
+                    "{e} (the file ends with the MCAP end magic, so this is damage, not a cut-off)"
+                ),
             });
         }
         self.mark_truncated(&e.to_string());
