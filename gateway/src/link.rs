@@ -30,15 +30,22 @@ pub enum LinkError {
     )]
     OpenWithoutSecret(String),
     /// The secret file could not be read, or its first line is not a usable secret (under 8
-    /// characters, or holding `:`, `"` or `\`). On the learner host also when Zenoh's password
-    /// dictionary, `zenoh-users.txt` in the run directory, could not be written (then `path` is
-    /// that file).
+    /// characters, or holding `:`, `"` or `\`).
     #[error("cannot read the secret file {path}: {reason}")]
     Secret {
         /// The file that failed.
         path: PathBuf,
         /// Why, for the user.
         reason: String,
+    },
+    /// The learner host could not write Zenoh's password dictionary, `zenoh-users.txt` in its
+    /// scratch directory (the run directory).
+    #[error("cannot write Zenoh's password dictionary {}: {err}: the run directory must be writable", .path.display())]
+    Dictionary {
+        /// `<run dir>/zenoh-users.txt`.
+        path: PathBuf,
+        /// What the operating system reported.
+        err: std::io::Error,
     },
     /// Zenoh refused an option or could not open the session. For an actor host this is also
     /// what a wrong secret looks like, since Zenoh cannot tell a refused secret from an absent
@@ -97,10 +104,10 @@ impl LinkConfig {
             // Zenoh reads the accepted user:password pairs from a file; it is private to the
             // run (the run directory is the owner's only).
             let dictionary = scratch_dir.join("zenoh-users.txt");
-            write_private(&dictionary, &format!("{USER}:{secret}\n")).map_err(|e| {
-                LinkError::Secret {
+            write_private(&dictionary, &format!("{USER}:{secret}\n")).map_err(|err| {
+                LinkError::Dictionary {
                     path: dictionary.clone(),
-                    reason: e.to_string(),
+                    err,
                 }
             })?;
             set(
@@ -332,5 +339,22 @@ mod tests {
         std::fs::write(&good, "  correct horse battery  \nignored").unwrap();
         let link = LinkConfig::new("tcp/127.0.0.1:1", Some(&good)).unwrap();
         assert_eq!(link.secret.as_deref(), Some("correct horse battery"));
+    }
+
+    #[test]
+    fn an_unwritable_run_directory_is_named_as_such_not_as_the_secret_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let secret = dir.path().join("secret");
+        std::fs::write(&secret, "correct horse battery\n").unwrap();
+        let link = LinkConfig::new("tcp/127.0.0.1:1", Some(&secret)).unwrap();
+        let Err(err) = link.listen(&dir.path().join("missing")) else {
+            panic!("listened without writing the password dictionary")
+        };
+        assert!(matches!(err, LinkError::Dictionary { .. }), "{err}");
+        let text = err.to_string();
+        assert!(
+            text.contains("zenoh-users.txt") && text.contains("must be writable"),
+            "{text}"
+        );
     }
 }
