@@ -12,7 +12,7 @@ pub enum WriteError {
     /// off: recordings are never replaced by accident. Pick a new path (or
     /// [`next_free_segment`](crate::next_free_segment)) or set `overwrite`.
     #[error(
-        "{}: file already exists (choose a new path or set record.overwrite = true)",
+        "{}: file already exists (choose a new path, or set `RecordOptions::overwrite`)",
         .path.display()
     )]
     Exists {
