@@ -65,6 +65,10 @@ pub struct UpdateStats {
     /// Mean over the batch of the critic's value of the policy's action: the quantity the
     /// actor climbs (SAC: min(Q1, Q2); TD3: Q1). 0 for GPS, which has no critic.
     pub mean_q: f32,
+    /// Of the batch's MPC rows, the share the behaviour-cloning term was kept on (the
+    /// Q-filter's pass rate; TD3: of its latest actor update); 0 when the term is off or the
+    /// batch had no MPC row.
+    pub bc_kept_share: f32,
 }
 
 /// One learning algorithm.

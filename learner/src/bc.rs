@@ -37,6 +37,23 @@ pub struct ClonedRows {
     pub batch_rows: i64,
 }
 
+/// The term in one update, as scalar tensors (read back only when the update's statistics are
+/// asked for).
+#[derive(Debug)]
+pub struct ClonedTerm {
+    /// The term's value, [`BehaviourCloning::loss`].
+    pub loss: Tensor,
+    /// Of the batch's MPC rows, the share the term was kept on ([`ClonedRows::kept_share`]).
+    pub kept_share: Tensor,
+}
+
+impl ClonedRows {
+    /// The share of the MPC rows the term is kept on: the Q-filter's pass rate (1 without it).
+    pub fn kept_share(&self) -> Tensor {
+        self.kept.mean(Kind::Float)
+    }
+}
+
 impl BehaviourCloning {
     /// The term as `[demonstrations]` configures it; `None` when `bc_weight` is 0.
     pub fn from_config(d: &DemonstrationConfig) -> Option<Self> {

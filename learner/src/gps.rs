@@ -84,6 +84,7 @@ impl Agent for Gps {
             actor_loss: self.last.as_ref().map(agent::scalar).unwrap_or(0.0),
             alpha: 0.0,
             mean_q: 0.0,
+            bc_kept_share: 0.0,
         }
     }
 

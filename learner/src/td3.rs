@@ -53,7 +53,7 @@ pub struct Td3 {
     /// Critic loss, actor loss and mean Q1 of the policy's action of the latest update. (The
     /// policy delay counts critic updates through `critic_opt.step`, so it is checkpointed
     /// with the optimiser.)
-    last: Option<[Tensor; 3]>,
+    last: Option<[Tensor; 4]>,
 }
 
 impl Td3 {
@@ -104,26 +104,28 @@ impl Td3 {
         let grad = Tensor::run_backward(&[&critic_loss], &[&self.critic.theta], false, false);
         self.critic_opt.step(&self.critic.theta, &grad[0]);
 
-        let [actor_loss, mean_q] = if self.critic_opt.step.is_multiple_of(self.policy_delay) {
-            let (actor_loss, mean_q) = self.actor_loss(b);
+        let [actor_loss, mean_q, kept] = if self.critic_opt.step.is_multiple_of(self.policy_delay) {
+            let (actor_loss, mean_q, kept) = self.actor_loss(b);
             let grad = Tensor::run_backward(&[&actor_loss], &[&self.actor.theta], false, false);
             self.actor_opt.step(&self.actor.theta, &grad[0]);
             polyak_update(&self.actor_target.theta, &self.actor.theta, self.tau);
             polyak_update(&self.critic_target, &self.critic.theta, self.tau);
-            [actor_loss.detach(), mean_q]
+            let kept = kept.unwrap_or_else(|| Tensor::from(0.0f32).to_device(self.device));
+            [actor_loss.detach(), mean_q, kept]
         } else {
-            // Keep reporting the latest actor loss between delayed updates.
+            // Keep reporting the latest actor update's figures between delayed updates.
             match &self.last {
-                Some([_, a, q]) => [a.shallow_clone(), q.shallow_clone()],
-                None => [0; 2].map(|_| Tensor::from(0.0f32).to_device(self.device)),
+                Some([_, a, q, k]) => [a, q, k].map(|t| t.shallow_clone()),
+                None => [0; 3].map(|_| Tensor::from(0.0f32).to_device(self.device)),
             }
         };
-        self.last = Some([critic_loss.detach(), actor_loss, mean_q]);
+        self.last = Some([critic_loss.detach(), actor_loss, mean_q, kept]);
     }
 
     /// `-mean Q_1(s, pi(s))` plus the behaviour-cloning term when it is on (differentiable in
-    /// the actor), and the mean Q_1 of the policy's action.
-    pub fn actor_loss(&self, b: &TensorBatch) -> (Tensor, Tensor) {
+    /// the actor), the mean Q_1 of the policy's action, and the share of the MPC rows the term
+    /// was kept on (`None` when it is off or the batch had no MPC row).
+    pub fn actor_loss(&self, b: &TensorBatch) -> (Tensor, Tensor, Option<Tensor>) {
         let a = self.actor.deterministic(&b.observation);
         let q1 = self.critic.q1(&b.observation, &a);
         let mean_q = q1.mean(Kind::Float);
@@ -135,9 +137,10 @@ impl Td3 {
             };
             if let Some(rows) = bc.rows(&b.mpc, q_expert, &q1) {
                 loss += bc.loss(&rows, &a, &b.action);
+                return (loss, mean_q.detach(), Some(rows.kept_share()));
             }
         }
-        (loss, mean_q.detach())
+        (loss, mean_q.detach(), None)
     }
 }
 
@@ -160,11 +163,12 @@ impl Agent for Td3 {
 
     fn stats(&self) -> UpdateStats {
         match &self.last {
-            Some([c, a, q]) => UpdateStats {
+            Some([c, a, q, k]) => UpdateStats {
                 critic_loss: agent::scalar(c),
                 actor_loss: agent::scalar(a),
                 alpha: 0.0,
                 mean_q: agent::scalar(q),
+                bc_kept_share: agent::scalar(k),
             },
             None => UpdateStats::default(),
         }
@@ -217,10 +221,14 @@ mod tests {
     #[test]
     fn cloning_adds_the_q_filtered_term_to_the_actor_loss() {
         let b = agent::rich_batch(128, 9);
-        let (plain, _) = td3(0.0, true).actor_loss(&b);
+        let (plain, _, no_term) = td3(0.0, true).actor_loss(&b);
+        assert!(no_term.is_none());
         for q_filter in [true, false] {
             let agent = td3(1.5, q_filter);
-            let (loss, _) = agent.actor_loss(&b);
+            let (loss, _, kept_share) = agent.actor_loss(&b);
+            let kept_share = kept_share
+                .expect("the batch has MPC rows")
+                .double_value(&[]);
             let want = tch::no_grad(|| {
                 let a = agent.actor.deterministic(&b.observation);
                 let q = agent.critic.q(&b.observation, &a).get(0);
@@ -230,11 +238,15 @@ mod tests {
                 } else {
                     b.mpc.shallow_clone()
                 };
+                let share = kept.sum(Kind::Float).double_value(&[])
+                    / b.mpc.sum(Kind::Float).double_value(&[]);
                 if q_filter {
-                    let share = kept.sum(Kind::Float).double_value(&[])
-                        / b.mpc.sum(Kind::Float).double_value(&[]);
                     assert!((0.1..0.9).contains(&share), "kept share {share}");
                 }
+                assert!(
+                    (kept_share - share).abs() < 1e-6,
+                    "{kept_share} against {share}"
+                );
                 ((a - &b.action).square() * kept).sum(Kind::Float) * (1.5 / 128.0)
             });
             let added = (&loss - &plain).double_value(&[]);
@@ -247,7 +259,7 @@ mod tests {
             // The term reaches the actor's gradient.
             let g = Tensor::run_backward(&[&loss], &[&agent.actor.theta], false, false);
             let plain_agent = td3(0.0, true);
-            let (plain_loss, _) = plain_agent.actor_loss(&b);
+            let (plain_loss, ..) = plain_agent.actor_loss(&b);
             let g_plain =
                 Tensor::run_backward(&[&plain_loss], &[&plain_agent.actor.theta], false, false);
             let moved = (&g[0] - &g_plain[0]).abs().max().double_value(&[]);

@@ -313,12 +313,14 @@ impl Trainer {
         s.transitions_allowed = self.transitions_allowed();
         s.buffer_len = self.replay.len() as u64;
         s.mpc_in_buffer = self.replay.mpc_len() as u64;
+        s.expert_buffer_len = self.replay.expert_len() as u64;
         s.policy_version = self.policy_version;
         s.updates_per_s = updates_per_s;
         s.alpha = stats.alpha;
         s.critic_loss = stats.critic_loss;
         s.actor_loss = stats.actor_loss;
         s.mean_q = stats.mean_q;
+        s.bc_kept_share = stats.bc_kept_share;
         s.set_finished(finished);
         s
     }

@@ -159,7 +159,7 @@ impl WeightsHeader {
 /// gone: the feeder stops waiting for it (a checkpoint of a full buffer pauses the heartbeat
 /// for 1-2 s, so use several seconds).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("mpcnav.v3.LearnerStatus")]
+#[type_name("mpcnav.v4.LearnerStatus")]
 #[repr(C)]
 pub struct LearnerStatus {
     /// Wall clock (Unix epoch, nanoseconds) when published: a heartbeat.
@@ -176,6 +176,9 @@ pub struct LearnerStatus {
     pub buffer_len: u64,
     /// Of `buffer_len`, the transitions the MPC expert drove.
     pub mpc_in_buffer: u64,
+    /// Transitions held by the expert buffer that batches also draw from (`[demonstrations]
+    /// batch_fraction > 0`): every MPC transition, never evicted by the policy's; 0 without one.
+    pub expert_buffer_len: u64,
     /// Latest broadcast policy version.
     pub policy_version: u64,
     /// Updates per second over the last reporting interval.
@@ -193,9 +196,13 @@ pub struct LearnerStatus {
     /// Mean over the latest batch of the critic's value of the policy's action (SAC: the
     /// smaller of its two Q estimates; TD3: Q1); 0 for algorithms without a critic.
     pub mean_q: f32,
+    /// Of the latest batch's MPC rows, the share the behaviour-cloning term was kept on: the
+    /// rows where the critic rates the MPC's action above the policy's (1 without the Q-filter);
+    /// 0 when the term is off or the batch had no MPC row. TD3 repeats its latest actor update's.
+    pub bc_kept_share: f32,
     /// 1 once the learner has finished (step budget reached or told to stop).
     pub finished: u8,
-    _reserved: [u8; 3],
+    _reserved: [u8; 7],
     /// `transitions_rejected` by reason, in the order of [`Rejection::ALL`].
     pub rejected_by_reason: [u64; REJECTION_REASONS],
 }

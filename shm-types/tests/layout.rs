@@ -39,7 +39,7 @@ fn payload_sizes_and_alignments_are_pinned() {
     );
     assert_eq!(
         (size_of::<LearnerStatus>(), align_of::<LearnerStatus>()),
-        (88 + 8 * REJECTION_REASONS, 8)
+        (104 + 8 * REJECTION_REASONS, 8)
     );
     assert_eq!(
         (size_of::<EpisodeSummary>(), align_of::<EpisodeSummary>()),
@@ -91,7 +91,7 @@ fn type_names_carry_the_project_and_version() {
             (ExpertResponse::type_name(), "mpcnav.v1.ExpertResponse"),
             (WeightsHeader::type_name(), "mpcnav.v1.WeightsHeader"),
             // v2: rejections by reason; v3: MPC transitions in the buffer, mean Q.
-            (LearnerStatus::type_name(), "mpcnav.v3.LearnerStatus"),
+            (LearnerStatus::type_name(), "mpcnav.v4.LearnerStatus"),
             (EpisodeSummary::type_name(), "mpcnav.v1.EpisodeSummary"),
             (ControlMessage::type_name(), "mpcnav.v1.ControlMessage"),
         ]

@@ -66,6 +66,30 @@ fn expert_replay_layer_norm_and_cloning_train_and_are_checkpointed() {
     assert_eq!(&expert[..8], b"MPCNAVRB");
     let u64_at = |at: usize| u64::from_le_bytes(expert[at..at + 8].try_into().unwrap());
     assert_eq!((u64_at(20), u64_at(28)), (50_000, accepted_mpc));
+    // The learner's status says the same as it trains: in every row of learner.csv the expert
+    // buffer holds as many transitions as the main buffer holds MPC ones (nothing is evicted
+    // yet), and the cloning term's Q-filter passes a share of the MPC rows in [0, 1].
+    let learner = read_csv(&run_dir.join("learner.csv"));
+    let column = |row: &std::collections::HashMap<String, String>, key: &str| -> f64 {
+        row[key].parse().unwrap()
+    };
+    for row in &learner {
+        assert_eq!(
+            column(row, "expert_buffer_len"),
+            column(row, "mpc_in_buffer"),
+            "{row:?}"
+        );
+        assert!(
+            (0.0..=1.0).contains(&column(row, "bc_kept_share")),
+            "{row:?}"
+        );
+    }
+    let last = learner.last().expect("learner.csv has rows");
+    assert!(column(last, "expert_buffer_len") > 0.0, "{last:?}");
+    assert!(
+        learner.iter().any(|r| column(r, "bc_kept_share") > 0.0),
+        "the Q-filter never kept a row: {learner:?}"
+    );
     // ... and the critics carry a LayerNorm gain and shift per hidden unit, both critics, both
     // hidden layers: 145,922 parameters of the plain twin critics and 2 x 2 x 2 x 256 more.
     let shapes = tensor_shapes(&newest.join("agent.safetensors"));

@@ -13,8 +13,8 @@ use shm_types::{ACT_DIM, EpisodeSummary, LearnerStatus, OBS_DIM, REJECTION_REASO
 
 /// Version of everything in this module. The handshake compares it first.
 /// 2: episode summaries carry `expert_lost`; 3: the learner status carries `mpc_in_buffer`
-/// and `mean_q`.
-pub const SCHEMA: u32 = 3;
+/// and `mean_q`; 4: and `expert_buffer_len` and `bc_kept_share`.
+pub const SCHEMA: u32 = 4;
 
 mod codec;
 
@@ -114,10 +114,11 @@ pub fn get_episode(r: &mut Reader) -> Result<EpisodeSummary, WireError> {
     Ok(e)
 }
 
-/// The learner's status, as the learner host saw it: eight `u64` (`published_unix_ns`,
+/// The learner's status, as the learner host saw it: nine `u64` (`published_unix_ns`,
 /// `updates`, `transitions_accepted`, `transitions_rejected`, `transitions_allowed`,
-/// `buffer_len`, `mpc_in_buffer`, `policy_version`), five `f32` (`updates_per_s`, `alpha`,
-/// `critic_loss`, `actor_loss`, `mean_q`), `finished` (`u8`), then one `u64` per rejection
+/// `buffer_len`, `mpc_in_buffer`, `expert_buffer_len`, `policy_version`), six `f32`
+/// (`updates_per_s`, `alpha`, `critic_loss`, `actor_loss`, `mean_q`, `bc_kept_share`),
+/// `finished` (`u8`), then one `u64` per rejection
 /// reason. `published_unix_ns` is the learner host's clock; the actor host restamps it.
 pub fn encode_status(s: &LearnerStatus) -> Vec<u8> {
     let mut w = Writer::with_capacity(128);
@@ -129,6 +130,7 @@ pub fn encode_status(s: &LearnerStatus) -> Vec<u8> {
         s.transitions_allowed,
         s.buffer_len,
         s.mpc_in_buffer,
+        s.expert_buffer_len,
         s.policy_version,
     ] {
         w.u64(v);
@@ -139,6 +141,7 @@ pub fn encode_status(s: &LearnerStatus) -> Vec<u8> {
         s.critic_loss,
         s.actor_loss,
         s.mean_q,
+        s.bc_kept_share,
     ] {
         w.f32(v);
     }
@@ -161,12 +164,14 @@ pub fn decode_status(bytes: &[u8]) -> Result<LearnerStatus, WireError> {
     s.transitions_allowed = r.u64()?;
     s.buffer_len = r.u64()?;
     s.mpc_in_buffer = r.u64()?;
+    s.expert_buffer_len = r.u64()?;
     s.policy_version = r.u64()?;
     s.updates_per_s = r.f32()?;
     s.alpha = r.f32()?;
     s.critic_loss = r.f32()?;
     s.actor_loss = r.f32()?;
     s.mean_q = r.f32()?;
+    s.bc_kept_share = r.f32()?;
     s.finished = r.u8()?;
     let mut by_reason = [0; REJECTION_REASONS];
     for v in &mut by_reason {
@@ -539,6 +544,7 @@ mod tests {
         (s.policy_version, s.updates_per_s, s.alpha) = (9, 1.5, 0.2);
         (s.critic_loss, s.actor_loss, s.rejected_by_reason) = (3.0, -1.0, [1, 2, 3, 4, 5]);
         (s.mpc_in_buffer, s.mean_q) = (2, 41.5);
+        (s.expert_buffer_len, s.bc_kept_share) = (11, 0.75);
         s.set_finished(true);
         assert_eq!(decode_status(&encode_status(&s)).unwrap(), s);
 
@@ -561,10 +567,11 @@ mod tests {
     fn the_encoding_covers_every_byte_of_the_shared_memory_layout() {
         // Transition has no padding: every byte of its layout is a field, and the wire form
         // holds them all (the u8 reserve is the one byte left out). A field added to the
-        // struct fails this test until the codec (and SCHEMA) follow.
+        // struct fails this test until the codec (and SCHEMA) follow. The status leaves out its
+        // 7 reserved bytes.
         assert_eq!(TRANSITION_BYTES + 1, std::mem::size_of::<Transition>());
         assert_eq!(
-            encode_status(&LearnerStatus::default()).len() + 3,
+            encode_status(&LearnerStatus::default()).len() + 7,
             std::mem::size_of::<LearnerStatus>()
         );
         let mut w = Writer::default();

@@ -79,6 +79,8 @@ impl RunBoard {
             ("learner/updates_per_s", f64::from(s.updates_per_s)),
             ("learner/buffer_len", s.buffer_len as f64),
             ("learner/buffer_mpc_share", mpc_share),
+            ("learner/expert_buffer_len", s.expert_buffer_len as f64),
+            ("learner/bc_kept_share", f64::from(s.bc_kept_share)),
         ];
         if let Some(rate) = rate {
             values.push(("train/env_steps_per_s", rate));

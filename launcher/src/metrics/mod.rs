@@ -19,7 +19,7 @@ use board::RunBoard;
 /// The header of `episodes.csv`.
 pub const EPISODES_CSV_HEADER: &str = "wall_s,actor_id,episode,source,end,steps,goals,return,mpc_rate,policy_version,expert_fallbacks,expert_latency_p50_us,actor_env_steps,world,expert_lost";
 /// The header of `learner.csv`.
-pub const LEARNER_CSV_HEADER: &str = "wall_s,updates,transitions_accepted,transitions_rejected,transitions_allowed,buffer_len,policy_version,updates_per_s,alpha,critic_loss,actor_loss,mpc_in_buffer,mean_q";
+pub const LEARNER_CSV_HEADER: &str = "wall_s,updates,transitions_accepted,transitions_rejected,transitions_allowed,buffer_len,policy_version,updates_per_s,alpha,critic_loss,actor_loss,mpc_in_buffer,mean_q,expert_buffer_len,bc_kept_share";
 /// The header of `evals.csv`.
 pub const EVALS_CSV_HEADER: &str =
     "env_steps,wall_s,policy_version,world,goals,success,collision,timeout";
@@ -132,7 +132,7 @@ impl MetricsWriter {
         self.last_learner_row = Some(Instant::now());
         writeln!(
             self.learner,
-            "{:.3},{},{},{},{},{},{},{:.2},{:.5},{:.5},{:.5},{},{:.5}",
+            "{:.3},{},{},{},{},{},{},{:.2},{:.5},{:.5},{:.5},{},{:.5},{},{:.4}",
             self.wall_s(),
             s.updates,
             s.transitions_accepted,
@@ -145,7 +145,9 @@ impl MetricsWriter {
             s.critic_loss,
             s.actor_loss,
             s.mpc_in_buffer,
-            s.mean_q
+            s.mean_q,
+            s.expert_buffer_len,
+            s.bc_kept_share
         )?;
         self.learner.flush()?;
         self.board.learner(s, env_steps)

@@ -69,6 +69,11 @@ impl Replay {
         self.main.mpc_len()
     }
 
+    /// Transitions the expert buffer holds (0 when batches draw from the main buffer only).
+    pub fn expert_len(&self) -> usize {
+        self.expert.as_ref().map_or(0, ReplayBuffer::len)
+    }
+
     /// The main buffer's transition `i` (0 = oldest held).
     pub fn get(&self, i: usize) -> Option<Transition> {
         self.main.get(i)

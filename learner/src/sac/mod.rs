@@ -25,7 +25,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
-use crate::bc::BehaviourCloning;
+use crate::bc::{BehaviourCloning, ClonedTerm};
 use crate::config::{Algorithm, LearnerConfig};
 use crate::cpu_kernels;
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
@@ -84,8 +84,8 @@ struct Last {
     log_prob: Tensor,
     q_min: Tensor,
     alpha: Tensor,
-    /// The behaviour-cloning term's value (when it is on and the batch had MPC rows).
-    bc_loss: Option<Tensor>,
+    /// The behaviour-cloning term (when it is on and the batch had MPC rows).
+    bc: Option<ClonedTerm>,
 }
 
 impl Sac {
@@ -140,7 +140,7 @@ impl Sac {
             let critic_errors = self.critic_gradient(b, &next, &alpha);
             self.critic_opt.step(&self.critic.theta, &self.critic_grad);
             // 2. Actor, against the critics just updated.
-            let (q_min, bc_loss) = self.actor_gradient(b, &pi, &alpha);
+            let (q_min, bc) = self.actor_gradient(b, &pi, &alpha);
             self.actor_opt.step(&self.actor.theta, &self.actor_grad);
             // 3. Temperature: d/d(log alpha) of -log_alpha * mean(logp + H) is -mean(logp + H).
             if self.autotune {
@@ -154,7 +154,7 @@ impl Sac {
                 log_prob: pi.log_prob,
                 q_min,
                 alpha,
-                bc_loss,
+                bc,
             });
         })
     }
@@ -244,7 +244,7 @@ impl Sac {
         b: &TensorBatch,
         pi: &ActorSample,
         alpha: &Tensor,
-    ) -> (Tensor, Option<Tensor>) {
+    ) -> (Tensor, Option<ClonedTerm>) {
         let n = &self.nets;
         let q = n.critic.q(&b.observation, &pi.action);
         let (d_q, q_min) = min_q_gradient(&q);
@@ -252,19 +252,22 @@ impl Sac {
             .critic
             .backward(&q, [&d_q[0], &d_q[1]], None, true)
             .expect("the action gradient was requested");
-        let bc_loss = self.bc.and_then(|bc| {
+        let cloned = self.bc.and_then(|bc| {
             // The filter's Q of the MPC's actions, by the critics just updated, on its rows only.
             let q_expert = |index: &Tensor| {
                 let pick = |t: &Tensor| t.index_select(0, index);
                 n.critic.q(&pick(&b.observation), &pick(&b.action)).min()
             };
             let rows = bc.rows(&b.mpc, q_expert, &q_min)?;
-            Some(bc.add_gradient(&rows, &pi.action, &b.action, &d_action))
+            Some(ClonedTerm {
+                loss: bc.add_gradient(&rows, &pi.action, &b.action, &d_action),
+                kept_share: rows.kept_share(),
+            })
         });
         let inv_b = 1.0 / b.observation.size()[0] as f64;
         n.actor
             .sample_backward(pi, &d_action, &(alpha * inv_b), &n.actor_grad);
-        (q_min, bc_loss)
+        (q_min, cloned)
     }
 
     /// The temperature `alpha = exp(log_alpha)` now, read back from the device.
@@ -312,28 +315,31 @@ impl Agent for Sac {
     }
 
     fn stats(&self) -> UpdateStats {
-        let (critic_loss, actor_loss, mean_q) = match &self.last {
+        let (critic_loss, actor_loss, mean_q, bc_kept_share) = match &self.last {
             Some(l) => tch::no_grad(|| {
                 let [e1, e2] = &l.critic_errors;
                 let critic = e1.square().mean(Kind::Float) + e2.square().mean(Kind::Float);
                 let mut actor = (&l.alpha * &l.log_prob - &l.q_min).mean(Kind::Float);
-                if let Some(bc) = &l.bc_loss {
-                    actor += bc;
+                if let Some(bc) = &l.bc {
+                    actor += &bc.loss;
                 }
                 let q = l.q_min.mean(Kind::Float);
                 (
                     agent::scalar(&critic),
                     agent::scalar(&actor),
                     agent::scalar(&q),
+                    l.bc.as_ref()
+                        .map_or(0.0, |bc| agent::scalar(&bc.kept_share)),
                 )
             }),
-            None => (0.0, 0.0, 0.0),
+            None => (0.0, 0.0, 0.0, 0.0),
         };
         UpdateStats {
             critic_loss,
             actor_loss,
             alpha: self.alpha() as f32,
             mean_q,
+            bc_kept_share,
         }
     }
 

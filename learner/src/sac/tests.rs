@@ -250,10 +250,11 @@ fn actor_gradient_with_cloning_equals_autograd(path: &str) {
     cfg.demonstrations.bc_weight = 2.5;
     let sac = sac_for_gradients_with(cfg);
     let (b, n1, n2, alpha) = gradient_inputs(24, 15);
-    let bc_loss = tch::no_grad(|| {
+    let cloned = tch::no_grad(|| {
         let (_, pi) = sac.sample_policy(&b, &n1, &n2);
         sac.actor_gradient(&b, &pi, &alpha).1
-    });
+    })
+    .expect("the batch has MPC rows");
     let (a, logp) = sac.actor.sample(&b.observation, &n2);
     let q = sac.critic.q(&b.observation, &a).amin(0, false);
     let (kept, rows) = tch::no_grad(|| {
@@ -268,8 +269,13 @@ fn actor_gradient_with_cloning_equals_autograd(path: &str) {
     let share = kept.sum(Kind::Float).double_value(&[]) / rows;
     assert!((0.1..0.9).contains(&share), "kept share {share}");
     let cloning = ((&a - &b.action).square() * &kept).sum(Kind::Float) * (2.5 / 64.0);
-    let got_bc = bc_loss.expect("the batch has MPC rows");
-    assert!(relative_error(&got_bc, &cloning) < 1e-5, "{path}");
+    assert!(relative_error(&cloned.loss, &cloning) < 1e-5, "{path}");
+    // The filter's pass rate, as the learner status reports it.
+    let got_share = cloned.kept_share.double_value(&[]);
+    assert!(
+        (got_share - share).abs() < 1e-9,
+        "{got_share} against {share}"
+    );
     let loss = (&alpha * logp - q).mean(Kind::Float) + cloning;
     let want = autograd(&loss, &sac.actor.theta);
     let err = relative_error(&sac.actor_grad, &want);

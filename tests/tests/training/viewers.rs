@@ -36,6 +36,8 @@ pub fn check_tensorboard(
         "learner/updates_per_s",
         "learner/buffer_len",
         "learner/buffer_mpc_share",
+        "learner/expert_buffer_len",
+        "learner/bc_kept_share",
     ];
     for tag in tags {
         assert!(board.contains_key(tag), "no {tag} in {:?}", board.keys());
@@ -76,6 +78,18 @@ pub fn check_tensorboard(
         mean_q != 0.0 && (mean_q - csv_q).abs() < 1e-3,
         "{mean_q} vs {csv_q}"
     );
+    // The paper's recipe: no expert buffer, no cloning term.
+    for (tag, column) in [
+        ("learner/expert_buffer_len", "expert_buffer_len"),
+        ("learner/bc_kept_share", "bc_kept_share"),
+    ] {
+        let on_board = series(&board[tag]).last().unwrap().1;
+        assert_eq!(
+            (on_board, last[column].parse::<f64>().unwrap()),
+            (0.0, 0.0),
+            "{tag}"
+        );
+    }
     assert!(
         series(&board["train/env_steps_per_s"])
             .iter()
