@@ -48,21 +48,29 @@ pub struct RunOutcome {
     pub cpu: CpuReport,
 }
 
-/// SIGINT/SIGTERM counter shared with the signal thread.
+/// The signals a launcher acts on, counted by a signal thread: SIGINT/SIGTERM (stop) and
+/// SIGUSR1 (checkpoint now).
 #[derive(Clone, Default)]
-pub struct Signals(Arc<AtomicUsize>);
+pub struct Signals {
+    stops: Arc<AtomicUsize>,
+    checkpoints: Arc<AtomicUsize>,
+}
 
 impl Signals {
-    /// Installs the handler: every SIGINT or SIGTERM increments the counter.
+    /// Installs the handler: every SIGINT or SIGTERM increments the stop count, every SIGUSR1
+    /// asks for a checkpoint.
     pub fn install() -> std::io::Result<Self> {
+        use signal_hook::consts::{SIGINT, SIGTERM, SIGUSR1};
         let counter = Self::default();
-        let mut signals = signal_hook::iterator::Signals::new([
-            signal_hook::consts::SIGINT,
-            signal_hook::consts::SIGTERM,
-        ])?;
-        let count = counter.0.clone();
+        let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGUSR1])?;
+        let (stops, checkpoints) = (counter.stops.clone(), counter.checkpoints.clone());
         std::thread::spawn(move || {
-            for _ in signals.forever() {
+            for signal in signals.forever() {
+                let count = if signal == SIGUSR1 {
+                    &checkpoints
+                } else {
+                    &stops
+                };
                 count.fetch_add(1, Ordering::SeqCst);
             }
         });
@@ -72,7 +80,12 @@ impl Signals {
     /// How many SIGINT/SIGTERM have arrived since [`Signals::install`]: 1 asks for a clean
     /// stop, a second one to kill everything at once.
     pub fn count(&self) -> usize {
-        self.0.load(Ordering::SeqCst)
+        self.stops.load(Ordering::SeqCst)
+    }
+
+    /// Whether a SIGUSR1 arrived since the last call (several in between ask once).
+    pub fn take_checkpoint_request(&self) -> bool {
+        self.checkpoints.swap(0, Ordering::SeqCst) > 0
     }
 }
 

@@ -258,6 +258,13 @@ fn an_expert_attached_by_hand_serves_and_sigint_stops_everything_cleanly() {
     let scratch = Scratch::new("attach");
     // No expert of its own and every episode wants the MPC: all fall back until one attaches.
     let run_file = write_run_file(&scratch.0, 1_000_000, 2, 0, 1.0);
+    // No periodic checkpoints (the timed ones are 5 minutes apart): the first is SIGUSR1's.
+    let text = std::fs::read_to_string(&run_file).unwrap();
+    let text = text.replace(
+        "checkpoint_every_updates = 500",
+        "checkpoint_every_updates = 0",
+    );
+    std::fs::write(&run_file, text).unwrap();
     let mut launcher = Launcher::start(&run_file, &[]);
     let prefix = launcher.prefix();
     let run_dir = launcher.run_dir();
@@ -287,6 +294,29 @@ fn an_expert_attached_by_hand_serves_and_sigint_stops_everything_cleanly() {
         || episodes().iter().any(|e| e["source"] == "mpc"),
     );
 
+    // SIGUSR1: a checkpoint now, and the run goes on.
+    let checkpoints = run_dir.join("learner").join("checkpoints");
+    let checkpoints_now = || {
+        std::fs::read_dir(&checkpoints)
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))
+                    .count()
+            })
+            .unwrap_or(0)
+    };
+    assert_eq!(checkpoints_now(), 0);
+    launcher.signal(libc::SIGUSR1);
+    wait_until(
+        Duration::from_secs(30),
+        "a checkpoint after SIGUSR1",
+        || checkpoints_now() == 1,
+    );
+    assert!(
+        launcher.child.try_wait().unwrap().is_none(),
+        "SIGUSR1 stopped the run"
+    );
+
     let stopped = Instant::now();
     launcher.signal(libc::SIGINT);
     let code = launcher.wait_exit(Duration::from_secs(30));
@@ -307,7 +337,6 @@ fn an_expert_attached_by_hand_serves_and_sigint_stops_everything_cleanly() {
         status.success(),
         "the attached expert did not stop cleanly: {status}"
     );
-    let checkpoints = run_dir.join("learner").join("checkpoints");
     let has_checkpoint = std::fs::read_dir(&checkpoints)
         .map(|d| {
             d.flatten()

@@ -106,6 +106,16 @@ impl LiveRun<'_> {
                 interrupted = true;
                 break;
             }
+            if signals.take_checkpoint_request() {
+                match self.ports.control.send(ControlCommand::Checkpoint) {
+                    Ok(()) => tracing::info!(
+                        "SIGUSR1: the learner writes a checkpoint now, and training goes on"
+                    ),
+                    Err(e) => {
+                        tracing::warn!("SIGUSR1: cannot ask the learner for a checkpoint: {e}")
+                    }
+                }
+            }
             std::thread::sleep(Duration::from_millis(50));
         }
         view.finish();
