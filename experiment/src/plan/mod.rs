@@ -23,6 +23,7 @@
 //! seeds = [1]                     # optional: the cell's own seeds, budget and marks
 //! env_steps = 300000
 //! eval_every_env_steps = 20000
+//! recipe = "recipes/x.toml"       # optional: a run file (path beside the plan) under the cell's tables
 //! [cell.learner]                  # optional overrides, any run-file table
 //! broadcast_every_updates = 100
 //!
@@ -33,8 +34,10 @@
 //! ```
 //!
 //! A cell's effective run file is: the run-file defaults, then `[defaults]`'s tables and
-//! budget, then the cell's tables, then the cell's `algo`, `eps0`, `world`, `eval_world`,
-//! budget and the seed. It is validated exactly as `launcher --config` validates a run file.
+//! budget, then the cell's `recipe` (a run file of its own, usable as `launcher --config`, so a
+//! recipe a plan measured and the file a user trains with are one file), then the cell's
+//! tables, then the cell's `algo`, `eps0`, `world`, `eval_world`, budget and the seed. It is
+//! validated exactly as `launcher --config` validates a run file.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -133,8 +136,20 @@ struct CellFile {
     env_steps: Option<u64>,
     #[serde(default)]
     eval_every_env_steps: Option<u64>,
+    #[serde(default)]
+    recipe: Option<PathBuf>,
     #[serde(flatten)]
     tables: RunTables,
+}
+
+impl RunTables {
+    /// Reads a recipe: a run file (checked as `launcher --config` checks one) whose tables a
+    /// cell takes under its own.
+    fn load_recipe(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(Error::file("read recipe", path))?;
+        RunConfig::load(path)?;
+        toml::from_str(&text).map_err(|e: toml::de::Error| Error::content(path)(e.message().trim()))
+    }
 }
 
 /// `v` as a TOML integer (which is an i64).
@@ -318,6 +333,12 @@ impl Plan {
                 if let Some(every) = d.eval_every_env_steps {
                     t.insert("eval_every_env_steps".into(), toml_u64(every, &c.name)?);
                 }
+            }
+            if let Some(recipe) = &c.recipe {
+                let recipe = path.parent().unwrap_or(Path::new(".")).join(recipe);
+                RunTables::load_recipe(&recipe)
+                    .map_err(|e| Error::Config(format!("{}: recipe: {e}", where_(&c.name))))?
+                    .merge_into(&mut table);
             }
             c.tables.merge_into(&mut table);
             let mut base: RunConfig =

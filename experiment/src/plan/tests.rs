@@ -190,3 +190,74 @@ fn comparisons_name_cells_of_the_plan() {
         assert!(e.contains(says), "{bad}: {e}");
     }
 }
+
+/// A cell's `recipe` is a run file beside the plan: its tables go under the cell's own (the
+/// cell's keys win) and over `[defaults]`'s; a missing or bad recipe is refused by cell and file.
+#[test]
+fn a_recipe_sits_between_the_defaults_and_the_cells_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("recipes")).unwrap();
+    let recipe = dir.path().join("recipes/r.toml");
+    std::fs::write(
+        &recipe,
+        "[learner]\nbroadcast_every_updates = 250\ncritic_layer_norm = true\n[actor]\neps_decay = 0.9\n",
+    )
+    .unwrap();
+    let text = format!(
+        "{PLAN}
+    [[cell]]
+    name = \"recipe-only\"
+    algo = \"sac\"
+    eps0 = 0.25
+    world = \"static\"
+    recipe = \"recipes/r.toml\"
+    [[cell]]
+    name = \"recipe-and-table\"
+    algo = \"sac\"
+    eps0 = 0.25
+    world = \"static\"
+    recipe = \"recipes/r.toml\"
+    [cell.learner]
+    critic_layer_norm = false
+    "
+    );
+    let plan_path = dir.path().join("p.toml");
+    let plan = Plan::from_toml_str(&text, &plan_path).unwrap();
+    let only = plan.cells[2].config(1);
+    assert_eq!(
+        only.learner["broadcast_every_updates"].as_integer(),
+        Some(250)
+    );
+    assert_eq!(only.learner["critic_layer_norm"].as_bool(), Some(true));
+    assert_eq!(only.actor.eps_decay, 0.9);
+    let both = plan.cells[3].config(1);
+    assert_eq!(
+        both.learner["broadcast_every_updates"].as_integer(),
+        Some(250)
+    );
+    assert_eq!(both.learner["critic_layer_norm"].as_bool(), Some(false));
+    // Without the recipe the defaults' value stands.
+    assert_eq!(
+        plan.cells[0].config(1).learner["broadcast_every_updates"].as_integer(),
+        Some(500)
+    );
+
+    let missing = text.replace("recipes/r.toml", "recipes/none.toml");
+    let e = Plan::from_toml_str(&missing, &plan_path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("cell \"recipe-only\"") && e.contains("none.toml"),
+        "{e}"
+    );
+    std::fs::write(&recipe, "[learner]\nx = 1\n[plan]\nname = \"no\"\n").unwrap();
+    let e = Plan::from_toml_str(&text, &plan_path)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("r.toml") && e.contains("plan"), "{e}");
+    std::fs::write(&recipe, "[actor]\nepsilon = 3\n").unwrap();
+    let e = Plan::from_toml_str(&text, &plan_path)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("r.toml") && e.contains("epsilon"), "{e}");
+}
