@@ -46,3 +46,36 @@ fn the_parity_plan_compares_float32_with_bfloat16_products() {
     assert_eq!(comparison.cells.len(), 2);
     assert_eq!(comparison.margin_points, Some(5.0));
 }
+
+/// Editing a plan must not silently turn its committed results into runs to redo: every
+/// finished run of these plans' results folders is still done under the plan as shipped (the
+/// runner's own test: the stored `config.toml` holds the settings the plan gives now). The
+/// efficiency plan's `...-all` cells took their keys from a recipe file after their runs had
+/// finished; this says the recipe is what they ran.
+#[test]
+fn committed_results_are_done_under_the_shipped_plans() {
+    let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+    for name in ["efficiency", "table2", "sb3-gap"] {
+        let path = experiments.join(format!("{name}.toml"));
+        let plan = Plan::load(&path).unwrap();
+        let out = plan.default_results_dir(&path);
+        let jobs = experiment::runner::jobs(&plan, &out).unwrap();
+        let finished: Vec<_> = jobs
+            .iter()
+            .filter(|j| j.dir.join("result.json").is_file())
+            .collect();
+        assert!(
+            !finished.is_empty(),
+            "{name}: no finished runs in {}",
+            out.display()
+        );
+        for job in finished {
+            assert!(
+                job.is_done(),
+                "{name}: {} seed {} finished but is not done under the plan now",
+                job.cell.name,
+                job.seed
+            );
+        }
+    }
+}

@@ -1,6 +1,7 @@
 //! Every `[learner]` table of the shipped experiment plans (`experiments/*.toml`: the plan's
-//! `[defaults.learner]` under each cell's `[cell.learner]`, with the cell's `algo`) is a
-//! configuration this learner accepts. The launcher forwards those tables unread, so a typo or
+//! `[defaults.learner]` under the cell's `recipe` under each cell's `[cell.learner]`, with the
+//! cell's `algo`) and of the shipped recipes (`experiments/recipes/*.toml`, for each algorithm
+//! they apply to) is a configuration this learner accepts. The launcher forwards those tables unread, so a typo or
 //! a key that does not apply to the cell's algorithm would otherwise show only when a run of
 //! that cell starts, hours into a plan.
 
@@ -24,6 +25,11 @@ fn learner_table(t: &toml::Value) -> toml::Table {
         .unwrap_or_default()
 }
 
+fn read(path: &std::path::Path) -> toml::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    toml::Value::Table(text.parse().unwrap())
+}
+
 #[test]
 fn every_shipped_plan_gives_its_learner_a_valid_configuration() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
@@ -33,10 +39,13 @@ fn every_shipped_plan_gives_its_learner_a_valid_configuration() {
         if path.extension().is_none_or(|e| e != "toml") {
             continue;
         }
-        let plan: toml::Table = std::fs::read_to_string(&path).unwrap().parse().unwrap();
+        let plan = read(&path);
         let defaults = learner_table(&plan["defaults"]);
         for cell in plan["cell"].as_array().unwrap() {
             let mut table = defaults.clone();
+            if let Some(recipe) = cell.get("recipe").and_then(toml::Value::as_str) {
+                merge(&mut table, &learner_table(&read(&dir.join(recipe))));
+            }
             merge(&mut table, &learner_table(cell));
             table.insert("algo".into(), cell["algo"].clone());
             let name = format!("{}: cell {}", path.display(), cell["name"]);
@@ -54,4 +63,27 @@ fn every_shipped_plan_gives_its_learner_a_valid_configuration() {
         "only {checked} cells found under {}",
         dir.display()
     );
+}
+
+/// The recipes are for SAC and TD3 (the options they set refuse GPS, which has no critic).
+#[test]
+fn every_shipped_recipe_is_a_valid_learner_configuration_for_sac_and_td3() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/recipes");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let table = learner_table(&read(&path));
+        assert!(!table.is_empty(), "{}: no [learner] table", path.display());
+        for algo in ["sac", "td3"] {
+            let mut table = table.clone();
+            table.insert("algo".into(), algo.into());
+            let cfg: LearnerConfig = table
+                .try_into()
+                .unwrap_or_else(|e| panic!("{} ({algo}): does not parse: {e}", path.display()));
+            cfg.validate()
+                .unwrap_or_else(|e| panic!("{} ({algo}): refused: {e}", path.display()));
+        }
+        checked += 1;
+    }
+    assert!(checked >= 1, "no recipe under {}", dir.display());
 }
