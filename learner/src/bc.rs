@@ -3,9 +3,10 @@
 //! Learning with Demonstrations", ICRA 2018: the Q-filter).
 //!
 //! The term is `weight * sum_i m_i f_i |a_pi,i - a_i|^2 / B` over the batch of `B` rows, with
-//! `m_i` 1 on the MPC's rows, `a_i` the MPC's (executed) action, `a_pi,i` the action the
-//! actor's loss is taken at (SAC: the reparameterised sample; TD3: the deterministic action),
-//! and `f_i = [Q(s_i, a_i) > Q(s_i, a_pi,i)]` (or 1 without the filter). Dividing by `B`, not
+//! `m_i` 1 on the MPC's rows, `a_i` the MPC's (executed) action, `a_pi,i` the policy's action
+//! (SAC: the reparameterised sample the actor's loss is taken at, or with `bc_action = "mean"`
+//! its mean action `tanh(mean)`; TD3: the deterministic action), and
+//! `f_i = [Q(s_i, a_i) > Q(s_i, a_pi,i)]` (or 1 without the filter). Dividing by `B`, not
 //! by the number of MPC rows, keeps `weight` the same trade against the Q term whatever the
 //! batch's MPC share. Why the filter: the MPC's action is a good teacher while the policy is
 //! worse, and a constraint on the policy once it is better; the critic decides which, per row.
@@ -13,7 +14,7 @@
 
 use tch::{Kind, Tensor};
 
-use crate::config::DemonstrationConfig;
+use crate::config::{BcAction, DemonstrationConfig};
 
 /// The term's settings; `None` from [`Self::from_config`] when it is off.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,6 +25,8 @@ pub struct BehaviourCloning {
     /// `[demonstrations] q_filter`: keep a row only where the critic rates the MPC's action above
     /// the policy's (`f_i` above); false clones every MPC row.
     pub q_filter: bool,
+    /// `[demonstrations] bc_action`: which of SAC's actions is the policy's `a_pi`.
+    pub action: BcAction,
 }
 
 /// The rows the term applies to in one batch.
@@ -60,18 +63,19 @@ impl BehaviourCloning {
         (d.bc_weight > 0.0).then_some(Self {
             weight: d.bc_weight,
             q_filter: d.q_filter,
+            action: d.bc_action,
         })
     }
 
-    /// The MPC rows of a batch (`mpc` `[B, 1]`) and their filter. `q_expert(index)` gives the
-    /// critic's value of the MPC's actions on those rows and `q_policy` `[B, 1]` its value of
-    /// the policy's; neither is called or read without the filter. `None` when the batch has
-    /// no MPC row.
+    /// The MPC rows of a batch (`mpc` `[B, 1]`) and their filter. `q_expert(index)` and
+    /// `q_policy(index)` give the critic's values (`[k, 1]`) of the MPC's and of the policy's
+    /// actions on those rows (`index`, `[k]`); neither is called without the filter. `None`
+    /// when the batch has no MPC row.
     pub fn rows(
         &self,
         mpc: &Tensor,
         q_expert: impl FnOnce(&Tensor) -> Tensor,
-        q_policy: &Tensor,
+        q_policy: impl FnOnce(&Tensor) -> Tensor,
     ) -> Option<ClonedRows> {
         let index = mpc.view([-1]).nonzero().view([-1]);
         let k = index.size()[0];
@@ -79,7 +83,7 @@ impl BehaviourCloning {
             return None;
         }
         let kept = if self.q_filter {
-            let q_pi = q_policy.detach().index_select(0, &index);
+            let q_pi = q_policy(&index).detach();
             q_expert(&index)
                 .detach()
                 .gt_tensor(&q_pi)
@@ -141,9 +145,11 @@ mod tests {
         let bc = BehaviourCloning {
             weight: 0.7,
             q_filter: true,
+            action: BcAction::Sample,
         };
+        let q_policy = |i: &Tensor| q_policy.index_select(0, i);
         let rows = bc
-            .rows(&mpc, |i| q_expert_all.index_select(0, i), &q_policy)
+            .rows(&mpc, |i| q_expert_all.index_select(0, i), q_policy)
             .unwrap();
         assert_eq!(Vec::<i64>::try_from(&rows.index).unwrap(), vec![0, 2, 3, 5]);
         let kept: Vec<f32> = Vec::try_from(rows.kept.view([-1])).unwrap();
@@ -173,12 +179,16 @@ mod tests {
             ..bc
         };
         let rows = unfiltered
-            .rows(&mpc, |_| panic!("no critic without the filter"), &q_policy)
+            .rows(
+                &mpc,
+                |_| panic!("no critic without the filter"),
+                |_| panic!("no critic without the filter"),
+            )
             .unwrap();
         assert_eq!(rows.kept.mean(Kind::Float).double_value(&[]), 1.0);
         // A batch without MPC rows has nothing to clone.
         assert!(
-            bc.rows(&mpc.zeros_like(), |_| unreachable!(), &q_policy)
+            bc.rows(&mpc.zeros_like(), |_| unreachable!(), q_policy)
                 .is_none()
         );
     }

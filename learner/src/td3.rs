@@ -135,7 +135,7 @@ impl Td3 {
                 let pick = |t: &Tensor| t.index_select(0, index);
                 tch::no_grad(|| self.critic.q1(&pick(&b.observation), &pick(&b.action)))
             };
-            if let Some(rows) = bc.rows(&b.mpc, q_expert, &q1) {
+            if let Some(rows) = bc.rows(&b.mpc, q_expert, |index| q1.index_select(0, index)) {
                 loss += bc.loss(&rows, &a, &b.action);
                 return (loss, mean_q.detach(), Some(rows.kept_share()));
             }

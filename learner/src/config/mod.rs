@@ -15,7 +15,7 @@ pub use shm_types::Device;
 
 pub use crate::threads::Threads;
 pub use overrides::{LearnerOverrides, ResumeOverrides};
-pub use sections::{DemonstrationConfig, GpsConfig, SacConfig, Td3Config};
+pub use sections::{BcAction, DemonstrationConfig, GpsConfig, SacConfig, Td3Config};
 
 mod overrides;
 mod sections;
@@ -298,6 +298,16 @@ impl LearnerConfig {
             "demonstrations.bc_weight",
             "a finite number >= 0",
         )?;
+        check(
+            d.bc_action == BcAction::Sample || d.bc_weight > 0.0,
+            "demonstrations.bc_action",
+            "\"sample\" (the default) unless bc_weight > 0 (without the cloning term it has nothing to choose)",
+        )?;
+        check(
+            d.bc_action == BcAction::Sample || self.algo == Algorithm::Sac,
+            "demonstrations.bc_action",
+            "\"sample\" with algo td3 or gps (\"mean\" is SAC's: TD3's one action is its deterministic one)",
+        )?;
         let gps = self.algo == Algorithm::Gps;
         check(
             !gps || d.batch_fraction == 0.0,
@@ -414,6 +424,25 @@ mod tests {
         assert!(cfg.critic_layer_norm && cfg.demonstrations.q_filter);
         assert_eq!(cfg.demonstrations.bc_weight, 2.0);
         assert!(toml::from_str::<LearnerConfig>("[demonstrations]\nbc = 1.0").is_err());
+        // The cloning target: SAC's mean with the term on; refused without it and for TD3.
+        let mean = |algo: &str, weight: f64| {
+            let text = format!(
+                "algo = \"{algo}\"\n[demonstrations]\nbc_weight = {weight:?}\nbc_action = \"mean\"\n"
+            );
+            let cfg: LearnerConfig = toml::from_str(&text).unwrap();
+            cfg.validate().map(|()| cfg.demonstrations.bc_action)
+        };
+        assert_eq!(mean("sac", 2.0).unwrap(), BcAction::Mean);
+        for (algo, weight, words) in [("sac", 0.0, "bc_weight > 0"), ("td3", 2.0, "td3")] {
+            let e = mean(algo, weight).unwrap_err().to_string();
+            assert!(
+                e.contains("demonstrations.bc_action") && e.contains(words),
+                "{e}"
+            );
+        }
+        assert!(
+            toml::from_str::<LearnerConfig>("[demonstrations]\nbc_action = \"median\"").is_err()
+        );
     }
 
     #[test]

@@ -17,9 +17,10 @@ pub struct DemonstrationConfig {
     pub capacity: usize,
     /// Weight of a behaviour-cloning term in the actor's loss on the batch's MPC rows,
     /// `bc_weight * sum_MPC rows filter * |a_pi - a_mpc|^2 / B` (Nair et al. 2018), with
-    /// `a_pi` the action the actor's loss is taken at (SAC: its reparameterised sample;
-    /// TD3: its deterministic action). 0 = off.
+    /// `a_pi` the policy's action as `bc_action` says (TD3: its deterministic action). 0 = off.
     pub bc_weight: f64,
+    /// Which of SAC's actions the cloning term (and its Q-filter) takes as the policy's.
+    pub bc_action: BcAction,
     /// Keep the behaviour-cloning term only on rows where the critic rates the MPC's action
     /// above the policy's (Nair et al.'s Q-filter: SAC compares min(Q1, Q2), TD3 Q1); false
     /// clones every MPC row.
@@ -32,9 +33,26 @@ impl Default for DemonstrationConfig {
             batch_fraction: 0.0,
             capacity: 1_000_000,
             bc_weight: 0.0,
+            bc_action: BcAction::Sample,
             q_filter: true,
         }
     }
+}
+
+/// The policy action a behaviour-cloning term compares with the MPC's, for SAC (TD3's actor has
+/// one action, its deterministic one, so only `sample`, the default, applies to it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BcAction {
+    /// The reparameterised sample `tanh(mean + std * noise)` the actor's loss is taken at.
+    /// Its expected square error to the MPC's action includes the policy's variance, so the
+    /// term also pulls the std down, and SAC's temperature rises to hold the target entropy
+    /// (the efficiency ablation's runs: alpha ~0.6 with the term and expert replay, ~0.22
+    /// without).
+    Sample,
+    /// The mean action `tanh(mean)`, the one evaluation drives with: the term shapes what is
+    /// evaluated and leaves the std to the entropy term.
+    Mean,
 }
 
 /// SAC's temperature (Haarnoja et al. 2018b, automatic entropy tuning).

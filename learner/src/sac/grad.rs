@@ -117,6 +117,9 @@ pub struct ActorSample {
     log_std_unclamped: Tensor,
     std: Tensor,
     noise: Tensor,
+    /// The mean head's output (before the squashing), `[B, ACT_DIM]`: `tanh(mean)` is the
+    /// policy's mean action, the one evaluation drives with.
+    pub mean: Tensor,
     /// `tanh(mean + std * noise)`, `[B, ACT_DIM]`.
     pub action: Tensor,
     /// `log pi(action | obs)`, `[B, 1]`.
@@ -134,6 +137,7 @@ impl ActorSample {
             log_std_unclamped: r(&self.log_std_unclamped),
             std: r(&self.std),
             noise: r(&self.noise),
+            mean: r(&self.mean),
             action: r(&self.action),
             log_prob: r(&self.log_prob),
         }
@@ -194,6 +198,7 @@ impl ActorNet {
             log_std_unclamped,
             std,
             noise: noise.shallow_clone(),
+            mean,
             action,
             log_prob,
         }
@@ -201,15 +206,22 @@ impl ActorNet {
 
     /// Writes into `grad` the gradient of a loss whose gradients with respect to the sample's
     /// action and log density are `d_action` `[B, ACT_DIM]` and `d_log_prob` (broadcast to
-    /// `[B, 1]`).
+    /// `[B, 1]`), plus `d_mean`, a gradient with respect to the mean head's output directly
+    /// (a term of the mean action `tanh(mean)`), when there is one.
     pub fn sample_backward(
         &self,
         s: &ActorSample,
         d_action: &Tensor,
         d_log_prob: &Tensor,
+        d_mean: Option<&Tensor>,
         grad: &ActorNet,
     ) {
-        let (d_pre, d_log_std) = squashed_backward(s, d_action, d_log_prob);
+        let (mut d_pre, d_log_std) = squashed_backward(s, d_action, d_log_prob);
+        if let Some(d_mean) = d_mean {
+            // The sample is mean + std * noise before the squashing: d/dmean of it is 1, so a
+            // gradient on the mean head's output adds to the sample's.
+            d_pre += d_mean;
+        }
         let ones = ones_row(s.obs.size()[0], &s.obs);
         Dense::write_grad(&grad.mean, &d_pre, &s.h2, &ones);
         Dense::write_grad(&grad.log_std, &d_log_std, &s.h2, &ones);

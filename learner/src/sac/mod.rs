@@ -6,7 +6,8 @@
 //!    minimise `sum_i mean (Q_i(s, a) - y)^2`;
 //! 2. actor: minimise `mean (alpha log pi(a~|s) - min_i Q_i(s, a~))`, `a~ ~ pi(s)`
 //!    reparameterised (gradients flow only into the actor), plus, when configured, the
-//!    Q-filtered behaviour-cloning term of [`crate::bc`] on the MPC's rows at `a~`;
+//!    Q-filtered behaviour-cloning term of [`crate::bc`] on the MPC's rows, at `a~` or (with
+//!    `bc_action = "mean"`) at the mean action `tanh(mean)`;
 //! 3. temperature: minimise `-log(alpha) mean(log pi(a~|s) + target_entropy)`;
 //! 4. targets: `theta' <- (1 - tau) theta' + tau theta`.
 //!
@@ -26,7 +27,7 @@ use tch::{Device, Kind, Tensor};
 use crate::adam::Adam;
 use crate::agent::{self, Agent, TensorBatch, UpdateStats};
 use crate::bc::{BehaviourCloning, ClonedTerm};
-use crate::config::{Algorithm, LearnerConfig};
+use crate::config::{Algorithm, BcAction, LearnerConfig};
 use crate::cpu_kernels;
 use crate::nets::{Actor, TwinCritic, polyak_update, target_copy};
 use crate::replay::{Batch, Replay};
@@ -252,21 +253,49 @@ impl Sac {
             .critic
             .backward(&q, [&d_q[0], &d_q[1]], None, true)
             .expect("the action gradient was requested");
+        let mut d_mean = None;
         let cloned = self.bc.and_then(|bc| {
+            let pick = |t: &Tensor, index: &Tensor| t.index_select(0, index);
             // The filter's Q of the MPC's actions, by the critics just updated, on its rows only.
             let q_expert = |index: &Tensor| {
-                let pick = |t: &Tensor| t.index_select(0, index);
-                n.critic.q(&pick(&b.observation), &pick(&b.action)).min()
+                n.critic
+                    .q(&pick(&b.observation, index), &pick(&b.action, index))
+                    .min()
             };
-            let rows = bc.rows(&b.mpc, q_expert, &q_min)?;
+            let (rows, loss) = match bc.action {
+                BcAction::Sample => {
+                    let rows = bc.rows(&b.mpc, q_expert, |index| pick(&q_min, index))?;
+                    let loss = bc.add_gradient(&rows, &pi.action, &b.action, &d_action);
+                    (rows, loss)
+                }
+                BcAction::Mean => {
+                    let mean_action = pi.mean.tanh();
+                    let q_mean = |index: &Tensor| {
+                        n.critic
+                            .q(&pick(&b.observation, index), &pick(&mean_action, index))
+                            .min()
+                    };
+                    let rows = bc.rows(&b.mpc, q_expert, q_mean)?;
+                    let d_mean_action = mean_action.zeros_like();
+                    let loss = bc.add_gradient(&rows, &mean_action, &b.action, &d_mean_action);
+                    // d tanh(m) / dm = 1 - tanh(m)^2.
+                    d_mean = Some(d_mean_action * (1.0 - mean_action.square()));
+                    (rows, loss)
+                }
+            };
             Some(ClonedTerm {
-                loss: bc.add_gradient(&rows, &pi.action, &b.action, &d_action),
+                loss,
                 kept_share: rows.kept_share(),
             })
         });
         let inv_b = 1.0 / b.observation.size()[0] as f64;
-        n.actor
-            .sample_backward(pi, &d_action, &(alpha * inv_b), &n.actor_grad);
+        n.actor.sample_backward(
+            pi,
+            &d_action,
+            &(alpha * inv_b),
+            d_mean.as_ref(),
+            &n.actor_grad,
+        );
         (q_min, cloned)
     }
 

@@ -244,10 +244,18 @@ fn hand_written_actor_gradient_with_q_filtered_cloning_equals_autograd() {
 }
 
 /// The actor's gradient with the behaviour-cloning term (weight 2.5, Q-filter on) against
-/// autograd of the whole loss, its filter computed independently from the autograd critics.
+/// autograd of the whole loss, its filter computed independently from the autograd critics;
+/// the term taken at the reparameterised sample and at the mean action.
 fn actor_gradient_with_cloning_equals_autograd(path: &str) {
+    for action in [BcAction::Sample, BcAction::Mean] {
+        actor_gradient_with_cloning_at(action, path);
+    }
+}
+
+fn actor_gradient_with_cloning_at(action: BcAction, path: &str) {
     let mut cfg = LearnerConfig::default();
     cfg.demonstrations.bc_weight = 2.5;
+    cfg.demonstrations.bc_action = action;
     let sac = sac_for_gradients_with(cfg);
     let (b, n1, n2, alpha) = gradient_inputs(24, 15);
     let cloned = tch::no_grad(|| {
@@ -257,9 +265,15 @@ fn actor_gradient_with_cloning_equals_autograd(path: &str) {
     .expect("the batch has MPC rows");
     let (a, logp) = sac.actor.sample(&b.observation, &n2);
     let q = sac.critic.q(&b.observation, &a).amin(0, false);
+    // The policy's action the term compares with the MPC's, by the autograd actor.
+    let a_pi = match action {
+        BcAction::Sample => a.shallow_clone(),
+        BcAction::Mean => sac.actor.gaussian(&b.observation).0.tanh(),
+    };
     let (kept, rows) = tch::no_grad(|| {
         let q_mpc = sac.critic.q(&b.observation, &b.action).amin(0, false);
-        let kept = q_mpc.gt_tensor(&q).to_kind(Kind::Float) * &b.mpc;
+        let q_pi = sac.critic.q(&b.observation, &a_pi).amin(0, false);
+        let kept = q_mpc.gt_tensor(&q_pi).to_kind(Kind::Float) * &b.mpc;
         (
             kept.shallow_clone(),
             b.mpc.sum(Kind::Float).double_value(&[]),
@@ -267,21 +281,42 @@ fn actor_gradient_with_cloning_equals_autograd(path: &str) {
     });
     // The fixture must exercise the filter: some MPC rows kept, some dropped.
     let share = kept.sum(Kind::Float).double_value(&[]) / rows;
-    assert!((0.1..0.9).contains(&share), "kept share {share}");
-    let cloning = ((&a - &b.action).square() * &kept).sum(Kind::Float) * (2.5 / 64.0);
-    assert!(relative_error(&cloned.loss, &cloning) < 1e-5, "{path}");
+    assert!(
+        (0.1..0.9).contains(&share),
+        "{action:?}: kept share {share}"
+    );
+    let cloning = ((&a_pi - &b.action).square() * &kept).sum(Kind::Float) * (2.5 / 64.0);
+    assert!(
+        relative_error(&cloned.loss, &cloning) < 1e-5,
+        "{path} {action:?}"
+    );
     // The filter's pass rate, as the learner status reports it.
+    // (a float32 mean: 1/3 is 0.33333334 there)
     let got_share = cloned.kept_share.double_value(&[]);
     assert!(
-        (got_share - share).abs() < 1e-9,
-        "{got_share} against {share}"
+        (got_share - share).abs() < 1e-6,
+        "{action:?}: {got_share} against {share}"
     );
-    let loss = (&alpha * logp - q).mean(Kind::Float) + cloning;
+    // The term alone first (keeping the graph the whole loss shares with it).
+    let want_term = Tensor::run_backward(&[&cloning], &[&sac.actor.theta], true, false).remove(0);
+    let loss = (&alpha * logp - q).mean(Kind::Float) + &cloning;
     let want = autograd(&loss, &sac.actor.theta);
     let err = relative_error(&sac.actor_grad, &want);
     assert!(
         err < 1e-5,
-        "{path}: actor gradient with cloning, relative error {err}"
+        "{path} {action:?}: actor gradient with cloning, relative error {err}"
+    );
+    // The term's own share of the gradient, against the same networks without it, so that
+    // an error in the term is not hidden under the larger Q and entropy gradients.
+    let plain = sac_for_gradients_with(LearnerConfig::default());
+    tch::no_grad(|| {
+        let (_, pi) = plain.sample_policy(&b, &n1, &n2);
+        let _ = plain.actor_gradient(&b, &pi, &alpha);
+    });
+    let err = relative_error(&(&sac.actor_grad - &plain.actor_grad), &want_term);
+    assert!(
+        err < 1e-4,
+        "{path} {action:?}: the cloning term's gradient, relative error {err}"
     );
 }
 
