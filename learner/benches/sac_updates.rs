@@ -6,7 +6,8 @@
 //! `medium-emulated` for SAC too) narrow the grid. `BENCH_RECIPES` (default `paper,all`)
 //! picks the learner recipes of SAC and TD3: `paper` (one uniform buffer, plain critics, no
 //! cloning), `expert-replay` (`[demonstrations] batch_fraction = 0.5`), `layer-norm`
-//! (`critic_layer_norm`), `bc` (`[demonstrations] bc_weight = 1` with the Q-filter) and `all`.
+//! (`critic_layer_norm`), `bc` (`[demonstrations] bc_weight = 1` with the Q-filter), `bc-mean`
+//! (the same at SAC's mean action, `bc_action = "mean"`; SAC only) and `all`.
 
 use std::time::Instant;
 
@@ -49,8 +50,10 @@ fn main() -> anyhow::Result<()> {
                 continue;
             }
             for recipe in Recipe::ALL {
-                // GPS has no critic and clones everything already: only the paper's recipe.
-                let applies = recipe == Recipe::Paper || algo != Algorithm::Gps;
+                // GPS has no critic and clones everything already: only the paper's recipe;
+                // the mean action is SAC's.
+                let applies = (recipe == Recipe::Paper || algo != Algorithm::Gps)
+                    && (recipe != Recipe::BcMean || algo == Algorithm::Sac);
                 if !applies || !recipes.split(',').any(|r| r.trim() == recipe.name()) {
                     continue;
                 }
@@ -80,15 +83,17 @@ enum Recipe {
     ExpertReplay,
     LayerNorm,
     Bc,
+    BcMean,
     All,
 }
 
 impl Recipe {
-    const ALL: [Recipe; 5] = [
+    const ALL: [Recipe; 6] = [
         Recipe::Paper,
         Recipe::ExpertReplay,
         Recipe::LayerNorm,
         Recipe::Bc,
+        Recipe::BcMean,
         Recipe::All,
     ];
 
@@ -98,6 +103,7 @@ impl Recipe {
             Recipe::ExpertReplay => "expert-replay",
             Recipe::LayerNorm => "layer-norm",
             Recipe::Bc => "bc",
+            Recipe::BcMean => "bc-mean",
             Recipe::All => "all",
         }
     }
@@ -111,8 +117,11 @@ impl Recipe {
         if all || self == Recipe::LayerNorm {
             cfg.critic_layer_norm = true;
         }
-        if all || self == Recipe::Bc {
+        if all || self == Recipe::Bc || self == Recipe::BcMean {
             cfg.demonstrations.bc_weight = 1.0;
+        }
+        if self == Recipe::BcMean {
+            cfg.demonstrations.bc_action = learner::config::BcAction::Mean;
         }
     }
 }
