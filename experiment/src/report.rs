@@ -537,4 +537,27 @@ mod tests {
         );
         std::fs::remove_dir_all(&out).unwrap();
     }
+
+    /// A cell none of whose runs has finished has no time to a level, and says so rather
+    /// than "not reached (0 of 0)".
+    #[test]
+    fn a_cell_without_finished_runs_is_not_timed() {
+        let out = std::env::temp_dir().join(format!("mpcnav-untimed-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let plan = Plan::from_toml_str(PLAN, Path::new("t.toml")).unwrap();
+        for job in jobs(&plan, &out)
+            .unwrap()
+            .iter()
+            .filter(|j| j.cell.name == "mpc")
+        {
+            fake_run(job, 0.9);
+        }
+        let md = std::fs::read_to_string(write_report(&plan, &out).unwrap()).unwrap();
+        assert!(
+            md.contains("| rl | static | no run finished | - | - | no run finished | - | - |"),
+            "{md}"
+        );
+        assert!(md.contains("| mpc | static | 3 of 3 |"), "{md}");
+        std::fs::remove_dir_all(&out).unwrap();
+    }
 }

@@ -37,7 +37,7 @@ pub(super) fn write_time_to_levels(md: &mut String, members: &[&CellRuns<'_>]) {
     }
     let _ = writeln!(
         md,
-        "\nEach seed's first evaluation (of the 70 goals, every `eval_every_env_steps` and at the end) at or above the level: how many seeds got there, and the env steps and wall minutes at which they did, mean ± standard error over those seeds only (\"not reached\" when none did).\n"
+        "\nEach seed's first evaluation (of the 70 goals, every `eval_every_env_steps` and at the end) at or above the level: how many seeds got there, and the env steps and wall minutes at which they did, mean ± standard error over those seeds only (\"not reached\" when none did, \"no run finished\" before any has).\n"
     );
 }
 
@@ -48,6 +48,10 @@ fn level_cells(c: &CellRuns<'_>, world: &str, level: f64) -> String {
         .iter()
         .filter_map(|run| stats::first_reaching(run, world, level))
         .collect();
+    if c.evals.is_empty() {
+        // Nothing to time yet: "not reached (0 of 0)" read as a result.
+        return "no run finished | - | -".into();
+    }
     if firsts.is_empty() {
         return format!("not reached (0 of {}) | - | -", c.evals.len());
     }
