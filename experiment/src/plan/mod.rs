@@ -147,8 +147,9 @@ impl RunTables {
     /// cell takes under its own.
     fn load_recipe(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(Error::file("read recipe", path))?;
-        RunConfig::load(path)?;
-        toml::from_str(&text).map_err(|e: toml::de::Error| Error::content(path)(e.message().trim()))
+        let content = |e: toml::de::Error| Error::content(path)(e.message().trim());
+        toml::from_str::<RunConfig>(&text).map_err(content)?;
+        toml::from_str(&text).map_err(content)
     }
 }
 

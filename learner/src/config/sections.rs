@@ -47,8 +47,7 @@ pub enum BcAction {
     /// The reparameterised sample `tanh(mean + std * noise)` the actor's loss is taken at.
     /// Its expected square error to the MPC's action includes the policy's variance, so the
     /// term also pulls the std down, and SAC's temperature rises to hold the target entropy
-    /// (the efficiency ablation's runs: alpha ~0.6 with the term and expert replay, ~0.22
-    /// without).
+    /// (measured: experiments/results/efficiency/findings.md).
     Sample,
     /// The mean action `tanh(mean)`, the one evaluation drives with: the term shapes what is
     /// evaluated and leaves the std to the entropy term.
