@@ -6,6 +6,7 @@
 
 mod comparisons;
 mod episode_ends;
+mod origin;
 mod thresholds;
 
 use std::collections::BTreeSet;
@@ -89,7 +90,8 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf> {
     if !plan.description.is_empty() {
         let _ = writeln!(md, "{}\n", plan.description);
     }
-    write_provenance(&mut md, plan, out, &all, &cells);
+    let finished: Vec<&RunResult> = cells.iter().flat_map(|c| c.results.iter()).collect();
+    origin::write_origin(&mut md, plan, out, &all, &finished);
     for group in plan.groups() {
         let members: Vec<&CellRuns<'_>> = cells
             .iter()
@@ -110,46 +112,6 @@ pub fn write_report(plan: &Plan, out: &Path) -> Result<std::path::PathBuf> {
     let path = out.join("report.md");
     std::fs::write(&path, md).map_err(Error::file("write", &path))?;
     Ok(path)
-}
-
-/// How the numbers came about: the command, how many runs, the compute, the machines and
-/// commits, and what the rates mean.
-fn write_provenance(
-    md: &mut String,
-    plan: &Plan,
-    out: &Path,
-    all: &[Job<'_>],
-    cells: &[CellRuns<'_>],
-) {
-    let done = all.iter().filter(|j| j.is_done()).count();
-    let results: Vec<&RunResult> = cells.iter().flat_map(|c| c.results.iter()).collect();
-    let commits: BTreeSet<&str> = results.iter().map(|r| r.commit.as_str()).collect();
-    let machines: BTreeSet<&str> = results.iter().map(|r| r.machine.as_str()).collect();
-    let compute_s: f64 = results.iter().map(|r| r.wall_s).sum();
-    let _ = writeln!(
-        md,
-        "- command: `launcher experiment {} --out {}` (the same command continues an interrupted plan; `--report` only rewrites this file)",
-        plan.path.display(),
-        out.display()
-    );
-    let _ = writeln!(md, "- runs finished: {done} of {}", all.len());
-    let _ = writeln!(
-        md,
-        "- compute: {:.1} h of wall time over the finished runs (each run uses the whole machine)",
-        compute_s / 3600.0
-    );
-    let _ = writeln!(md, "- machine: {}", join_or(&machines, "none yet"));
-    let _ = writeln!(md, "- commit: {}", join_or(&commits, "none yet"));
-    let _ = writeln!(
-        md,
-        "- rates: the 70-goal evaluation protocol with the final policy, in percent, mean ± standard error over seeds (n = seeds finished); the paper's Table II figures beside them where the paper has the cell\n"
-    );
-    if Path::new(out).join("findings.md").is_file() {
-        let _ = writeln!(
-            md,
-            "What these numbers say, cell by cell: [findings.md](findings.md).\n"
-        );
-    }
 }
 
 /// The group's table: one row per cell and evaluation world, the paper's figures beside.
@@ -363,14 +325,6 @@ fn scenario_name(world: &str) -> String {
     navsim::Scenario::by_name_or_path(world)
         .map(|s| s.name)
         .unwrap_or_else(|_| world.to_string())
-}
-
-fn join_or(set: &BTreeSet<&str>, none: &str) -> String {
-    if set.is_empty() {
-        none.to_string()
-    } else {
-        set.iter().copied().collect::<Vec<_>>().join("; ")
-    }
 }
 
 #[cfg(test)]
