@@ -30,7 +30,9 @@ fn main() {
         None => "unknown (built outside a git checkout)".into(),
     };
     println!("cargo:rustc-env=MPCNAV_BUILD_COMMIT={commit}");
-    // A new commit, a staged change, or an edit to any crate the run executes.
+    // A new commit, a staged change, or an edit to any source of a binary the run executes
+    // (every workspace file in their dep-info files, which `launcher::binaries` compares
+    // against: `tests/tests/one_build.rs` holds this list to them).
     if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
         println!("cargo:rerun-if-changed={dir}/HEAD");
         println!("cargo:rerun-if-changed={dir}/index");
@@ -41,7 +43,13 @@ fn main() {
         "../launcher-cli/src",
         "../actor/src",
         "../learner/src",
+        "../learner/build.rs",
+        "../learner/cpp",
         "../mpc-expert/src",
+        "../gateway/src",
+        "../navsim/src",
+        "../foxglove-scene/src",
+        "../tensorboard-events/src",
         "../shm-types/src",
         "../transition-log/src",
         "../worlds",

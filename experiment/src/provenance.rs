@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+use launcher::error::Result;
+
 use super::plan::Plan;
 
 /// Where and from what code a plan runs.
@@ -14,8 +16,12 @@ pub(super) struct Provenance {
 }
 
 impl Provenance {
-    pub fn here(plan: &Plan, out: &Path) -> Self {
-        Self {
+    /// Where and from what code `plan` runs now; refused when the learner, expert or actor
+    /// binary and this launcher were built from different code (the commit would be wrong).
+    pub fn here(plan: &Plan, out: &Path) -> Result<Self> {
+        let children = ["learner", "mpc-expert", "actor"];
+        launcher::binaries::check_built_together(&launcher::binaries::bin_dir(), &children)?;
+        Ok(Self {
             commit: commit_id(),
             machine: machine_description(),
             command: format!(
@@ -23,7 +29,7 @@ impl Provenance {
                 plan.path.display(),
                 out.display()
             ),
-        }
+        })
     }
 }
 

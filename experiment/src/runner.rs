@@ -231,6 +231,7 @@ pub fn run_plan(
         ));
     }
     let parallel = selection.parallel;
+    let provenance = Provenance::here(plan, out)?;
     std::fs::create_dir_all(out.join("runs")).map_err(Error::file("create", out))?;
     std::fs::write(
         out.join(".gitignore"),
@@ -251,7 +252,6 @@ pub fn run_plan(
         pending.len(),
         parallel
     );
-    let provenance = Provenance::here(plan, out);
     let total = pending.len();
     let queue = Mutex::new((pending, 0usize));
     let results = Mutex::new(Vec::new());

@@ -35,6 +35,10 @@ pub enum Error {
     /// The run directory or shared memory is held by another launcher, or cannot be set up.
     #[error("{0}")]
     Run(String),
+    /// The run's binaries were built from different states of the code; the message names a
+    /// source that changed between their builds and the command that rebuilds them all.
+    #[error("{0}")]
+    Build(String),
     /// A child process that could not be started or kept alive; its log says why.
     #[error("{0}")]
     Child(String),

@@ -18,12 +18,13 @@ use shm_types::endpoints::{ControlPublisher, EpisodeReceiver, StatusReceiver};
 use shm_types::{ControlCommand, RunNamespace};
 
 use crate::actor_args::ActorArgs;
+use crate::binaries::{bin_dir, check_built_together};
 use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::{LauncherConfig, RunOverrides};
 use crate::cpu_time::{CPU_FILE, CpuReport, CpuTime};
 use crate::error::{Error, Result};
 use crate::progress::RunStats;
-use crate::run::{Signals, bin_dir, create_run_dir};
+use crate::run::{Signals, create_run_dir};
 use shm_types::cli::set_if_given;
 
 /// What an actor host is told on its command line; everything else comes from the learner
@@ -119,6 +120,13 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
     if plan.launcher.actors == 0 {
         return Err(Error::Config("--join needs --actors of at least 1".into()));
     }
+    let bins = bin_dir();
+    let children: &[&str] = if plan.launcher.experts > 0 {
+        &["gateway", "actor", "mpc-expert"]
+    } else {
+        &["gateway", "actor"]
+    };
+    check_built_together(&bins, children)?;
     // The run directory and shared memory are the owner's only, as in a local run.
     // SAFETY: umask(2) only changes this process's file-mode creation mask.
     unsafe {
@@ -136,7 +144,6 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
         Duration::from_secs_f64(l.restart_backoff_max_s),
         l.max_restarts,
     );
-    let bins = bin_dir();
     let prefix = namespace.prefix().to_string();
     let mut gateway_args = vec![
         "join".to_string(),

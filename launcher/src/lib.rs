@@ -2,8 +2,9 @@
 //! evaluates what it learned. The `launcher` command (`launcher-cli/`) drives it; plans of many
 //! runs are the `experiment` crate's, one layer up.
 //!
-//! Data in: a [`config::RunConfig`] (flags or a TOML run file). It creates a unique iceoryx2
-//! run prefix and a run directory, spawns the learner, the experts and the actors as child
+//! Data in: a [`config::RunConfig`] (flags or a TOML run file). It checks that its children
+//! are of its own build ([`binaries`]), creates a unique iceoryx2 run prefix and a run
+//! directory, spawns the learner, the experts and the actors as child
 //! processes ([`children`]), reads the actors' episode summaries and the learner's status to
 //! show progress ([`progress`]) and to record CSV metrics and TensorBoard series
 //! ([`metrics`]), stops everything on a signal or when the learner has consumed the step
@@ -16,6 +17,7 @@
 
 pub mod actor_args;
 pub mod actor_steps;
+pub mod binaries;
 pub mod children;
 pub mod clean;
 pub mod config;

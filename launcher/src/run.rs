@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use navsim::{EvalReport, Scenario};
 
 use crate::actor_args::ActorArgs;
+use crate::binaries::{bin_dir, check_built_together};
 use crate::config::RunConfig;
 use crate::cpu_time::{CPU_FILE, CpuReport, CpuTime};
 use crate::evaluation;
@@ -89,17 +90,6 @@ impl Signals {
     }
 }
 
-/// Where the run's binaries are: beside the launcher unless `MPCNAV_BIN_DIR` says otherwise.
-pub fn bin_dir() -> PathBuf {
-    if let Some(dir) = std::env::var_os("MPCNAV_BIN_DIR") {
-        return PathBuf::from(dir);
-    }
-    std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_else(|| PathBuf::from("."))
-}
-
 /// The feeder's per-file lines (published, cut short, refused), in the run directory.
 pub const REPLAY_SUMMARY_FILE: &str = "replay.txt";
 
@@ -123,12 +113,13 @@ pub fn run_training(
     signals: &Signals,
 ) -> Result<RunOutcome> {
     check(config, feed)?;
+    let bins = bin_dir();
+    check_built_together(&bins, &children_started(config))?;
     prepare_process();
     let dir = RunDir::prepare(config, resume)?;
     let ports = Ports::open(&dir.namespace)?;
     let l = &config.launcher;
     let mut supervisor = spawn::supervisor(l);
-    let bins = bin_dir();
     spawn::learner(&mut supervisor, config, &dir, resume, &bins)?;
     if let Some(plan) = feed {
         spawn::feeder(&mut supervisor, plan, &dir)?;
@@ -184,6 +175,20 @@ fn check(config: &RunConfig, feed: Option<&FeedPlan>) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+/// The binaries the run starts beside the launcher (which replays recordings itself).
+fn children_started(config: &RunConfig) -> Vec<&'static str> {
+    let l = &config.launcher;
+    let used = [
+        ("learner", true),
+        ("mpc-expert", l.experts > 0),
+        ("actor", l.actors > 0),
+        ("gateway", l.listen.is_some()),
+    ];
+    used.into_iter()
+        .filter_map(|(name, used)| used.then_some(name))
+        .collect()
 }
 
 /// Makes what the run creates private, and sweeps what dead runs left in shared memory.
