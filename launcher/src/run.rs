@@ -1,7 +1,7 @@
 //! One training run, start to end: namespace and run directory, children, progress, shutdown,
 //! cleanup and the final evaluation.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
