@@ -95,9 +95,16 @@ pub fn tensorboard_scalars(logdir: &Path) -> serde_json::Value {
 
 /// A Foxglove scene MCAP as the official `mcap` reader decodes it with the schemas the file
 /// carries (`foxglove-scene/tools/read_scene.py`): `{"channels": {topic: {schema, count,
-/// ...}}, "messages": {topic: [[log_time_ns, message], ...]}}`.
-pub fn read_scene(mcap: &Path) -> serde_json::Value {
-    python_reader("foxglove-scene/tools/read_scene.py", &[mcap.as_os_str()])
+/// ...}}, "messages": {topic: [[log_time_ns, message], ...]}}`. Every channel is counted;
+/// only the messages of `topics` are decoded (all when empty): decoding every lidar scan and
+/// scene update of a 70-goal evaluation takes the Python reader minutes and prints ~70 MB of
+/// JSON.
+pub fn read_scene(mcap: &Path, topics: &[&str]) -> serde_json::Value {
+    let topics = format!("--topics={}", topics.join(","));
+    python_reader(
+        "foxglove-scene/tools/read_scene.py",
+        &[mcap.as_os_str(), topics.as_ref()],
+    )
 }
 
 /// The `[step, value]` points of one series of [`tensorboard_scalars`]'s answer.
@@ -388,6 +395,12 @@ pub fn wait_until_explained(
     }
 }
 
+/// The learner's batch in the end-to-end runs: a quarter of the paper's 256. These runs test
+/// what the processes do (transitions, restarts, checkpoints, evaluations), not how well the
+/// policy learns (the learner's own tests do), and at 256 the learner's updates pace them on
+/// two cores: the actors wait for the update allowance.
+pub const TEST_BATCH_SIZE: usize = 64;
+
 /// A run file for short test runs: small budget, early learning and frequent broadcasts.
 pub fn write_run_file(dir: &Path, steps: u64, actors: u32, experts: u32, eps0: f64) -> PathBuf {
     write_run_file_with(dir, steps, actors, experts, eps0, "")
@@ -463,11 +476,13 @@ seed = 3
 
 [learner]
 learning_starts = 200
+batch_size = {batch_size}
 broadcast_every_updates = 50
 checkpoint_every_updates = 500
 replay_capacity = 100000
 "#,
-        root = dir.join("runs").display()
+        root = dir.join("runs").display(),
+        batch_size = TEST_BATCH_SIZE,
     );
     let path = dir.join("run.toml");
     std::fs::write(&path, text).expect("write run file");

@@ -10,7 +10,8 @@ use tests::*;
 
 /// Two cells (MPC-guided and pure SAC) x two seeds, with a budget of a few seconds each.
 fn write_plan(dir: &Path) -> std::path::PathBuf {
-    let text = r#"
+    let text = format!(
+        r#"
 [plan]
 name = "tiny"
 
@@ -29,6 +30,7 @@ uniform_warmup_env_steps = 0
 
 [defaults.learner]
 learning_starts = 200
+batch_size = {TEST_BATCH_SIZE}
 broadcast_every_updates = 50
 checkpoint_every_updates = 100000
 replay_capacity = 20000
@@ -46,7 +48,8 @@ group = "tiny"
 algo = "sac"
 eps0 = 0.0
 world = "static"
-"#;
+"#
+    );
     let path = dir.join("tiny.toml");
     std::fs::write(&path, text).expect("write plan");
     path

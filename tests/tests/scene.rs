@@ -57,7 +57,8 @@ fn a_recorded_evaluation_holds_the_simulators_poses_obstacles_and_outcomes() {
     assert_eq!(recorder.finish().unwrap(), path);
     assert!(!dir.join("dynamic.mcap.partial").exists());
 
-    let scene = read_scene(&path);
+    // Every channel is checked message by message (a short trace: seconds to decode).
+    let scene = read_scene(&path, &[]);
     let steps = trace.steps.len();
     let expected: BTreeMap<&str, (&str, usize)> = [
         (topics::SCENE, ("foxglove.SceneUpdate", steps)),
@@ -222,7 +223,7 @@ fn the_expert_records_its_evaluation_with_its_predicted_trajectory() {
         stdout.contains(&path.display().to_string()),
         "says where the scene is: {stdout}"
     );
-    let scene = read_scene(&path);
+    let scene = read_scene(&path, &[topics::TF, topics::MPC_PLAN]);
     let channels = &scene["channels"];
     let steps = channels[topics::TF]["count"].as_u64().unwrap();
     assert!(steps > 0);

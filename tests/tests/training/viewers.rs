@@ -127,7 +127,8 @@ pub fn check_scene(run_dir: &std::path::Path) {
         .and_then(|l| l.split('|').nth(4))
         .and_then(|v| v.trim().parse().ok())
         .unwrap_or_else(|| panic!("no static row in {text}"));
-    let scene = read_scene(&path);
+    // The outcomes are all this checks of the messages; the other channels are counted.
+    let scene = read_scene(&path, &["/outcomes"]);
     let channels = scene["channels"].as_object().unwrap();
     let mut topics: Vec<&str> = channels.keys().map(String::as_str).collect();
     topics.sort_unstable();
