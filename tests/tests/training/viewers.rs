@@ -128,7 +128,7 @@ pub fn check_scene(run_dir: &std::path::Path) {
         .and_then(|v| v.trim().parse().ok())
         .unwrap_or_else(|| panic!("no static row in {text}"));
     // The outcomes are all this checks of the messages; the other channels are counted.
-    let scene = read_scene(&path, &["/outcomes"]);
+    let scene = read_scene(&path, &[foxglove_scene::topics::OUTCOMES]);
     let channels = scene["channels"].as_object().unwrap();
     let mut topics: Vec<&str> = channels.keys().map(String::as_str).collect();
     topics.sort_unstable();
