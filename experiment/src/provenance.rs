@@ -19,7 +19,8 @@ impl Provenance {
     /// Where and from what code `plan` runs now; refused when the learner, expert or actor
     /// binary and this launcher were built from different code (the commit would be wrong).
     pub fn here(plan: &Plan, out: &Path) -> Result<Self> {
-        let children = ["learner", "mpc-expert", "actor"];
+        use launcher::binaries::{ACTOR, LEARNER, MPC_EXPERT};
+        let children = [LEARNER, MPC_EXPERT, ACTOR];
         launcher::binaries::check_built_together(&launcher::binaries::bin_dir(), &children)?;
         Ok(Self {
             commit: commit_id(),

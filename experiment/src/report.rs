@@ -316,7 +316,8 @@ fn write_not_finished(md: &mut String, all: &[Job<'_>]) {
     if missing.is_empty() {
         let _ = writeln!(md, "Every cell x seed of the plan has finished.");
     } else {
-        let _ = writeln!(md, "{} runs: {}.", missing.len(), missing.join(", "));
+        let runs = if missing.len() == 1 { "run" } else { "runs" };
+        let _ = writeln!(md, "{} {runs}: {}.", missing.len(), missing.join(", "));
     }
 }
 
@@ -444,12 +445,34 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("runs finished: 4 of 6"), "{md}");
-        assert!(md.contains("rl seed 2, rl seed 3"), "{md}");
+        assert!(md.contains("2 runs: rl seed 2, rl seed 3."), "{md}");
         assert!(md.contains("compute: 0.7 h"), "{md}");
         for png in ["curve-g.png", "returns-g.png"] {
             let bytes = std::fs::read(out.join(png)).unwrap();
             assert_eq!(&bytes[1..4], b"PNG", "{png}");
         }
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+
+    #[test]
+    fn one_run_left_is_one_run() {
+        let out = std::env::temp_dir().join(format!("mpcnav-one-left-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let plan = Plan::from_toml_str(PLAN, Path::new("t.toml")).unwrap();
+        let all = jobs(&plan, &out).unwrap();
+        for job in &all[..5] {
+            fake_run(job, 0.5);
+        }
+        let mut md = String::new();
+        write_not_finished(&mut md, &all);
+        assert!(md.ends_with("\n1 run: rl seed 3.\n"), "{md}");
+        fake_run(&all[5], 0.5);
+        let mut md = String::new();
+        write_not_finished(&mut md, &all);
+        assert!(
+            md.contains("Every cell x seed of the plan has finished."),
+            "{md}"
+        );
         std::fs::remove_dir_all(&out).unwrap();
     }
 

@@ -16,6 +16,15 @@ use std::time::SystemTime;
 
 use crate::error::{Error, Result};
 
+/// The learner binary's name (the `learner` crate).
+pub const LEARNER: &str = "learner";
+/// The expert binary's name (the `mpc-expert` crate).
+pub const MPC_EXPERT: &str = "mpc-expert";
+/// The actor binary's name (the `actor` crate).
+pub const ACTOR: &str = "actor";
+/// The gateway binary's name (the `gateway` crate).
+pub const GATEWAY: &str = "gateway";
+
 /// Where the run's binaries are: beside the launcher unless `MPCNAV_BIN_DIR` says otherwise.
 pub fn bin_dir() -> PathBuf {
     if let Some(dir) = std::env::var_os("MPCNAV_BIN_DIR") {
@@ -235,7 +244,7 @@ mod tests {
         // Both changed in between; the newest is named.
         assert_eq!(change.source, dir.path().join("src/a.rs"));
         assert!(change.child_is_older);
-        let message = change.message("learner", &learner);
+        let message = change.message(LEARNER, &learner);
         assert!(message.contains(
             "src/a.rs changed after the learner binary was built and before the launcher"
         ));

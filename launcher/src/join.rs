@@ -18,7 +18,7 @@ use shm_types::endpoints::{ControlPublisher, EpisodeReceiver, StatusReceiver};
 use shm_types::{ControlCommand, RunNamespace};
 
 use crate::actor_args::ActorArgs;
-use crate::binaries::{bin_dir, check_built_together};
+use crate::binaries::{self, bin_dir, check_built_together};
 use crate::children::{ChildEvent, ChildSpec, Role, Supervisor};
 use crate::config::{LauncherConfig, RunOverrides};
 use crate::cpu_time::{CPU_FILE, CpuReport, CpuTime};
@@ -122,9 +122,9 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
     }
     let bins = bin_dir();
     let children: &[&str] = if plan.launcher.experts > 0 {
-        &["gateway", "actor", "mpc-expert"]
+        &[binaries::GATEWAY, binaries::ACTOR, binaries::MPC_EXPERT]
     } else {
-        &["gateway", "actor"]
+        &[binaries::GATEWAY, binaries::ACTOR]
     };
     check_built_together(&bins, children)?;
     // The run directory and shared memory are the owner's only, as in a local run.
@@ -167,7 +167,7 @@ pub fn run_joined(plan: &JoinPlan, signals: &Signals) -> Result<JoinOutcome> {
     supervisor
         .start(ChildSpec {
             role: Role::Gateway,
-            program: bins.join("gateway"),
+            program: bins.join(binaries::GATEWAY),
             args: gateway_args,
             restart_args: None,
             log: gateway_log.clone(),
@@ -433,7 +433,7 @@ fn start_experts_and_actors(
         start(
             supervisor,
             Role::Expert(id),
-            bins.join("mpc-expert"),
+            bins.join(binaries::MPC_EXPERT),
             args,
             logs,
         )?;
@@ -441,7 +441,13 @@ fn start_experts_and_actors(
     for i in 0..plan.launcher.actors {
         let id = joined.first_actor_id + i;
         let args = actor_args.of(id, 0);
-        start(supervisor, Role::Actor(id), bins.join("actor"), args, logs)?;
+        start(
+            supervisor,
+            Role::Actor(id),
+            bins.join(binaries::ACTOR),
+            args,
+            logs,
+        )?;
     }
     Ok(())
 }

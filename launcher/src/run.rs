@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use navsim::{EvalReport, Scenario};
 
 use crate::actor_args::ActorArgs;
-use crate::binaries::{bin_dir, check_built_together};
+use crate::binaries::{self, bin_dir, check_built_together};
 use crate::config::RunConfig;
 use crate::cpu_time::{CPU_FILE, CpuReport, CpuTime};
 use crate::evaluation;
@@ -181,10 +181,10 @@ fn check(config: &RunConfig, feed: Option<&FeedPlan>) -> Result<()> {
 fn children_started(config: &RunConfig) -> Vec<&'static str> {
     let l = &config.launcher;
     let used = [
-        ("learner", true),
-        ("mpc-expert", l.experts > 0),
-        ("actor", l.actors > 0),
-        ("gateway", l.listen.is_some()),
+        (binaries::LEARNER, true),
+        (binaries::MPC_EXPERT, l.experts > 0),
+        (binaries::ACTOR, l.actors > 0),
+        (binaries::GATEWAY, l.listen.is_some()),
     ];
     used.into_iter()
         .filter_map(|(name, used)| used.then_some(name))

@@ -8,6 +8,7 @@ use super::FeedPlan;
 use super::REPLAY_SUMMARY_FILE;
 use super::setup::RunDir;
 use crate::actor_args::ActorArgs;
+use crate::binaries;
 use crate::children::{ChildSpec, Role, Supervisor};
 use crate::config::{LauncherConfig, RunConfig};
 use crate::error::{Error, Result};
@@ -103,7 +104,7 @@ pub(super) fn learner(
         sup,
         ChildSpec {
             role: Role::Learner,
-            program: bins.join("learner"),
+            program: bins.join(binaries::LEARNER),
             args: learner_args,
             restart_args: Some((checkpoints, resume_args)),
             log: dir.logs.join("learner.log"),
@@ -174,7 +175,7 @@ pub(super) fn listening_gateway(
         sup,
         ChildSpec {
             role: Role::Gateway,
-            program: bins.join("gateway"),
+            program: bins.join(binaries::GATEWAY),
             args,
             restart_args: None,
             log: dir.logs.join("gateway.log"),
@@ -199,7 +200,7 @@ pub(super) fn experts(
             sup,
             ChildSpec {
                 role: Role::Expert(id),
-                program: bins.join("mpc-expert"),
+                program: bins.join(binaries::MPC_EXPERT),
                 args,
                 restart_args: None,
                 log: dir.logs.join(format!("expert-{id}.log")),
@@ -225,7 +226,7 @@ pub(super) fn actors(
             sup,
             ChildSpec {
                 role: Role::Actor(id),
-                program: bins.join("actor"),
+                program: bins.join(binaries::ACTOR),
                 args,
                 restart_args: None,
                 log: dir.logs.join(format!("actor-{id}.log")),
