@@ -30,6 +30,13 @@ fn main() {
         None => "unknown (built outside a git checkout)".into(),
     };
     println!("cargo:rustc-env=MPCNAV_BUILD_COMMIT={commit}");
+    // Where the commit was read. Cargo keys a build script's output by the package's path
+    // relative to its workspace, so a target directory shared or copied between two checkouts
+    // can compile this crate from the second checkout's sources while keeping the commit this
+    // script read in the first (its rerun-if-changed paths are the first checkout's). The
+    // crate compares this with its own CARGO_MANIFEST_DIR and refuses to record such a commit.
+    let here = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_default();
+    println!("cargo:rustc-env=MPCNAV_BUILD_COMMIT_READ_IN={here}");
     // A new commit, a staged change, or an edit to any source of a binary the run executes
     // (every workspace file in their dep-info files, which `launcher::binaries` compares
     // against: `tests/tests/one_build.rs` holds this list to them).

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use launcher::error::Result;
+use launcher::error::{Error, Result};
 
 use super::plan::Plan;
 
@@ -22,6 +22,12 @@ impl Provenance {
         use launcher::binaries::{ACTOR, LEARNER, MPC_EXPERT};
         let children = [LEARNER, MPC_EXPERT, ACTOR];
         launcher::binaries::check_built_together(&launcher::binaries::bin_dir(), &children)?;
+        if let Some(message) = commit_read_elsewhere(
+            env!("MPCNAV_BUILD_COMMIT_READ_IN"),
+            env!("CARGO_MANIFEST_DIR"),
+        ) {
+            return Err(Error::Build(message));
+        }
         Ok(Self {
             commit: commit_id(),
             machine: machine_description(),
@@ -37,6 +43,21 @@ impl Provenance {
 /// The commit the launcher was built from (`-dirty`: with changes to tracked files).
 pub fn commit_id() -> String {
     env!("MPCNAV_BUILD_COMMIT").to_string()
+}
+
+/// Why the recorded commit is not this build's, when the build script read it in another
+/// checkout (`read_in`) than the one this crate was compiled from (`compiled_in`): a target
+/// directory shared or copied between checkouts.
+fn commit_read_elsewhere(read_in: &str, compiled_in: &str) -> Option<String> {
+    (read_in != compiled_in).then(|| {
+        format!(
+            "this launcher was compiled from {compiled_in} but its commit ({}) was read in \
+             {read_in} (a target directory shared or copied between checkouts keeps the build \
+             script's output), so the run would record the wrong commit; run `touch \
+             experiment/build.rs` and `cargo build --release --workspace --bins` in this checkout",
+            commit_id()
+        )
+    })
 }
 
 /// CPU model, cores and memory, from /proc.
@@ -71,4 +92,33 @@ pub fn machine_description() -> String {
         (false, false) => "no AVX-512",
     };
     format!("{model} ({isa}), {cores} cores, {mem_gib:.0} GiB")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_commit_read_in_another_checkout_is_refused() {
+        let message = commit_read_elsewhere("/work/a/experiment", "/work/b/experiment")
+            .expect("two checkouts must be refused");
+        assert!(message.contains("/work/a/experiment") && message.contains("/work/b/experiment"));
+        assert!(message.contains("touch experiment/build.rs"));
+        assert_eq!(
+            commit_read_elsewhere("/work/a/experiment", "/work/a/experiment"),
+            None
+        );
+    }
+
+    #[test]
+    fn this_build_read_its_commit_here() {
+        // The test binary is compiled with the same build-script output as the launcher.
+        assert_eq!(
+            commit_read_elsewhere(
+                env!("MPCNAV_BUILD_COMMIT_READ_IN"),
+                env!("CARGO_MANIFEST_DIR")
+            ),
+            None
+        );
+    }
 }
