@@ -53,8 +53,9 @@ pub struct IngestCounters {
     /// Per actor id: highest episode number seen + 1 (the actors' own episode counters).
     pub episodes_seen: Vec<u64>,
     /// Valid transitions that arrived after `max_transitions` were accepted, and were dropped:
-    /// at the end of a run each actor may spend the last of its fair share of the allowance
-    /// at once, so up to one fewer than the actors (see `rate_limit::fair_share`).
+    /// at the end of a run each actor may spend the last of its fair share of the allowance at
+    /// once, and once more what it sent just before the last status (see
+    /// `shm_types::LearnerStatus`): at most two shares per actor.
     #[serde(default)]
     pub past_budget: u64,
 }

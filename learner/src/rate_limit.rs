@@ -9,16 +9,17 @@
 //! actors a published headroom `allowed - accepted` could be used N times over (at start-up the
 //! headroom is `learning_starts + lead`). The learner therefore publishes one actor's fair
 //! share of the headroom ([`fair_share`]: `accepted + ceil(headroom / shares)`) and re-publishes
-//! whenever `accepted` or `updates` change, which keeps the whole fleet within about `lead` of
-//! the target. Each status counts what arrived before it is published (the learner ingests
-//! again after its update burst and checkpoint, just before it publishes): an actor restarts
-//! counting its own sends at every status, so sends a status did not count would be spent
-//! twice. `shares` is the number of connected publishers + 1, because the status service
-//! keeps its last sample as history and an actor that joins gets a share computed before it
-//! was counted; during warm-up, when actors typically all join at once, it is `max_actors`. Neither side spins: the learner sleeps on the
-//! transitions event, the actors on the status event. The learner can always make progress
-//! because `lead >= ceil(1 / r)` (checked): the actors may always bring `accepted` to the next
-//! update's threshold.
+//! whenever `accepted` or `updates` change. Each status counts what arrived before it is
+//! published (the learner ingests again after its update burst and checkpoint, just before it
+//! publishes), and an actor restarts counting its own sends at every status, so what it sent in
+//! the moment between that ingest and the status is counted by neither and may be spent twice:
+//! the whole fleet stays within two shares per actor of the target. `shares` is the number of
+//! connected publishers + 1, because the status service keeps its last sample as history and
+//! an actor that joins gets a share computed before it was counted; during warm-up, when
+//! actors typically all join at once, it is `max_actors`. Neither side spins: the learner
+//! sleeps on the transitions event, the actors on the status event. The learner can always
+//! make progress because `lead >= ceil(1 / r)` (checked): the actors may always bring
+//! `accepted` to the next update's threshold.
 
 use crate::config::ConfigError;
 

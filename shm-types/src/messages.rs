@@ -155,7 +155,9 @@ impl WeightsHeader {
 /// `learning_starts + ceil(updates / update_to_data_ratio) + lead`; it publishes one feeder's
 /// fair share of the headroom, `accepted + ceil((target - accepted) / shares)` with `shares` the
 /// connected publishers plus one, so N actors together cannot overshoot the target by more
-/// than one share. A status older than the feeder's `learner_timeout` means the learner is
+/// than two shares each: the share, and once more what an actor sent between the learner's
+/// last read of the transitions and this status (counted by neither; a race of microseconds,
+/// seen at the end of a run as `past_budget`). A status older than the feeder's `learner_timeout` means the learner is
 /// gone: the feeder stops waiting for it (a checkpoint of a full buffer pauses the heartbeat
 /// for 1-2 s, so use several seconds).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]

@@ -88,10 +88,12 @@ fn an_expert_and_a_learner_stopped_and_continued_go_on() {
     // that for SIGINT and stopped: the run went on without an expert (it exited 0, so nothing
     // restarted it), or ended with its learner. Both must be in that wait when stopped: an
     // idle expert (no MPC episodes here) nearly always is, and the learner is once the actor
-    // is stopped first (no transitions, so no updates allowed).
+    // is stopped first (no transitions, so no updates allowed). The budget is more than any
+    // machine trains in the test's seconds: a run that finished its budget would end its
+    // learner too, and say nothing about SIGCONT.
     let _serial = serial();
     let scratch = Scratch::new("stop-continue");
-    let run_file = write_run_file(&scratch.0, 1500, 1, 1, 0.0);
+    let run_file = write_run_file(&scratch.0, 1_000_000, 1, 1, 0.0);
     let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
     let prefix = launcher.prefix();
     let learner_csv = launcher.run_dir().join("learner.csv");
@@ -130,7 +132,13 @@ fn an_expert_and_a_learner_stopped_and_continued_go_on() {
         pids.iter().for_each(|&pid| signal_pid(pid, libc::SIGCONT));
         std::thread::sleep(Duration::from_millis(300));
     }
-    std::thread::sleep(Duration::from_secs(1));
+    // The run trains on: new updates need the actor's transitions and the learner's work.
+    let continued = updates();
+    wait_until(
+        Duration::from_secs(60),
+        "updates after the last SIGCONT",
+        || updates() > continued,
+    );
     // The learner first: an actor whose learner ended stops too.
     for (role, pid) in roles.iter().zip(&pids).rev() {
         assert_eq!(
@@ -139,8 +147,10 @@ fn an_expert_and_a_learner_stopped_and_continued_go_on() {
             "the {role} did not go on after SIGCONT"
         );
     }
-    let code = launcher.wait_exit(Duration::from_secs(300));
-    assert_eq!(code, Some(0), "stdout: {:#?}", launcher.stdout);
+    launcher.signal(libc::SIGINT);
+    let code = launcher.wait_exit(Duration::from_secs(30));
+    assert_eq!(code, Some(130), "stdout: {:#?}", launcher.stdout);
+    assert_no_files_left(&prefix);
 }
 
 #[test]
@@ -359,7 +369,9 @@ fn eight_actors_and_two_experts_on_two_cores_lose_no_transition() {
     assert_eq!(launcher.wait_exit(Duration::from_secs(400)), Some(0));
 
     // Every transition an actor published reached the learner: accepted + rejected + those
-    // past the budget = sent, and at most one per actor but one came past the budget.
+    // past the budget = sent. The throttle holds the fleet to at most two fair shares per actor
+    // beyond the budget (`shm_types::LearnerStatus`: one share, plus what an actor sent between
+    // the learner's last read and its status), each share at most ceil(lead / (actors + 1)).
     let mut sent = 0;
     // Actors that heard no learner status for the learner timeout and went on unthrottled
     // (a starved learner on a loaded machine): more than one of theirs may come past the budget.
@@ -385,9 +397,12 @@ fn eight_actors_and_two_experts_on_two_cores_lose_no_transition() {
         "sent {sent}: accepted {accepted}, rejected {rejected}, past the budget {past_budget}"
     );
     assert_eq!((accepted, rejected), (6000, 0));
+    // The learner's default `allowance_lead`: the most headroom a status can give.
+    const LEAD: u64 = 64;
+    let bound = 2 * 8 * LEAD.div_ceil(8 + 1);
     assert!(
-        past_budget < 8,
-        "{past_budget} transitions past the budget; actors that went on unthrottled: {unthrottled:?}"
+        past_budget <= bound,
+        "{past_budget} transitions past the budget (at most {bound}); actors that went on unthrottled: {unthrottled:?}"
     );
 
     // The actors act with fresh weights: an episode's policy version is at most a few
