@@ -302,7 +302,7 @@ fn feed(
             ExitCode::SUCCESS
         }
         ReplayStop::Interrupted => ExitCode::from(130),
-        ReplayStop::LearnerTimeout => ExitCode::from(1),
+        ReplayStop::LearnerTimeout | ReplayStop::PublishFailed => ExitCode::from(1),
     })
 }
 

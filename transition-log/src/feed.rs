@@ -38,6 +38,10 @@ pub enum ReplayStop {
     LearnerFinished,
     /// SIGINT or SIGTERM.
     Interrupted,
+    /// Publishing a transition failed (the shared-memory segment was lost, the service was
+    /// removed): the file it happened in says why ([`FileReplay::error`]); what was published
+    /// before it is counted.
+    PublishFailed,
 }
 
 /// What happened to one file.
@@ -49,7 +53,8 @@ pub struct FileReplay {
     pub published: u64,
     /// The reader's counts (truncation recovery included).
     pub read: ReadReport,
-    /// A read error that ended this file early (the replay went on with the next file).
+    /// A read error that ended this file early (the replay went on with the next file), or
+    /// the publish failure that ended the replay in it ([`ReplayStop::PublishFailed`]).
     pub error: Option<String>,
     /// What the learner refused of this file's transitions, by reason (in the order of
     /// `shm_types::Rejection::ALL`), learned by waiting at the end of the file until the
@@ -96,8 +101,9 @@ pub enum ReplayError {
     #[error("replay: no recordings given")]
     NoFiles,
     /// The feeder's iceoryx2 node or one of its ports (transition publisher and wake-up
-    /// notifier, learner-status subscriber and listener) could not be created, or publishing
-    /// a transition failed.
+    /// notifier, learner-status subscriber and listener) could not be created; nothing was
+    /// published. (A publish that fails later ends the replay with its report:
+    /// [`ReplayStop::PublishFailed`].)
     #[error("replay into run {run}: {detail}")]
     Ipc {
         /// The run's namespace prefix.
@@ -260,8 +266,7 @@ pub fn replay_into_run(
     // The refusals before each file (the first file's: those at the learner's first status).
     let mut refused_before: Option<[u64; REJECTION_REASONS]> = None;
     for reader in &mut readers {
-        let (mut file, stop) =
-            replay_file(reader, &mut feeder, &mut report).map_err(ReplayError::ipc(ns))?;
+        let (mut file, stop) = replay_file(reader, &mut feeder, &mut report);
         if let Some(stop) = stop {
             report.stop = stop;
             report.files.push(file);
@@ -287,12 +292,13 @@ pub fn replay_into_run(
 }
 
 /// Publishes one file's transitions; `Some(stop)` when the replay must end within it. A read
-/// error ends the file (recorded in it), not the replay.
+/// error ends the file (recorded in it), not the replay; a publish error ends the replay, and
+/// is recorded in the file too, so that the counts so far reach the caller.
 fn replay_file(
     reader: &mut TranscriptReader,
     feeder: &mut Feeder,
     report: &mut ReplayReport,
-) -> Result<(FileReplay, Option<ReplayStop>), shm_types::endpoints::PortError> {
+) -> (FileReplay, Option<ReplayStop>) {
     let options = feeder.options;
     let mut file = FileReplay {
         path: reader.path().to_path_buf(),
@@ -327,8 +333,15 @@ fn replay_file(
         if let Some(id) = options.actor_id {
             t.actor_id = id;
         }
-        if !feeder.send(t)? {
-            report.undelivered += 1;
+        match feeder.send(t) {
+            Ok(true) => {}
+            Ok(false) => report.undelivered += 1,
+            Err(e) => {
+                tracing::error!("publishing a transition failed: {e}; stopping the replay");
+                file.error = Some(format!("publishing failed: {e}"));
+                stop = Some(ReplayStop::PublishFailed);
+                break;
+            }
         }
         file.published += 1;
         report.published += 1;
@@ -338,5 +351,5 @@ fn replay_file(
         }
     }
     file.read = reader.report().clone();
-    Ok((file, stop))
+    (file, stop)
 }
