@@ -90,10 +90,20 @@ fn an_expert_and_a_learner_stopped_and_continued_go_on() {
     // idle expert (no MPC episodes here) nearly always is, and the learner is once the actor
     // is stopped first (no transitions, so no updates allowed). The budget is more than any
     // machine trains in the test's seconds: a run that finished its budget would end its
-    // learner too, and say nothing about SIGCONT.
+    // learner too, and say nothing about SIGCONT. The actor waits for the learner however long
+    // it is silent: one that went on unthrottled while the learner was slow to start (a loaded
+    // machine) would leave it a backlog of thousands of updates, and the learner would not run
+    // out of work within the test.
     let _serial = serial();
     let scratch = Scratch::new("stop-continue");
-    let run_file = write_run_file(&scratch.0, 1_000_000, 1, 1, 0.0);
+    let run_file = write_run_file_with(
+        &scratch.0,
+        1_000_000,
+        1,
+        1,
+        0.0,
+        "learner_timeout_s = 3600.0",
+    );
     let mut launcher = Launcher::start(&run_file, &["--no-eval"]);
     let prefix = launcher.prefix();
     let learner_csv = launcher.run_dir().join("learner.csv");
@@ -116,7 +126,7 @@ fn an_expert_and_a_learner_stopped_and_continued_go_on() {
     for _ in 0..3 {
         signal_pid(pids[0], libc::SIGSTOP);
         // The learner works off the transitions it was sent, then waits for more.
-        wait_until(
+        wait_until_explained(
             Duration::from_secs(60),
             "the learner to run out of work",
             || {
@@ -124,6 +134,7 @@ fn an_expert_and_a_learner_stopped_and_continued_go_on() {
                 std::thread::sleep(Duration::from_millis(1500));
                 updates() == before
             },
+            || format!("learner.csv ends with {:?}", read_csv(&learner_csv).last()),
         );
         pids[1..]
             .iter()
