@@ -406,6 +406,30 @@ pub fn write_run_file(dir: &Path, steps: u64, actors: u32, experts: u32, eps0: f
     write_run_file_with(dir, steps, actors, experts, eps0, "")
 }
 
+/// The newest complete checkpoint of `run_dir`'s learner (`ckpt-<updates, zero-padded>-...`, so
+/// the names sort by age; one still being written is a hidden `.tmp-` directory).
+pub fn newest_checkpoint(run_dir: &Path) -> PathBuf {
+    let checkpoints = run_dir.join("learner").join("checkpoints");
+    std::fs::read_dir(&checkpoints)
+        .unwrap_or_else(|e| panic!("{}: {e}", checkpoints.display()))
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("ckpt-"))
+        })
+        .max()
+        .unwrap_or_else(|| panic!("no checkpoint in {}", checkpoints.display()))
+}
+
+/// The learner's `state.json` in checkpoint `dir`: its whole configuration (defaults
+/// included) under `config`, its counters under `ingest`.
+pub fn checkpoint_state(dir: &Path) -> serde_json::Value {
+    let path = dir.join("state.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// The rows of `run_dir/cpu.csv`, after checking that they add up to what the kernel counted
 /// for the launcher and everything it reaped (`kernel_total_s`, from
 /// [`Launcher::wait_exit_with_cpu`]): the launcher reads each child's time when it reaps it,

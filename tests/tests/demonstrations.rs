@@ -38,21 +38,8 @@ fn expert_replay_layer_norm_and_cloning_train_and_are_checkpointed() {
     let code = launcher.wait_exit(Duration::from_secs(400));
     assert_eq!(code, Some(0), "stdout: {:#?}", launcher.stdout);
 
-    let checkpoints = run_dir.join("learner").join("checkpoints");
-    let newest = std::fs::read_dir(&checkpoints)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| {
-            p.file_name()
-                .unwrap()
-                .to_string_lossy()
-                .starts_with("ckpt-")
-        })
-        .max()
-        .expect("a final checkpoint");
-    let state: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(newest.join("state.json")).unwrap()).unwrap();
+    let newest = newest_checkpoint(&run_dir);
+    let state = checkpoint_state(&newest);
     // The keys reached the learner...
     assert_eq!(state["config"]["critic_layer_norm"], true);
     assert_eq!(state["config"]["demonstrations"]["batch_fraction"], 0.5);

@@ -408,9 +408,12 @@ fn eight_actors_and_two_experts_on_two_cores_lose_no_transition() {
         "sent {sent}: accepted {accepted}, rejected {rejected}, past the budget {past_budget}"
     );
     assert_eq!((accepted, rejected), (6000, 0));
-    // The learner's default `allowance_lead`: the most headroom a status can give.
-    const LEAD: u64 = 64;
-    let bound = 2 * 8 * LEAD.div_ceil(8 + 1);
+    // The learner's `allowance_lead` (its default here), the most headroom a status can give,
+    // as the final checkpoint records it.
+    let lead = checkpoint_state(&newest_checkpoint(&run_dir))["config"]["allowance_lead"]
+        .as_u64()
+        .expect("allowance_lead in the checkpoint's config");
+    let bound = 2 * 8 * lead.div_ceil(8 + 1);
     assert!(
         past_budget <= bound,
         "{past_budget} transitions past the budget (at most {bound}); actors that went on unthrottled: {unthrottled:?}"
